@@ -1,0 +1,1 @@
+//! Zenoh transport: session configuration, key expressions and typed publish/subscribe.

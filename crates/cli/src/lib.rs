@@ -1,0 +1,1 @@
+//! The sarmap base-station command line: serve, sim, record, replay, eval, export.

@@ -1,0 +1,1 @@
+//! Evaluation metrics and runners comparing the fusion pipeline against simulated ground truth.

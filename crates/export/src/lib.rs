@@ -1,0 +1,1 @@
+//! Map exports for rescue tools: GeoJSON, KML, CSV and Cursor-on-Target.

@@ -1,0 +1,1 @@
+//! Camera and ground geometry: pinhole with distortion, homography, ray casting, uncertainty, WGS84 geodesy.

@@ -1,0 +1,1 @@
+//! Wire protocol between sarmap agents and the base station: messages, validation, encodings, key expressions.

@@ -1,0 +1,1 @@
+//! MCAP recordings of protocol traffic: write, read, replay.

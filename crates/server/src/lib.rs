@@ -1,0 +1,1 @@
+//! The sarmap base-station server: Zenoh ingest, fusion, durable record, HTTP API and live push.

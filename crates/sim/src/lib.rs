@@ -1,0 +1,1 @@
+//! Scenario engine: simulated robots, cameras and victims producing protocol messages with ground truth.

@@ -1,0 +1,1 @@
+//! Terrain elevation from dropped markers and an elevation grid with uncertainty.
