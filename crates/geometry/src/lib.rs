@@ -6,8 +6,10 @@
 //! Pixels: origin at the top-left corner of the top-left pixel, x right, y down.
 //! See `docs/geometry.md` for methods and tolerances.
 
+pub mod camera;
 mod error;
 pub mod geodesy;
 
+pub use camera::{Distortion, Intrinsics, PinholeCamera};
 pub use error::GeometryError;
 pub use geodesy::{EnuFrame, Geodetic, ecef_to_geodetic, geodetic_to_ecef};
