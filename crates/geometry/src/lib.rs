@@ -6,6 +6,7 @@
 //! Pixels: origin at the top-left corner of the top-left pixel, x right, y down.
 //! See `docs/geometry.md` for methods and tolerances.
 
+pub mod calib;
 pub mod camera;
 mod error;
 pub mod geodesy;
