@@ -241,7 +241,10 @@ avg_reprojection_error: 2.4e-01
     fn parses_opencv_filestorage() {
         let c = from_opencv_yaml(OPENCV).unwrap();
         assert_eq!((c.width, c.height), (640, 480));
-        assert_eq!(c.intrinsics.fx, 5.2161910696979987e+02);
+        assert_eq!(
+            c.intrinsics.fx,
+            "5.2161910696979987e+02".parse::<f64>().unwrap()
+        );
         assert_eq!(c.intrinsics.skew, 0.0);
         assert_eq!(c.distortion.k1, 1.8524e-01);
         assert_eq!(c.distortion.k3, 5.0e-01);
