@@ -93,6 +93,27 @@ pub enum GeometryError {
         /// Homogeneous scale after mapping.
         w: f64,
     },
+    /// A point lies on the far side of a homography's vanishing line (w < 0): for a
+    /// pixel -> ground homography, above the horizon or behind the camera.
+    #[error("point ({x}, {y}) is beyond the horizon of this homography (w = {w:e})")]
+    BeyondHorizon {
+        /// Point x.
+        x: f64,
+        /// Point y.
+        y: f64,
+        /// Homogeneous scale after mapping.
+        w: f64,
+    },
+    /// Invalid estimator parameter (threshold, iteration count).
+    #[error("invalid parameter {what} = {value} ({expected})")]
+    InvalidParameter {
+        /// Which parameter.
+        what: &'static str,
+        /// The value seen.
+        value: f64,
+        /// What is allowed.
+        expected: &'static str,
+    },
     /// A ray is (nearly) parallel to the ground plane.
     #[error("ray is parallel to the ground plane (world ray z-component {dz:e})")]
     RayParallel {

@@ -10,7 +10,10 @@ pub mod calib;
 pub mod camera;
 mod error;
 pub mod geodesy;
+pub mod ground;
+pub mod homography;
 
 pub use camera::{Distortion, Intrinsics, PinholeCamera};
 pub use error::GeometryError;
 pub use geodesy::{EnuFrame, Geodetic, ecef_to_geodetic, geodetic_to_ecef};
+pub use homography::Homography;
