@@ -1,1 +1,21 @@
 //! Terrain elevation from dropped markers and an elevation grid with uncertainty.
+//!
+//! A drone drops a marker of known size (a tennis ball); a ground robot's camera sees it.
+//! [`marker::estimate_marker`] turns the marker's silhouette rays, the camera pose and optionally
+//! the drone's horizontal distance into the 3D marker centre and the ground elevation under it,
+//! with a first-order uncertainty.
+//!
+//! Frames and units: world = local ENU mission frame in metres (x east, y north, z up); camera =
+//! optical (x right, y down, z forward); poses are `Isometry3<f64>` mapping camera -> world;
+//! pixels have their origin at the top-left corner of the top-left pixel, x right, y down.
+//! Pure crate: no I/O, no async.
+
+pub mod error;
+pub mod marker;
+pub mod pinhole;
+
+pub use error::{Result, TerrainError};
+pub use marker::{
+    DroneRange, MarkerEstimate, MarkerRays, MarkerSpec, ObservationNoise, Occlusion, PixelBox,
+    Range, RangeSource, Ray, TENNIS_BALL_DIAMETER_M, estimate_marker,
+};
