@@ -1,0 +1,2 @@
+//! Placeholder until the real bench lands.
+fn main() {}

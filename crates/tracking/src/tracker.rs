@@ -1,0 +1,586 @@
+//! Multi-target tracker: reordering, gating, global-nearest-neighbour assignment and life cycle.
+
+use std::collections::{BTreeMap, VecDeque};
+
+use nalgebra::Vector2;
+use pathfinding::kuhn_munkres::kuhn_munkres_min;
+use pathfinding::matrix::Matrix;
+
+use crate::error::TrackingError;
+use crate::kalman::{CvKalman, Ema, check_time, chi2_gate_2dof};
+use crate::reorder::{ReorderBuffer, Scan};
+use crate::types::{
+    Counters, DeleteReason, Measurement, SourceId, Track, TrackEvent, TrackId, TrackStatus,
+    TrackerConfig,
+};
+
+/// Hit/miss record of the last scans of one source for one track; newest in bit 0.
+#[derive(Debug, Clone, Copy, Default)]
+struct Window {
+    bits: u128,
+    len: u32,
+}
+
+impl Window {
+    fn push(&mut self, hit: bool) {
+        self.bits = (self.bits << 1) | u128::from(hit);
+        self.len = (self.len + 1).min(128);
+    }
+
+    fn hits_in_last(&self, n: u32) -> u32 {
+        let mask = if n >= 128 {
+            u128::MAX
+        } else {
+            (1u128 << n) - 1
+        };
+        (self.bits & mask).count_ones()
+    }
+}
+
+#[derive(Debug, Clone)]
+struct TrackState {
+    kf: CvKalman,
+    ema: Ema,
+    windows: BTreeMap<SourceId, Window>,
+    class_votes: BTreeMap<String, u64>,
+    score_sum: f64,
+    snap: Track,
+}
+
+impl TrackState {
+    fn refresh_state(&mut self) {
+        self.snap.t = self.kf.time();
+        self.snap.position = self.kf.position();
+        self.snap.velocity = self.kf.velocity();
+        self.snap.covariance = *self.kf.covariance();
+    }
+
+    fn record(&mut self, m: &Measurement, history_len: usize) {
+        let p = self.kf.position();
+        self.snap.smoothed_position = self.ema.push(p);
+        self.snap.last_seen = m.t;
+        self.snap.hits += 1;
+        *self.snap.sources.entry(m.source.clone()).or_insert(0) += 1;
+        *self.class_votes.entry(m.class.clone()).or_insert(0) += 1;
+        // Highest count wins; among equals the alphabetically first, so the label is deterministic.
+        if let Some((c, _)) =
+            self.class_votes
+                .iter()
+                .fold(None::<(&String, u64)>, |best, (c, &n)| match best {
+                    Some((_, bn)) if bn >= n => best,
+                    _ => Some((c, n)),
+                })
+        {
+            if *c != self.snap.class {
+                self.snap.class = c.clone();
+            }
+        }
+        self.score_sum += f64::from(m.score);
+        self.snap.max_score = self.snap.max_score.max(m.score);
+        self.snap.mean_score = (self.score_sum / self.snap.hits as f64) as f32;
+        self.snap.last_meta = m.meta;
+        if self.snap.history.len() >= history_len {
+            self.snap.history.pop_front();
+        }
+        self.snap.history.push_back((m.t, p.x, p.y));
+        self.refresh_state();
+    }
+}
+
+/// Cost scale from squared Mahalanobis distance to the integer weights the Hungarian solver needs.
+const COST_SCALE: f64 = 1.0e6;
+/// Weight of a forbidden pairing; far above any gated cost so the solver never picks it.
+const FORBIDDEN: i64 = 1_000_000_000_000;
+
+/// Multi-target tracker on the ground plane. Feed it with [`Tracker::push`], drive it with
+/// [`Tracker::advance_to`], read it with [`Tracker::tracks`].
+#[derive(Debug, Clone)]
+pub struct Tracker {
+    cfg: TrackerConfig,
+    gate: f64,
+    buffer: ReorderBuffer,
+    tracks: BTreeMap<TrackId, TrackState>,
+    next_id: u64,
+    counters: Counters,
+}
+
+impl Tracker {
+    /// New tracker; fails if a configuration value is out of range.
+    pub fn new(cfg: TrackerConfig) -> Result<Self, TrackingError> {
+        cfg.validate()?;
+        let gate = chi2_gate_2dof(cfg.gate_probability)?;
+        let buffer = ReorderBuffer::new(cfg.reorder_window_s, cfg.max_buffered);
+        Ok(Self {
+            cfg,
+            gate,
+            buffer,
+            tracks: BTreeMap::new(),
+            next_id: 1,
+            counters: Counters::default(),
+        })
+    }
+
+    /// Configuration in use.
+    pub fn config(&self) -> &TrackerConfig {
+        &self.cfg
+    }
+
+    /// Squared-Mahalanobis gate in use.
+    pub fn gate(&self) -> f64 {
+        self.gate
+    }
+
+    /// Counters since creation.
+    pub fn counters(&self) -> Counters {
+        self.counters
+    }
+
+    /// Current release horizon (s): everything captured at or before it has been processed.
+    pub fn horizon(&self) -> f64 {
+        self.buffer.horizon()
+    }
+
+    /// Measurements waiting in the reordering buffer.
+    pub fn buffered(&self) -> usize {
+        self.buffer.len()
+    }
+
+    /// All tracks, tentative included, by id.
+    pub fn tracks(&self) -> impl Iterator<Item = &Track> {
+        self.tracks.values().map(|s| &s.snap)
+    }
+
+    /// Confirmed tracks only: what should be reported as victims.
+    pub fn confirmed(&self) -> impl Iterator<Item = &Track> {
+        self.tracks().filter(|t| t.is_confirmed())
+    }
+
+    /// One track by id.
+    pub fn track(&self, id: TrackId) -> Option<&Track> {
+        self.tracks.get(&id).map(|s| &s.snap)
+    }
+
+    /// Offers a measurement. Invalid, late, duplicate and overflowing ones are rejected with the
+    /// reason and counted; accepted ones wait in the reordering buffer.
+    pub fn push(&mut self, m: Measurement) -> Result<(), TrackingError> {
+        if let Err(e) = m.validate() {
+            self.counters.invalid += 1;
+            return Err(e);
+        }
+        match self.buffer.push(m) {
+            Ok(()) => {
+                self.counters.accepted += 1;
+                Ok(())
+            }
+            Err(e) => {
+                match e {
+                    TrackingError::Late { .. } => self.counters.late += 1,
+                    TrackingError::Duplicate { .. } => self.counters.duplicate += 1,
+                    TrackingError::BufferFull { .. } => self.counters.buffer_full += 1,
+                    _ => self.counters.invalid += 1,
+                }
+                Err(e)
+            }
+        }
+    }
+
+    /// Processes every scan captured at or before `t_now - reorder_window_s` in capture-time order,
+    /// then predicts all tracks to that horizon and applies the coasting limits.
+    pub fn advance_to(&mut self, t_now: f64) -> Result<Vec<TrackEvent>, TrackingError> {
+        check_time(t_now)?;
+        let scans = self.buffer.release_until(t_now);
+        Ok(self.process(scans))
+    }
+
+    /// Processes everything still buffered (end of a recording), then ages tracks to the newest
+    /// capture time.
+    pub fn flush(&mut self) -> Vec<TrackEvent> {
+        let scans = self.buffer.flush();
+        self.process(scans)
+    }
+
+    fn process(&mut self, scans: Vec<Scan>) -> Vec<TrackEvent> {
+        let mut events = Vec::new();
+        for scan in scans {
+            self.process_scan(scan, &mut events);
+        }
+        let h = self.buffer.horizon();
+        if h.is_finite() {
+            self.age_to(h, &mut events);
+        }
+        events
+    }
+
+    fn delete(&mut self, id: TrackId, t: f64, reason: DeleteReason, events: &mut Vec<TrackEvent>) {
+        if let Some(s) = self.tracks.remove(&id) {
+            self.counters.deletions += 1;
+            events.push(TrackEvent::Deleted {
+                id,
+                t,
+                reason,
+                was_confirmed: s.snap.is_confirmed(),
+            });
+        }
+    }
+
+    fn predict_all(&mut self, t: f64, events: &mut Vec<TrackEvent>) {
+        let q = self.cfg.process_noise_psd;
+        let mut failed = Vec::new();
+        for (id, s) in &mut self.tracks {
+            if s.kf.time() < t {
+                match s.kf.predict_to(t, q) {
+                    Ok(()) => s.refresh_state(),
+                    Err(_) => failed.push(*id),
+                }
+            }
+        }
+        for id in failed {
+            self.counters.numerical_failures += 1;
+            self.delete(id, t, DeleteReason::Numerical, events);
+        }
+    }
+
+    fn age_to(&mut self, t: f64, events: &mut Vec<TrackEvent>) {
+        self.predict_all(t, events);
+        let coasted: Vec<TrackId> = self
+            .tracks
+            .iter()
+            .filter(|(_, s)| {
+                let limit = if s.snap.is_confirmed() {
+                    self.cfg.max_coast_s
+                } else {
+                    self.cfg.tentative_max_coast_s
+                };
+                t - s.snap.last_seen > limit
+            })
+            .map(|(id, _)| *id)
+            .collect();
+        for id in coasted {
+            self.delete(id, t, DeleteReason::Coasted, events);
+        }
+    }
+
+    /// Gated pairs (track index, measurement index, squared Mahalanobis distance).
+    fn gate_pairs(
+        &self,
+        ids: &[TrackId],
+        ms: &[Measurement],
+        subset: &[usize],
+    ) -> Vec<(usize, usize, f64)> {
+        let mut pairs = Vec::new();
+        for (ti, id) in ids.iter().enumerate() {
+            let Some(s) = self.tracks.get(id) else {
+                continue;
+            };
+            let p = s.kf.position();
+            let pc = s.kf.position_covariance();
+            for &mj in subset {
+                let m = &ms[mj];
+                let y = m.position - p;
+                let (a, b, d) = (
+                    pc[(0, 0)] + m.covariance[(0, 0)],
+                    pc[(0, 1)] + m.covariance[(0, 1)],
+                    pc[(1, 1)] + m.covariance[(1, 1)],
+                );
+                let det = a * d - b * b;
+                if !(det > 0.0) {
+                    continue;
+                }
+                // yᵀ S⁻¹ y for the symmetric 2×2 S = [[a, b], [b, d]], written out: this loop is the
+                // hot path with many tracks.
+                let d2 = (d * y.x * y.x - 2.0 * b * y.x * y.y + a * y.y * y.y) / det;
+                if d2 <= self.gate {
+                    pairs.push((ti, mj, d2));
+                }
+            }
+        }
+        pairs
+    }
+
+    /// Global-nearest-neighbour assignment per connected cluster of gated pairs.
+    /// Returns `assigned[mj] = Some(ti)`.
+    fn assign(
+        &self,
+        n_tracks: usize,
+        n_meas: usize,
+        pairs: &[(usize, usize, f64)],
+    ) -> Vec<Option<usize>> {
+        let mut assigned = vec![None; n_meas];
+        if pairs.is_empty() {
+            return assigned;
+        }
+        // Union-find over tracks [0, n) and measurements [n, n + m): independent clusters are solved
+        // separately, so well-separated targets cost O(1) each instead of one O(n³) problem.
+        let mut parent: Vec<usize> = (0..n_tracks + n_meas).collect();
+        fn find(p: &mut [usize], mut x: usize) -> usize {
+            while p[x] != x {
+                p[x] = p[p[x]];
+                x = p[x];
+            }
+            x
+        }
+        for &(ti, mj, _) in pairs {
+            let (a, b) = (find(&mut parent, ti), find(&mut parent, n_tracks + mj));
+            if a != b {
+                parent[a] = b;
+            }
+        }
+        let mut clusters: BTreeMap<usize, Vec<(usize, usize, f64)>> = BTreeMap::new();
+        for &pr in pairs {
+            let root = find(&mut parent, pr.0);
+            clusters.entry(root).or_default().push(pr);
+        }
+        for cl in clusters.values() {
+            if cl.len() == 1 {
+                assigned[cl[0].1] = Some(cl[0].0);
+                continue;
+            }
+            let mut rows: Vec<usize> = cl.iter().map(|p| p.0).collect();
+            rows.sort_unstable();
+            rows.dedup();
+            let mut cols: Vec<usize> = cl.iter().map(|p| p.1).collect();
+            cols.sort_unstable();
+            cols.dedup();
+            let (nr, nc) = (rows.len(), cols.len());
+            // Columns: the cluster's measurements, then one "miss" column per track costing the gate,
+            // so leaving a track unassigned is always allowed and rows <= columns.
+            let width = nc + nr;
+            let mut w = vec![FORBIDDEN; nr * width];
+            let miss = (self.gate * COST_SCALE).round() as i64;
+            for r in 0..nr {
+                w[r * width + nc + r] = miss;
+            }
+            for &(ti, mj, d2) in cl {
+                let (Ok(r), Ok(c)) = (rows.binary_search(&ti), cols.binary_search(&mj)) else {
+                    continue;
+                };
+                w[r * width + c] = (d2 * COST_SCALE).round() as i64;
+            }
+            let Ok(matrix) = Matrix::from_vec(nr, width, w) else {
+                continue;
+            };
+            let (_, sol) = kuhn_munkres_min(&matrix);
+            for (r, &c) in sol.iter().enumerate() {
+                if c < nc && matrix[(r, c)] < FORBIDDEN {
+                    assigned[cols[c]] = Some(rows[r]);
+                }
+            }
+        }
+        assigned
+    }
+
+    fn process_scan(&mut self, scan: Scan, events: &mut Vec<TrackEvent>) {
+        let t = scan.t;
+        self.counters.scans += 1;
+        self.counters.processed += scan.measurements.len() as u64;
+        self.predict_all(t, events);
+
+        // Confirmed tracks choose first; tentative tracks only compete for what is left. Otherwise
+        // a tentative track born from an outlier next to a victim, with its larger covariance, can
+        // win that victim's measurements and be confirmed as a duplicate.
+        let confirmed: Vec<TrackId> = self
+            .tracks
+            .iter()
+            .filter(|(_, s)| s.snap.is_confirmed())
+            .map(|(id, _)| *id)
+            .collect();
+        let tentative: Vec<TrackId> = self
+            .tracks
+            .iter()
+            .filter(|(_, s)| !s.snap.is_confirmed())
+            .map(|(id, _)| *id)
+            .collect();
+        let ms = &scan.measurements;
+        let mut in_some_gate = vec![false; ms.len()];
+        let mut assigned: Vec<Option<usize>> = vec![None; ms.len()];
+        let all: Vec<usize> = (0..ms.len()).collect();
+        let pairs = self.gate_pairs(&confirmed, ms, &all);
+        for &(_, mj, _) in &pairs {
+            in_some_gate[mj] = true;
+        }
+        for (mj, a) in self
+            .assign(confirmed.len(), ms.len(), &pairs)
+            .into_iter()
+            .enumerate()
+        {
+            assigned[mj] = a;
+        }
+        let rest: Vec<usize> = (0..ms.len()).filter(|&mj| assigned[mj].is_none()).collect();
+        let pairs = self.gate_pairs(&tentative, ms, &rest);
+        for &(_, mj, _) in &pairs {
+            in_some_gate[mj] = true;
+        }
+        let off = confirmed.len();
+        for (mj, a) in self
+            .assign(tentative.len(), ms.len(), &pairs)
+            .into_iter()
+            .enumerate()
+        {
+            if let Some(ti) = a {
+                assigned[mj] = Some(off + ti);
+            }
+        }
+        let mut ids = confirmed;
+        ids.extend(tentative);
+
+        let mut hit = vec![false; ids.len()];
+        let history_len = self.cfg.history_len;
+        for (mj, a) in assigned.iter().enumerate() {
+            let Some(ti) = *a else { continue };
+            let Some(s) = self.tracks.get_mut(&ids[ti]) else {
+                continue;
+            };
+            let m = &ms[mj];
+            match s.kf.update(&m.position, &m.covariance) {
+                Ok(_) => {
+                    s.record(m, history_len);
+                    hit[ti] = true;
+                    self.counters.associated += 1;
+                }
+                Err(_) => self.counters.numerical_failures += 1,
+            }
+        }
+
+        // Hit/miss bookkeeping only for sources that have seen the track: a camera that never looked
+        // at a target says nothing about it.
+        let mut confirmed_now = Vec::new();
+        let mut dead = Vec::new();
+        let cfg = &self.cfg;
+        for (ti, id) in ids.iter().enumerate() {
+            let Some(s) = self.tracks.get_mut(id) else {
+                continue;
+            };
+            if hit[ti] {
+                s.windows.entry(scan.source.clone()).or_default().push(true);
+            } else if let Some(w) = s.windows.get_mut(&scan.source) {
+                w.push(false);
+            } else {
+                continue;
+            }
+            match s.snap.status {
+                TrackStatus::Tentative => {
+                    let confirm = s
+                        .windows
+                        .values()
+                        .any(|w| w.hits_in_last(cfg.confirm_window) >= cfg.confirm_hits);
+                    if confirm {
+                        s.snap.status = TrackStatus::Confirmed;
+                        confirmed_now.push(*id);
+                    } else if s.windows.values().all(|w| {
+                        w.len >= cfg.confirm_window
+                            && w.hits_in_last(cfg.confirm_window) < cfg.confirm_hits
+                    }) {
+                        dead.push(*id);
+                    }
+                }
+                TrackStatus::Confirmed => {
+                    if s.windows.values().all(|w| {
+                        w.len >= cfg.delete_window
+                            && w.hits_in_last(cfg.delete_window) < cfg.delete_min_hits
+                    }) {
+                        dead.push(*id);
+                    }
+                }
+            }
+        }
+        for id in confirmed_now {
+            self.counters.confirmations += 1;
+            events.push(TrackEvent::Confirmed { id, t });
+        }
+        for (ti, id) in ids.iter().enumerate() {
+            if !hit[ti] {
+                continue;
+            }
+            if let Some(s) = self.tracks.get(id) {
+                if s.snap.is_confirmed() {
+                    events.push(TrackEvent::Updated {
+                        id: *id,
+                        t,
+                        source: scan.source.clone(),
+                        position: s.snap.position,
+                        smoothed_position: s.snap.smoothed_position,
+                        velocity: s.snap.velocity,
+                    });
+                }
+            }
+        }
+        for id in dead {
+            self.delete(id, t, DeleteReason::Misses, events);
+        }
+
+        // Births: only from measurements outside every gate. One inside a gate that lost the
+        // assignment is most likely a second detection of the same target (or clutter next to it);
+        // starting a track from it would spawn duplicate victims.
+        for (mj, m) in ms.iter().enumerate() {
+            if assigned[mj].is_some() {
+                continue;
+            }
+            if in_some_gate[mj] {
+                self.counters.suppressed_births += 1;
+                continue;
+            }
+            self.counters.gated_out += 1;
+            self.birth(m, events);
+        }
+    }
+
+    fn birth(&mut self, m: &Measurement, events: &mut Vec<TrackEvent>) {
+        let kf = match CvKalman::new(
+            m.t,
+            m.position,
+            &m.covariance,
+            self.cfg.initial_velocity_std,
+        ) {
+            Ok(kf) => kf,
+            Err(_) => {
+                self.counters.numerical_failures += 1;
+                return;
+            }
+        };
+        let Ok(ema) = Ema::new(self.cfg.ema_alpha) else {
+            return;
+        };
+        let id = TrackId(self.next_id);
+        self.next_id += 1;
+        let snap = Track {
+            id,
+            status: TrackStatus::Tentative,
+            t: m.t,
+            position: m.position,
+            velocity: Vector2::zeros(),
+            covariance: *kf.covariance(),
+            smoothed_position: m.position,
+            first_seen: m.t,
+            last_seen: m.t,
+            hits: 0,
+            sources: BTreeMap::new(),
+            class: m.class.clone(),
+            max_score: f32::NEG_INFINITY,
+            mean_score: 0.0,
+            last_meta: None,
+            history: VecDeque::new(),
+        };
+        let mut s = TrackState {
+            kf,
+            ema,
+            windows: BTreeMap::new(),
+            class_votes: BTreeMap::new(),
+            score_sum: 0.0,
+            snap,
+        };
+        s.record(m, self.cfg.history_len);
+        s.windows.entry(m.source.clone()).or_default().push(true);
+        self.counters.births += 1;
+        events.push(TrackEvent::Born {
+            id,
+            t: m.t,
+            position: m.position,
+        });
+        if self.cfg.confirm_hits == 1 {
+            s.snap.status = TrackStatus::Confirmed;
+            self.counters.confirmations += 1;
+            events.push(TrackEvent::Confirmed { id, t: m.t });
+        }
+        self.tracks.insert(id, s);
+    }
+}
