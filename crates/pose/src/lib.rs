@@ -4,8 +4,28 @@
 //! Pixels: origin top-left corner of the top-left pixel, x right, y down. Keypoints given to
 //! [`distance`] must be undistorted (ideal pinhole) pixels.
 
+pub mod coco;
 mod error;
+pub mod eval;
+pub mod gaussian;
+mod linalg;
+mod rng;
+pub mod rules;
 pub mod skeleton;
 
+pub use coco::{Annotation, parse_annotations};
 pub use error::PoseError;
+pub use eval::{EvalOptions, Regime, Report, evaluate};
+pub use gaussian::{FitOptions, GaussianCompleter, ShapeModel};
+pub use rng::SplitMix64;
+pub use rules::{RuleCompleter, RuleTable};
 pub use skeleton::{Joint, Keypoint, NUM_JOINTS, PointStatus, Skeleton};
+
+/// A keypoint completer: fills missing points it can locate, keeps observed points unchanged,
+/// and leaves the rest `Missing`. Never panics on any skeleton.
+pub trait Completer: Send + Sync {
+    /// Name for reports.
+    fn name(&self) -> &str;
+    /// Completed copy of the skeleton.
+    fn complete(&self, skeleton: &Skeleton) -> Skeleton;
+}

@@ -1,0 +1,629 @@
+//! Learned shape prior: a mixture of Gaussians over torso-normalised COCO-17 skeletons,
+//! completing hidden points by the conditional mean given the visible ones.
+//!
+//! Fitting: each training skeleton is centred on its four torso points and scaled by their RMS
+//! distance from that centre; mirrored copies (left/right swapped) double the data. A single
+//! Gaussian is fitted by EM with missing data (unlabelled points are integrated out, not
+//! zero-filled); with more components, k-means++ on the imputed shapes seeds an EM over the
+//! mixture, again with missing data. Covariances shrink toward the pooled one.
+//!
+//! Completion does not need the torso: the unknown image scale and translation are fitted by
+//! generalised least squares of the visible points against each component's mean (flat prior), the
+//! hidden points are the conditional mean given the residual, and components are weighted by their
+//! evidence (with the scale/translation integrated out). A one-component model is the plain
+//! Gaussian prior.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+use crate::linalg::{chol_logdet, chol_solve, cholesky};
+use crate::rng::SplitMix64;
+use crate::skeleton::{Joint, NUM_JOINTS, Skeleton};
+use crate::{Completer, PoseError};
+
+const D: usize = 2 * NUM_JOINTS;
+
+/// Torso frame of a skeleton: centre of the four torso points and their RMS distance from it.
+pub fn torso_frame(s: &Skeleton) -> Option<((f64, f64), f64)> {
+    let pts: Option<Vec<_>> = [Joint::LeftShoulder, Joint::RightShoulder, Joint::LeftHip, Joint::RightHip]
+        .iter()
+        .map(|j| s.get(*j))
+        .collect();
+    let pts = pts?;
+    let cx = pts.iter().map(|p| p.x).sum::<f64>() / 4.0;
+    let cy = pts.iter().map(|p| p.y).sum::<f64>() / 4.0;
+    let ms = pts.iter().map(|p| (p.x - cx).powi(2) + (p.y - cy).powi(2)).sum::<f64>() / 4.0;
+    let scale = ms.sqrt();
+    (scale > 1e-6 && scale.is_finite()).then_some(((cx, cy), scale))
+}
+
+/// One mixture component (normalised coordinates, `[x0, y0, x1, y1, ...]` in COCO order).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Component {
+    /// Mixing weight.
+    pub weight: f64,
+    /// Mean shape (34 values).
+    pub mean: Vec<f64>,
+    /// Covariance, row-major 34 x 34.
+    pub cov: Vec<f64>,
+}
+
+/// A fitted shape prior; serialisable so a service can embed one.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ShapeModel {
+    /// Mixture components (one: plain Gaussian prior).
+    pub components: Vec<Component>,
+    /// Variance added to visible points (normalised units squared): keypoint noise.
+    pub obs_noise: f64,
+    /// Exponent on the component evidence (1 = Bayes; < 1 softens an over-confident posterior).
+    pub temperature: f64,
+    /// Standard deviation (normalised units) at which a completed point's confidence is 1/e.
+    pub conf_scale: f64,
+}
+
+/// Options of [`ShapeModel::fit`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FitOptions {
+    /// Mixture components.
+    pub components: usize,
+    /// EM iterations (per stage).
+    pub em_iters: usize,
+    /// Pseudo-count pulling each component covariance toward the pooled one.
+    pub shrinkage: f64,
+    /// Variance floor added to every covariance diagonal.
+    pub min_var: f64,
+    /// See [`ShapeModel::obs_noise`].
+    pub obs_noise: f64,
+    /// See [`ShapeModel::temperature`].
+    pub temperature: f64,
+    /// Seed of the k-means++ initialisation.
+    pub seed: u64,
+}
+
+impl FitOptions {
+    /// A plain Gaussian prior.
+    pub fn gaussian() -> Self {
+        FitOptions {
+            components: 1,
+            em_iters: 15,
+            shrinkage: 0.0,
+            min_var: 1e-4,
+            obs_noise: 1e-3,
+            temperature: 1.0,
+            seed: 1,
+        }
+    }
+
+    /// The mixture used as the crate's best learned completer.
+    pub fn mixture() -> Self {
+        FitOptions { components: 4, shrinkage: 40.0, temperature: 0.5, ..Self::gaussian() }
+    }
+}
+
+struct Sample {
+    x: [f64; D],
+    mask: u32,
+}
+
+fn obs_dims(mask: u32) -> (Vec<usize>, Vec<usize>) {
+    let (mut o, mut m) = (Vec::new(), Vec::new());
+    for j in 0..NUM_JOINTS {
+        let v = if mask & (1 << j) != 0 { &mut o } else { &mut m };
+        v.push(2 * j);
+        v.push(2 * j + 1);
+    }
+    (o, m)
+}
+
+/// Conditional of a Gaussian on an observed set (training E-step, known frame).
+struct Cond {
+    o: Vec<usize>,
+    m: Vec<usize>,
+    l: Vec<f64>,
+    logdet: f64,
+    /// Sigma_mm - Sigma_mo C^-1 Sigma_om, m x m.
+    ccov: Vec<f64>,
+}
+
+fn condition(c: &Component, mask: u32, noise: f64) -> Option<Cond> {
+    let (o, m) = obs_dims(mask);
+    let (no, nm) = (o.len(), m.len());
+    let mut l = vec![0.0; no * no];
+    for (a, &i) in o.iter().enumerate() {
+        for (b, &k) in o.iter().enumerate() {
+            l[a * no + b] = c.cov[i * D + k];
+        }
+        l[a * no + a] += noise;
+    }
+    if !cholesky(&mut l, no) {
+        return None;
+    }
+    let logdet = chol_logdet(&l, no);
+    let mut ccov = vec![0.0; nm * nm];
+    let mut col = vec![0.0; no];
+    for (b, &kk) in m.iter().enumerate() {
+        for (a, &i) in o.iter().enumerate() {
+            col[a] = c.cov[i * D + kk];
+        }
+        chol_solve(&l, no, &mut col);
+        for (a2, &ii) in m.iter().enumerate() {
+            let s: f64 = o.iter().zip(&col).map(|(&i, v)| c.cov[ii * D + i] * v).sum();
+            ccov[a2 * nm + b] = c.cov[ii * D + kk] - s;
+        }
+    }
+    Some(Cond { o, m, l, logdet, ccov })
+}
+
+impl ShapeModel {
+    /// Fits the prior on annotated skeletons (those with all four torso points and at least eight
+    /// located points are used).
+    pub fn fit(train: &[Skeleton], opts: &FitOptions) -> Result<ShapeModel, PoseError> {
+        let mut samples = Vec::new();
+        for s in train {
+            if s.located_count() < 8 {
+                continue;
+            }
+            let Some(((cx, cy), sc)) = torso_frame(s) else { continue };
+            for flip in [false, true] {
+                let s2 = if flip { s.flipped(cx) } else { s.clone() };
+                let mut x = [0.0; D];
+                let mut mask = 0u32;
+                for (j, p) in s2.located() {
+                    x[2 * j.index()] = (p.x - cx) / sc;
+                    x[2 * j.index() + 1] = (p.y - cy) / sc;
+                    mask |= 1 << j.index();
+                }
+                samples.push(Sample { x, mask });
+            }
+        }
+        let k = opts.components.max(1);
+        let need = 20 * k;
+        if samples.len() < need {
+            return Err(PoseError::NotEnoughData { what: "shape model", have: samples.len(), need });
+        }
+        // Single Gaussian init: per-dimension observed mean and variance.
+        let mut mean = vec![0.0; D];
+        let mut var = vec![0.0f64; D];
+        let mut cnt = vec![0.0f64; D];
+        for s in &samples {
+            for d in 0..D {
+                if s.mask & (1 << (d / 2)) != 0 {
+                    mean[d] += s.x[d];
+                    cnt[d] += 1.0;
+                }
+            }
+        }
+        for d in 0..D {
+            mean[d] /= cnt[d].max(1.0);
+        }
+        for s in &samples {
+            for d in 0..D {
+                if s.mask & (1 << (d / 2)) != 0 {
+                    var[d] += (s.x[d] - mean[d]).powi(2);
+                }
+            }
+        }
+        let mut cov = vec![0.0; D * D];
+        for d in 0..D {
+            cov[d * D + d] = (var[d] / cnt[d].max(1.0)).max(1e-2);
+        }
+        let mut model = ShapeModel {
+            components: vec![Component { weight: 1.0, mean, cov }],
+            obs_noise: opts.obs_noise,
+            temperature: opts.temperature,
+            conf_scale: 0.5,
+        };
+        let groups = group_by_mask(&samples);
+        let single = FitOptions { shrinkage: 0.0, ..opts.clone() };
+        for _ in 0..opts.em_iters {
+            model.em_step(&samples, &groups, &single, None)?;
+        }
+        if k == 1 {
+            return Ok(model);
+        }
+        let pooled = model.components[0].cov.clone();
+        // Impute with the single Gaussian, then k-means++ for the initial partition.
+        let imputed = model.impute(&samples, &groups)?;
+        let assign = kmeans(&imputed, k, opts.seed, 20);
+        let mut comps = Vec::new();
+        for c in 0..k {
+            let members: Vec<&[f64; D]> = imputed.iter().zip(&assign).filter(|(_, a)| **a == c).map(|(x, _)| x).collect();
+            let n = members.len().max(1) as f64;
+            let mut mu = vec![0.0; D];
+            for x in &members {
+                for d in 0..D {
+                    mu[d] += x[d] / n;
+                }
+            }
+            let mut cv = vec![0.0; D * D];
+            for x in &members {
+                for a in 0..D {
+                    for b in 0..D {
+                        cv[a * D + b] += (x[a] - mu[a]) * (x[b] - mu[b]);
+                    }
+                }
+            }
+            for i in 0..D * D {
+                cv[i] = (cv[i] + opts.shrinkage.max(1.0) * pooled[i]) / (n + opts.shrinkage.max(1.0));
+            }
+            comps.push(Component { weight: n / imputed.len() as f64, mean: mu, cov: cv });
+        }
+        model.components = comps;
+        for _ in 0..opts.em_iters {
+            model.em_step(&samples, &groups, opts, Some(&pooled))?;
+        }
+        Ok(model)
+    }
+
+    fn impute(&self, samples: &[Sample], groups: &BTreeMap<u32, Vec<usize>>) -> Result<Vec<[f64; D]>, PoseError> {
+        let c = &self.components[0];
+        let mut out: Vec<[f64; D]> = samples.iter().map(|s| s.x).collect();
+        for (&mask, idx) in groups {
+            let cd = condition(c, mask, self.obs_noise)
+                .ok_or_else(|| PoseError::InvalidModel("covariance not positive definite".into()))?;
+            for &i in idx {
+                let (xm, _) = cond_mean(c, &cd, &samples[i].x);
+                for (a, &d) in cd.m.iter().enumerate() {
+                    out[i][d] = xm[a];
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    fn em_step(
+        &mut self,
+        samples: &[Sample],
+        groups: &BTreeMap<u32, Vec<usize>>,
+        opts: &FitOptions,
+        pooled: Option<&[f64]>,
+    ) -> Result<(), PoseError> {
+        let k = self.components.len();
+        let n = samples.len();
+        // E-step: responsibilities, imputed vectors and conditional covariances per component.
+        let mut logp = vec![0.0; n * k];
+        let mut xhat: Vec<Vec<[f64; D]>> = vec![vec![[0.0; D]; n]; k];
+        let mut conds: Vec<BTreeMap<u32, Cond>> = (0..k).map(|_| BTreeMap::new()).collect();
+        for (c, comp) in self.components.iter().enumerate() {
+            for (&mask, idx) in groups {
+                let cd = condition(comp, mask, self.obs_noise)
+                    .ok_or_else(|| PoseError::InvalidModel("covariance not positive definite".into()))?;
+                for &i in idx {
+                    let (xm, quad) = cond_mean(comp, &cd, &samples[i].x);
+                    logp[i * k + c] = comp.weight.max(1e-300).ln() - 0.5 * (quad + cd.logdet);
+                    let mut v = samples[i].x;
+                    for (a, &d) in cd.m.iter().enumerate() {
+                        v[d] = xm[a];
+                    }
+                    xhat[c][i] = v;
+                }
+                conds[c].insert(mask, cd);
+            }
+        }
+        let mut resp = vec![0.0; n * k];
+        for i in 0..n {
+            let row = &logp[i * k..(i + 1) * k];
+            let mx = row.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+            let z: f64 = row.iter().map(|v| (v - mx).exp()).sum();
+            for c in 0..k {
+                resp[i * k + c] = (row[c] - mx).exp() / z;
+            }
+        }
+        // M-step.
+        for c in 0..k {
+            let nk: f64 = (0..n).map(|i| resp[i * k + c]).sum::<f64>().max(1e-9);
+            let mut mu = vec![0.0; D];
+            for i in 0..n {
+                let r = resp[i * k + c];
+                for d in 0..D {
+                    mu[d] += r * xhat[c][i][d];
+                }
+            }
+            for v in &mut mu {
+                *v /= nk;
+            }
+            let mut cv = vec![0.0; D * D];
+            for (&mask, idx) in groups {
+                let cd = &conds[c][&mask];
+                let nm = cd.m.len();
+                let mut rsum = 0.0;
+                for &i in idx {
+                    let r = resp[i * k + c];
+                    rsum += r;
+                    let x = &xhat[c][i];
+                    for a in 0..D {
+                        let da = r * (x[a] - mu[a]);
+                        let row = &mut cv[a * D..(a + 1) * D];
+                        for b in 0..D {
+                            row[b] += da * (x[b] - mu[b]);
+                        }
+                    }
+                }
+                for (a, &ia) in cd.m.iter().enumerate() {
+                    for (b, &ib) in cd.m.iter().enumerate() {
+                        cv[ia * D + ib] += rsum * cd.ccov[a * nm + b];
+                    }
+                }
+            }
+            let lam = if pooled.is_some() { opts.shrinkage } else { 0.0 };
+            for i in 0..D * D {
+                let p = pooled.map_or(0.0, |p| p[i]);
+                cv[i] = (cv[i] + lam * p) / (nk + lam);
+            }
+            for d in 0..D {
+                cv[d * D + d] += opts.min_var;
+            }
+            self.components[c] = Component { weight: nk / n as f64, mean: mu, cov: cv };
+        }
+        Ok(())
+    }
+
+    /// Checks dimensions and values of a (deserialised) model.
+    pub fn validate(&self) -> Result<(), PoseError> {
+        if self.components.is_empty() {
+            return Err(PoseError::InvalidModel("no components".into()));
+        }
+        for (i, c) in self.components.iter().enumerate() {
+            if c.mean.len() != D || c.cov.len() != D * D {
+                return Err(PoseError::InvalidModel(format!(
+                    "component {i}: mean has {} values and covariance {}, expected {D} and {}",
+                    c.mean.len(),
+                    c.cov.len(),
+                    D * D
+                )));
+            }
+            if !(c.weight > 0.0) || c.mean.iter().chain(&c.cov).any(|v| !v.is_finite()) {
+                return Err(PoseError::InvalidModel(format!("component {i}: non-finite values or weight {}", c.weight)));
+            }
+            let mut l = c.cov.clone();
+            if !cholesky(&mut l, D) {
+                return Err(PoseError::InvalidModel(format!("component {i}: covariance not positive definite")));
+            }
+        }
+        for (name, v) in [("obs_noise", self.obs_noise), ("temperature", self.temperature), ("conf_scale", self.conf_scale)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(PoseError::InvalidModel(format!("{name} = {v} must be positive")));
+            }
+        }
+        Ok(())
+    }
+
+    /// Completes a skeleton: hidden points get the mixture's conditional mean, `None` if fewer than
+    /// two points are located or no component gives a valid alignment.
+    fn complete_points(&self, s: &Skeleton) -> Option<Vec<(Joint, f64, f64, f64)>> {
+        let mut mask = 0u32;
+        let mut x = [0.0; D];
+        for (j, p) in s.located() {
+            mask |= 1 << j.index();
+            x[2 * j.index()] = p.x;
+            x[2 * j.index() + 1] = p.y;
+        }
+        if mask.count_ones() < 2 || mask.count_ones() as usize == NUM_JOINTS {
+            return None;
+        }
+        let mut results = Vec::with_capacity(self.components.len());
+        for comp in &self.components {
+            if let Some(r) = align_and_condition(comp, mask, &x, self.obs_noise) {
+                results.push(r);
+            }
+        }
+        if results.is_empty() {
+            return None;
+        }
+        let mx = results.iter().map(|r| r.logev).fold(f64::NEG_INFINITY, f64::max);
+        let w: Vec<f64> = results.iter().map(|r| (self.temperature * (r.logev - mx)).exp()).collect();
+        let z: f64 = w.iter().sum();
+        let (_, m) = obs_dims(mask);
+        let mut out = Vec::new();
+        for (a, pair) in m.chunks(2).enumerate() {
+            let j = Joint::from_index(pair[0] / 2)?;
+            let (mut px, mut py) = (0.0, 0.0);
+            for (r, wi) in results.iter().zip(&w) {
+                px += wi / z * r.xm[2 * a];
+                py += wi / z * r.xm[2 * a + 1];
+            }
+            // Mixture variance in normalised units: within-component plus between-component spread.
+            let mut var = 0.0;
+            for (r, wi) in results.iter().zip(&w) {
+                let dx = (r.xm[2 * a] - px) / r.scale;
+                let dy = (r.xm[2 * a + 1] - py) / r.scale;
+                var += wi / z * (r.var[a] + 0.5 * (dx * dx + dy * dy));
+            }
+            let conf = (-var.max(0.0).sqrt() / self.conf_scale).exp();
+            out.push((j, px, py, conf));
+        }
+        Some(out)
+    }
+}
+
+/// Result of aligning the visible points to one component.
+struct Aligned {
+    xm: Vec<f64>,
+    var: Vec<f64>,
+    scale: f64,
+    logev: f64,
+}
+
+fn align_and_condition(c: &Component, mask: u32, x: &[f64; D], noise: f64) -> Option<Aligned> {
+    let (o, m) = obs_dims(mask);
+    let no = o.len();
+    let mut l = vec![0.0; no * no];
+    for (a, &i) in o.iter().enumerate() {
+        for (b, &k) in o.iter().enumerate() {
+            l[a * no + b] = c.cov[i * D + k];
+        }
+        l[a * no + a] += noise;
+    }
+    if !cholesky(&mut l, no) {
+        return None;
+    }
+    // Design columns: scale (mean shape), x translation, y translation.
+    let mut cols: [Vec<f64>; 3] = [vec![0.0; no], vec![0.0; no], vec![0.0; no]];
+    for (a, &i) in o.iter().enumerate() {
+        cols[0][a] = c.mean[i];
+        cols[1][a] = if i % 2 == 0 { 1.0 } else { 0.0 };
+        cols[2][a] = if i % 2 == 1 { 1.0 } else { 0.0 };
+    }
+    let xo: Vec<f64> = o.iter().map(|&i| x[i]).collect();
+    let mut cinv_cols = cols.clone();
+    for col in &mut cinv_cols {
+        chol_solve(&l, no, col);
+    }
+    let mut cinv_x = xo.clone();
+    chol_solve(&l, no, &mut cinv_x);
+    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(u, v)| u * v).sum::<f64>();
+    let mut g = [0.0; 9];
+    let mut h = [0.0; 3];
+    for r in 0..3 {
+        for s in 0..3 {
+            g[r * 3 + s] = dot(&cols[r], &cinv_cols[s]);
+        }
+        h[r] = dot(&cols[r], &cinv_x);
+    }
+    let mut gl = g.to_vec();
+    if !cholesky(&mut gl, 3) {
+        return None;
+    }
+    let logdet_g = chol_logdet(&gl, 3);
+    let mut theta = h.to_vec();
+    chol_solve(&gl, 3, &mut theta);
+    let (alpha, tx, ty) = (theta[0], theta[1], theta[2]);
+    if !(alpha.is_finite() && alpha > 1e-9 && tx.is_finite() && ty.is_finite()) {
+        return None;
+    }
+    // beta = C^-1 (x - A theta)
+    let beta: Vec<f64> = (0..no)
+        .map(|a| cinv_x[a] - theta[0] * cinv_cols[0][a] - theta[1] * cinv_cols[1][a] - theta[2] * cinv_cols[2][a])
+        .collect();
+    let resid_q: f64 = (0..no)
+        .map(|a| xo[a] - theta[0] * cols[0][a] - theta[1] * cols[1][a] - theta[2] * cols[2][a])
+        .zip(&beta)
+        .map(|(r, b)| r * b)
+        .sum();
+    let a2 = alpha * alpha;
+    let logev = -0.5 * (resid_q / a2 + (no as f64 - 3.0) * a2.ln() + chol_logdet(&l, no) + logdet_g);
+    let mut xm = Vec::with_capacity(m.len());
+    let mut var = Vec::with_capacity(m.len() / 2);
+    let mut col = vec![0.0; no];
+    for (b, &mi) in m.iter().enumerate() {
+        let s: f64 = o.iter().zip(&beta).map(|(&i, bv)| c.cov[mi * D + i] * bv).sum();
+        let t = if mi % 2 == 0 { tx } else { ty };
+        xm.push(alpha * c.mean[mi] + t + s);
+        // Conditional variance of this coordinate (normalised units).
+        for (a, &i) in o.iter().enumerate() {
+            col[a] = c.cov[i * D + mi];
+        }
+        chol_solve(&l, no, &mut col);
+        let red: f64 = o.iter().zip(&col).map(|(&i, v)| c.cov[mi * D + i] * v).sum();
+        let v = (c.cov[mi * D + mi] - red).max(0.0);
+        if b % 2 == 0 {
+            var.push(v / 2.0);
+        } else if let Some(last) = var.last_mut() {
+            *last += v / 2.0;
+        }
+    }
+    if xm.iter().any(|v| !v.is_finite()) || !logev.is_finite() {
+        return None;
+    }
+    Some(Aligned { xm, var, scale: alpha, logev })
+}
+
+/// Conditional mean of the missing dims and the Mahalanobis term of the observed ones.
+fn cond_mean(c: &Component, cd: &Cond, x: &[f64; D]) -> (Vec<f64>, f64) {
+    let no = cd.o.len();
+    let r: Vec<f64> = cd.o.iter().map(|&i| x[i] - c.mean[i]).collect();
+    let mut a = r.clone();
+    chol_solve(&cd.l, no, &mut a);
+    let quad: f64 = r.iter().zip(&a).map(|(u, v)| u * v).sum();
+    let xm = cd
+        .m
+        .iter()
+        .map(|&mi| c.mean[mi] + cd.o.iter().zip(&a).map(|(&i, v)| c.cov[mi * D + i] * v).sum::<f64>())
+        .collect();
+    (xm, quad)
+}
+
+fn group_by_mask(samples: &[Sample]) -> BTreeMap<u32, Vec<usize>> {
+    let mut g: BTreeMap<u32, Vec<usize>> = BTreeMap::new();
+    for (i, s) in samples.iter().enumerate() {
+        g.entry(s.mask).or_default().push(i);
+    }
+    g
+}
+
+fn kmeans(x: &[[f64; D]], k: usize, seed: u64, iters: usize) -> Vec<usize> {
+    let d2 = |a: &[f64; D], b: &[f64; D]| a.iter().zip(b).map(|(u, v)| (u - v).powi(2)).sum::<f64>();
+    let mut rng = SplitMix64::new(seed);
+    let mut centres: Vec<[f64; D]> = vec![x[rng.index(x.len())]];
+    while centres.len() < k {
+        let dist: Vec<f64> = x.iter().map(|p| centres.iter().map(|c| d2(p, c)).fold(f64::INFINITY, f64::min)).collect();
+        let total: f64 = dist.iter().sum();
+        let mut t = rng.uniform() * total;
+        let mut pick = x.len() - 1;
+        for (i, d) in dist.iter().enumerate() {
+            t -= d;
+            if t <= 0.0 {
+                pick = i;
+                break;
+            }
+        }
+        centres.push(x[pick]);
+    }
+    let mut assign = vec![0; x.len()];
+    for _ in 0..iters {
+        for (i, p) in x.iter().enumerate() {
+            assign[i] = (0..k)
+                .min_by(|&a, &b| d2(p, &centres[a]).total_cmp(&d2(p, &centres[b])))
+                .unwrap_or(0);
+        }
+        for (c, centre) in centres.iter_mut().enumerate() {
+            let members: Vec<&[f64; D]> = x.iter().zip(&assign).filter(|(_, a)| **a == c).map(|(p, _)| p).collect();
+            if members.is_empty() {
+                continue;
+            }
+            let n = members.len() as f64;
+            *centre = [0.0; D];
+            for p in members {
+                for d in 0..D {
+                    centre[d] += p[d] / n;
+                }
+            }
+        }
+    }
+    assign
+}
+
+/// Completer backed by a [`ShapeModel`].
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct GaussianCompleter {
+    /// The prior.
+    pub model: ShapeModel,
+    /// Name shown in reports.
+    pub name: String,
+}
+
+impl GaussianCompleter {
+    /// Wraps a model after validating it.
+    pub fn new(model: ShapeModel, name: impl Into<String>) -> Result<Self, PoseError> {
+        model.validate()?;
+        Ok(GaussianCompleter { model, name: name.into() })
+    }
+}
+
+impl Completer for GaussianCompleter {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn complete(&self, skeleton: &Skeleton) -> Skeleton {
+        let mut out = skeleton.clone();
+        if let Some(pts) = self.model.complete_points(skeleton) {
+            for (j, x, y, c) in pts {
+                // A non-finite result leaves the point missing rather than inventing one.
+                let _ = out.set_completed(j, x, y, c);
+            }
+        }
+        out
+    }
+}
