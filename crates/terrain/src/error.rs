@@ -110,6 +110,14 @@ pub enum TerrainError {
         /// Its value.
         value: f64,
     },
+    /// A measurement lies outside the grid.
+    #[error("point ({x}, {y}) lies outside the elevation grid")]
+    OutsideGrid {
+        /// World x, metres.
+        x: f64,
+        /// World y, metres.
+        y: f64,
+    },
     /// A snapshot's arrays do not match its rows x cols.
     #[error("snapshot {what} has {len} entries, expected rows*cols = {expected}")]
     SnapshotShape {

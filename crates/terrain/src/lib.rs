@@ -11,10 +11,15 @@
 //! Pure crate: no I/O, no async.
 
 pub mod error;
+pub mod grid;
 pub mod marker;
 pub mod pinhole;
 
 pub use error::{Result, TerrainError};
+pub use grid::{
+    CellIndex, ElevationGrid, FeatureCollection, GridConfig, GridSnapshot, HeightSample,
+    HeightSource, MeanSurface,
+};
 pub use marker::{
     DroneRange, MarkerEstimate, MarkerRays, MarkerSpec, ObservationNoise, Occlusion, PixelBox,
     Range, RangeSource, Ray, TENNIS_BALL_DIAMETER_M, estimate_marker,
