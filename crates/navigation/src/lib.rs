@@ -3,5 +3,6 @@
 //! Pure crate: no I/O, no async. Callers read serial ports and logs and pass lines in.
 //! See `docs/localization.md` for conventions, formulas and measured error curves.
 
+pub mod altitude;
 pub mod gps;
 pub mod nmea;
