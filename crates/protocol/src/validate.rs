@@ -1,0 +1,383 @@
+//! Semantic validation of decoded messages: units, ranges, finiteness, structure.
+
+use crate::error::ProtocolError;
+use crate::messages::*;
+use crate::{COCO_KEYPOINTS, MAX_DETECTIONS, PROTOCOL_VERSION};
+
+/// Largest image edge accepted, px (16K sensors are the practical ceiling).
+pub const MAX_IMAGE_EDGE: u32 = 16_384;
+
+/// Boxes may overhang the image by this many pixels (detectors round and pad at the border).
+pub const BOX_TOLERANCE_PX: f64 = 2.0;
+
+/// A message that can check itself after decoding.
+pub trait Validate {
+    /// Ok when every field is in range; otherwise the first problem found.
+    fn validate(&self) -> Result<(), ProtocolError>;
+}
+
+/// True when `s` is a valid sarmap identifier (1-64 of `[A-Za-z0-9_-]`), safe inside a key expression.
+pub fn is_valid_id(s: &str) -> bool {
+    !s.is_empty()
+        && s.len() <= 64
+        && s.bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
+}
+
+pub(crate) fn check_id(field: &str, value: &str) -> Result<(), ProtocolError> {
+    if is_valid_id(value) {
+        Ok(())
+    } else {
+        Err(ProtocolError::BadId {
+            field: field.to_string(),
+            value: value.to_string(),
+        })
+    }
+}
+
+fn check_version(v: u32) -> Result<(), ProtocolError> {
+    if v == PROTOCOL_VERSION {
+        Ok(())
+    } else {
+        Err(ProtocolError::UnsupportedVersion {
+            found: v,
+            supported: PROTOCOL_VERSION,
+        })
+    }
+}
+
+fn finite(field: &str, value: f64) -> Result<(), ProtocolError> {
+    if value.is_finite() {
+        Ok(())
+    } else {
+        Err(ProtocolError::NotFinite {
+            field: field.to_string(),
+            value,
+        })
+    }
+}
+
+fn in_range(
+    field: &str,
+    value: f64,
+    lo: f64,
+    hi: f64,
+    range: &'static str,
+) -> Result<(), ProtocolError> {
+    finite(field, value)?;
+    if value < lo || value > hi {
+        return Err(ProtocolError::OutOfRange {
+            field: field.to_string(),
+            value,
+            range,
+        });
+    }
+    Ok(())
+}
+
+fn all_finite(field: &str, values: &[f64]) -> Result<(), ProtocolError> {
+    for (i, v) in values.iter().enumerate() {
+        finite(&format!("{field}[{i}]"), *v)?;
+    }
+    Ok(())
+}
+
+fn check_stamp(stamp_ns: i64) -> Result<(), ProtocolError> {
+    if stamp_ns < 0 {
+        return Err(ProtocolError::OutOfRange {
+            field: "stamp_ns".into(),
+            value: stamp_ns as f64,
+            range: "[0, ∞) nanoseconds since the Unix epoch",
+        });
+    }
+    Ok(())
+}
+
+fn check_image(width: u32, height: u32) -> Result<(), ProtocolError> {
+    for (field, v) in [("image width", width), ("image height", height)] {
+        if v == 0 || v > MAX_IMAGE_EDGE {
+            return Err(ProtocolError::OutOfRange {
+                field: field.into(),
+                value: f64::from(v),
+                range: "[1, 16384] px",
+            });
+        }
+    }
+    Ok(())
+}
+
+fn check_quaternion(field: &str, q: &[f64; 4]) -> Result<(), ProtocolError> {
+    all_finite(field, q)?;
+    let norm = q.iter().map(|c| c * c).sum::<f64>().sqrt();
+    // Senders normalise in f32 at worst; anything further off is a unit or ordering mistake.
+    if (norm - 1.0).abs() > 1e-3 {
+        return Err(ProtocolError::Invalid {
+            field: field.to_string(),
+            reason: format!("quaternion norm {norm:.6} is not 1 (expected unit [x, y, z, w])"),
+        });
+    }
+    Ok(())
+}
+
+fn check_geo(field: &str, g: &GeoPoint) -> Result<(), ProtocolError> {
+    in_range(
+        &format!("{field}.lat_deg"),
+        g.lat_deg,
+        -90.0,
+        90.0,
+        "[-90, 90] degrees",
+    )?;
+    in_range(
+        &format!("{field}.lon_deg"),
+        g.lon_deg,
+        -180.0,
+        180.0,
+        "[-180, 180] degrees",
+    )?;
+    in_range(
+        &format!("{field}.alt_m"),
+        g.alt_m,
+        -11_000.0,
+        100_000.0,
+        "[-11 km, 100 km]",
+    )
+}
+
+/// Checks a box: finite, ordered, inside `width × height` up to [`BOX_TOLERANCE_PX`].
+pub fn check_bbox(field: &str, b: &BBox, width: u32, height: u32) -> Result<(), ProtocolError> {
+    all_finite(field, &[b.x_min, b.y_min, b.x_max, b.y_max])?;
+    if b.x_min >= b.x_max || b.y_min >= b.y_max {
+        return Err(ProtocolError::Invalid {
+            field: field.to_string(),
+            reason: format!(
+                "box [{}, {}, {}, {}] is empty or inverted (need x_min < x_max, y_min < y_max)",
+                b.x_min, b.y_min, b.x_max, b.y_max
+            ),
+        });
+    }
+    let (w, h) = (f64::from(width), f64::from(height));
+    let t = BOX_TOLERANCE_PX;
+    if b.x_min < -t || b.y_min < -t || b.x_max > w + t || b.y_max > h + t {
+        return Err(ProtocolError::Invalid {
+            field: field.to_string(),
+            reason: format!(
+                "box [{}, {}, {}, {}] lies outside the {width}×{height} image",
+                b.x_min, b.y_min, b.x_max, b.y_max
+            ),
+        });
+    }
+    Ok(())
+}
+
+fn check_score(field: &str, s: f64) -> Result<(), ProtocolError> {
+    in_range(field, s, 0.0, 1.0, "[0, 1]")
+}
+
+impl Validate for CameraInfo {
+    fn validate(&self) -> Result<(), ProtocolError> {
+        check_version(self.v)?;
+        check_id("robot", &self.robot)?;
+        check_id("camera", &self.camera)?;
+        check_stamp(self.stamp_ns)?;
+        check_image(self.width, self.height)?;
+        let k = &self.intrinsics;
+        all_finite("intrinsics", &[k.fx, k.fy, k.cx, k.cy, k.skew])?;
+        for (f, v) in [("intrinsics.fx", k.fx), ("intrinsics.fy", k.fy)] {
+            in_range(f, v, 1.0, 1e6, "[1, 1e6] px")?;
+        }
+        let d = &self.distortion;
+        all_finite("distortion", &[d.k1, d.k2, d.p1, d.p2, d.k3])?;
+        all_finite(
+            "camera_to_body.translation",
+            &self.camera_to_body.translation,
+        )?;
+        check_quaternion("camera_to_body.rotation", &self.camera_to_body.rotation)?;
+        finite("ground_z_m", self.ground_z_m)?;
+        if let Some(h) = &self.ground_homography {
+            all_finite("ground_homography", &h.concat())?;
+            let det = h[0][0] * (h[1][1] * h[2][2] - h[1][2] * h[2][1])
+                - h[0][1] * (h[1][0] * h[2][2] - h[1][2] * h[2][0])
+                + h[0][2] * (h[1][0] * h[2][1] - h[1][1] * h[2][0]);
+            let scale = h.iter().flatten().map(|v| v.abs()).fold(0.0_f64, f64::max);
+            if scale == 0.0 || (det / scale.powi(3)).abs() < 1e-15 {
+                return Err(ProtocolError::Invalid {
+                    field: "ground_homography".into(),
+                    reason: format!("matrix is singular (det = {det:e})"),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Validate for RobotPose {
+    fn validate(&self) -> Result<(), ProtocolError> {
+        check_version(self.v)?;
+        check_id("robot", &self.robot)?;
+        check_stamp(self.stamp_ns)?;
+        if self.position_enu.is_none() && self.geodetic.is_none() {
+            return Err(ProtocolError::Invalid {
+                field: "position_enu/geodetic".into(),
+                reason: "a pose needs position_enu, geodetic, or both".into(),
+            });
+        }
+        if let Some(p) = &self.position_enu {
+            all_finite("position_enu", p)?;
+            for (i, v) in p.iter().enumerate() {
+                // 1000 km from the mission origin means the sender confused units or frames.
+                in_range(&format!("position_enu[{i}]"), *v, -1e6, 1e6, "±1000 km")?;
+            }
+        }
+        if let Some(g) = &self.geodetic {
+            check_geo("geodetic", g)?;
+        }
+        if let Some(h) = self.height_agl_m {
+            in_range("height_agl_m", h, -100.0, 10_000.0, "[-100, 10000] m")?;
+        }
+        check_quaternion("orientation", &self.orientation)?;
+        if let Some(c) = &self.covariance {
+            if c.len() != 36 {
+                return Err(ProtocolError::Invalid {
+                    field: "covariance".into(),
+                    reason: format!("needs 36 values (row-major 6×6), got {}", c.len()),
+                });
+            }
+            all_finite("covariance", c)?;
+            for i in 0..6 {
+                if c[i * 6 + i] < 0.0 {
+                    return Err(ProtocolError::Invalid {
+                        field: format!("covariance[{}]", i * 6 + i),
+                        reason: format!("negative variance {}", c[i * 6 + i]),
+                    });
+                }
+            }
+        }
+        if let Some(f) = &self.fix {
+            in_range("fix.hdop", f.hdop, 0.0, 100.0, "[0, 100]")?;
+        }
+        Ok(())
+    }
+}
+
+impl Validate for DetectionFrame {
+    fn validate(&self) -> Result<(), ProtocolError> {
+        check_version(self.v)?;
+        check_id("robot", &self.robot)?;
+        check_id("camera", &self.camera)?;
+        check_stamp(self.stamp_ns)?;
+        check_image(self.image_width, self.image_height)?;
+        if self.detections.len() > MAX_DETECTIONS {
+            return Err(ProtocolError::Invalid {
+                field: "detections".into(),
+                reason: format!(
+                    "{} detections exceed the limit of {MAX_DETECTIONS}",
+                    self.detections.len()
+                ),
+            });
+        }
+        for (i, d) in self.detections.iter().enumerate() {
+            let f = |s: &str| format!("detections[{i}].{s}");
+            if d.class.is_empty() || d.class.len() > 64 {
+                return Err(ProtocolError::Invalid {
+                    field: f("class"),
+                    reason: "class name must be 1-64 bytes".into(),
+                });
+            }
+            check_score(&f("score"), d.score)?;
+            check_bbox(&f("bbox"), &d.bbox, self.image_width, self.image_height)?;
+            if let Some(o) = &d.obb {
+                all_finite(&f("obb"), &[o.cx, o.cy, o.width, o.height, o.angle_rad])?;
+                if o.width <= 0.0 || o.height <= 0.0 {
+                    return Err(ProtocolError::Invalid {
+                        field: f("obb"),
+                        reason: format!("sides must be positive, got {} × {}", o.width, o.height),
+                    });
+                }
+            }
+            if let Some(kps) = &d.keypoints {
+                if kps.len() != COCO_KEYPOINTS {
+                    return Err(ProtocolError::Invalid {
+                        field: f("keypoints"),
+                        reason: format!(
+                            "needs exactly {COCO_KEYPOINTS} entries (COCO order), got {}",
+                            kps.len()
+                        ),
+                    });
+                }
+                let (w, h) = (f64::from(self.image_width), f64::from(self.image_height));
+                for (j, kp) in kps.iter().enumerate() {
+                    let Some(kp) = kp else { continue };
+                    let kf = format!("detections[{i}].keypoints[{j}]");
+                    all_finite(&kf, &[kp.0, kp.1, kp.2])?;
+                    check_score(&format!("{kf}.confidence"), kp.2)?;
+                    let t = BOX_TOLERANCE_PX;
+                    if kp.0 < -t || kp.1 < -t || kp.0 > w + t || kp.1 > h + t {
+                        return Err(ProtocolError::Invalid {
+                            field: kf,
+                            reason: format!("point ({}, {}) lies outside the image", kp.0, kp.1),
+                        });
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Validate for MarkerDrop {
+    fn validate(&self) -> Result<(), ProtocolError> {
+        check_version(self.v)?;
+        check_id("robot", &self.robot)?;
+        check_id("marker", &self.marker)?;
+        check_stamp(self.stamp_ns)?;
+        // A diameter of 67 means centimetres or millimetres were sent where metres are due.
+        in_range("diameter_m", self.diameter_m, 0.005, 2.0, "[0.005, 2] m")?;
+        if let Some(p) = &self.position_enu {
+            all_finite("position_enu", p)?;
+        }
+        if let Some(g) = &self.geodetic {
+            check_geo("geodetic", g)?;
+        }
+        Ok(())
+    }
+}
+
+impl Validate for MarkerSighting {
+    fn validate(&self) -> Result<(), ProtocolError> {
+        check_version(self.v)?;
+        check_id("robot", &self.robot)?;
+        check_id("camera", &self.camera)?;
+        if let Some(m) = &self.marker {
+            check_id("marker", m)?;
+        }
+        check_stamp(self.stamp_ns)?;
+        check_image(self.image_width, self.image_height)?;
+        check_score("score", self.score)?;
+        check_bbox("bbox", &self.bbox, self.image_width, self.image_height)
+    }
+}
+
+impl Validate for MarkerRange {
+    fn validate(&self) -> Result<(), ProtocolError> {
+        check_version(self.v)?;
+        check_id("robot", &self.robot)?;
+        check_id("marker", &self.marker)?;
+        check_id("target_robot", &self.target_robot)?;
+        check_stamp(self.stamp_ns)?;
+        in_range("range_m", self.range_m, 0.0, 10_000.0, "[0, 10000] m")?;
+        in_range("sigma_m", self.sigma_m, 0.0, 1_000.0, "[0, 1000] m")
+    }
+}
+
+impl Validate for Message {
+    fn validate(&self) -> Result<(), ProtocolError> {
+        match self {
+            Message::Camera(m) => m.validate(),
+            Message::Pose(m) => m.validate(),
+            Message::Detections(m) => m.validate(),
+            Message::MarkerDrop(m) => m.validate(),
+            Message::MarkerSighting(m) => m.validate(),
+            Message::MarkerRange(m) => m.validate(),
+        }
+    }
+}
