@@ -4,5 +4,6 @@
 //! See `docs/localization.md` for conventions, formulas and measured error curves.
 
 pub mod altitude;
+pub mod focal;
 pub mod gps;
 pub mod nmea;
