@@ -239,7 +239,7 @@ pub fn fit_focal(
         }
     }
     let s = (0.5 * (a + b)).exp();
-    if s < 0.5 * 1.001 || s > 2.0 / 1.001 {
+    if !(0.5 * 1.001..=2.0 / 1.001).contains(&s) {
         return Err(FocalError::AtSearchEdge {
             focal_px: s * f0,
             lo: 0.5 * f0,
