@@ -1,1 +1,0 @@
-//! The sarmap base-station command line: serve, sim, record, replay, eval, export.
