@@ -164,6 +164,32 @@ impl Distortion {
         self.distort_with_jacobian(n).0
     }
 
+    /// True when r ↦ r·(1 + k1 r² + k2 r⁴ + k3 r⁶) is strictly increasing on [0, sqrt(s_max)],
+    /// i.e. g(s) = 1 + 3 k1 s + 5 k2 s² + 7 k3 s³ > 0 on [0, s_max] (s = r²). Exact: checks
+    /// the end point and the critical points of the cubic inside the interval.
+    fn radially_monotonic(&self, s_max: f64) -> bool {
+        let Distortion { k1, k2, k3, .. } = *self;
+        let g = |s: f64| 1.0 + s * (3.0 * k1 + s * (5.0 * k2 + s * 7.0 * k3));
+        if g(s_max) <= 0.0 {
+            return false;
+        }
+        // Roots of g'(s) = 3 k1 + 10 k2 s + 21 k3 s².
+        let (a, b, c) = (21.0 * k3, 10.0 * k2, 3.0 * k1);
+        let mut crit = [f64::NAN; 2];
+        if a != 0.0 {
+            let disc = b * b - 4.0 * a * c;
+            if disc >= 0.0 {
+                let sq = disc.sqrt();
+                crit = [(-b + sq) / (2.0 * a), (-b - sq) / (2.0 * a)];
+            }
+        } else if b != 0.0 {
+            crit[0] = -c / b;
+        }
+        crit.iter()
+            .filter(|s| **s > 0.0 && **s < s_max)
+            .all(|&s| g(s) > 0.0)
+    }
+
     /// Inverts the distortion by Newton's method; `None` if it does not converge to a
     /// locally invertible solution (outside the model's valid region).
     fn undistort_newton(&self, d: &Point2<f64>) -> (Option<Point2<f64>>, usize, f64) {
@@ -177,9 +203,12 @@ impl Distortion {
                 return (None, it, residual);
             }
             if residual < UNDISTORT_TOL {
-                // A fold-over (det <= 0) means we found a spurious pre-image past the
-                // radius where the radial polynomial turns back.
-                return if j.determinant() > 0.0 {
+                // Past the radius where the radial polynomial turns back there are spurious
+                // pre-images (folded, mirrored through the centre, or on an outer branch where
+                // a positive k2/k3 turns it up again). Only the main branch is valid: r_d(r)
+                // must increase monotonically from the centre out to the solution.
+                return if j.determinant() > 0.0 && self.radially_monotonic(u.coords.norm_squared())
+                {
                     (Some(u), it, residual)
                 } else {
                     (None, it, residual)
@@ -449,6 +478,42 @@ mod tests {
             matches!(err, GeometryError::UndistortDiverged { .. }),
             "{err}"
         );
+    }
+
+    #[test]
+    fn undistort_rejects_spurious_outer_branch() {
+        // k1 < 0 with a small k2 > 0: r_d(r) peaks at 0.716 (r = 1.08), dips and rises again,
+        // so the image corner (r_d = 1.03) only has a pre-image on the outer branch near r ≈ 6.
+        let c = PinholeCamera::new(
+            1280,
+            720,
+            Intrinsics {
+                fx: 710.8,
+                fy: 703.8,
+                cx: 640.0,
+                cy: 360.0,
+                skew: 0.0,
+            },
+            Distortion {
+                k1: -0.2962,
+                k2: 0.0062,
+                ..Distortion::NONE
+            },
+        )
+        .unwrap();
+        let d = c.distortion;
+        let outer = Point2::new(-6.0, 3.4);
+        let corner = c.intrinsics.normalized_to_pixel(&d.distort(&outer));
+        assert!(matches!(
+            c.undistort_pixel(&corner),
+            Err(GeometryError::UndistortDiverged { .. })
+        ));
+        // Well inside the main branch it still works.
+        let inner = c
+            .intrinsics
+            .normalized_to_pixel(&d.distort(&Point2::new(0.5, 0.3)));
+        let u = c.undistort_normalized(&inner).unwrap();
+        assert!((u - Point2::new(0.5, 0.3)).norm() < 1e-12);
     }
 
     #[test]
