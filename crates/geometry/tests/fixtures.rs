@@ -4,6 +4,9 @@
 //! (OpenCV `findHomography`, `projectPoints`, `undistortPoints`; pymap3d `geodetic2enu`,
 //! `enu2geodetic`, `geodetic2ecef`); these tests need no Python.
 
+// Test helpers outside #[test] fns may unwrap too: a broken fixture should fail loudly.
+#![allow(clippy::unwrap_used)]
+
 use nalgebra::{Matrix3, Point2, Point3, Vector3};
 use sarmap_geometry::{
     Distortion, EnuFrame, Geodetic, Homography, Intrinsics, PinholeCamera, geodetic_to_ecef,

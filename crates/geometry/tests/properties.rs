@@ -1,5 +1,8 @@
 //! Property tests: round trips and degenerate inputs.
 
+// Test helpers outside #[test] fns may unwrap too: a broken fixture should fail loudly.
+#![allow(clippy::unwrap_used)]
+
 use nalgebra::{Isometry3, Matrix3, Point2, Point3, Translation3, UnitQuaternion, Vector3};
 use proptest::prelude::*;
 use rand::{Rng, SeedableRng};
@@ -176,8 +179,8 @@ proptest! {
             dst[i].y += rng.random_range(20.0..300.0) * if rng.random_bool(0.5) { 1.0 } else { -1.0 };
         }
         let (h, mask) = Homography::ransac(&src, &dst, 1.5, 2000, seed).unwrap();
-        for i in 0..n {
-            prop_assert_eq!(mask[i], !outliers.contains(&i), "point {}", i);
+        for (i, inlier) in mask.iter().enumerate() {
+            prop_assert_eq!(*inlier, !outliers.contains(&i), "point {}", i);
         }
         for p in &src {
             prop_assert!((h.apply(p).unwrap() - apply(&m, p)).norm() < 0.5);
