@@ -81,6 +81,10 @@ pub struct EvalOptions {
     pub mixture: FitOptions,
     /// Ridge of the affine rule fit.
     pub affine_ridge: f64,
+    /// The learned completer may also fit on fitting-half persons with fewer labelled points
+    /// (and the torso); the baselines keep `min_labelled`. Cross-validation showed no gain below
+    /// 10, so the default equals `min_labelled`.
+    pub learned_min_labelled: usize,
 }
 
 impl Default for EvalOptions {
@@ -94,6 +98,7 @@ impl Default for EvalOptions {
             gaussian: FitOptions::gaussian(),
             mixture: FitOptions::mixture(),
             affine_ridge: 1.0,
+            learned_min_labelled: 10,
         }
     }
 }
@@ -235,15 +240,19 @@ fn split(anns: &[Annotation], min_labelled: usize, parity: u64) -> Vec<&Annotati
 }
 
 /// Builds the four completers of the report from the fitting persons.
-pub fn build_completers(fit: &[Skeleton], opts: &EvalOptions) -> Result<Vec<Box<dyn Completer>>, PoseError> {
+pub fn build_completers(fit: &[Skeleton], fit_learned: &[Skeleton], opts: &EvalOptions) -> Result<Vec<Box<dyn Completer>>, PoseError> {
     let affine = RuleTable::parse(AFFINE_RULE_SETS)?.fit_affine(fit, opts.affine_ridge);
     let gauss = ShapeModel::fit(fit, &opts.gaussian)?;
-    let mix = ShapeModel::fit(fit, &opts.mixture)?;
+    let gauss_learned = if fit_learned.len() == fit.len() { gauss.clone() } else { ShapeModel::fit(fit_learned, &opts.gaussian)? };
+    let mix = ShapeModel::fit(fit_learned, &opts.mixture)?;
     Ok(vec![
         Box::new(RuleCompleter::new(RuleTable::published(), "rules (published, convex)")),
         Box::new(RuleCompleter::new(affine, "rules (affine, fitted)")),
         Box::new(GaussianCompleter::new(gauss, "gaussian prior")?),
-        Box::new(GaussianCompleter::new(mix, format!("mixture prior (K={})", opts.mixture.components))?),
+        Box::new(GaussianCompleter::ensemble(
+            vec![mix, gauss_learned],
+            format!("mixture+gaussian (K={})", opts.mixture.components),
+        )?),
     ])
 }
 
@@ -257,7 +266,12 @@ pub fn evaluate_annotations(anns: &[Annotation], opts: &EvalOptions) -> Result<R
     if let Some(n) = opts.max_eval_persons {
         eval.truncate(n);
     }
-    let completers = build_completers(&fit, opts)?;
+    let mut fit_learned: Vec<Skeleton> =
+        split(anns, opts.learned_min_labelled.min(opts.min_labelled), 0).into_iter().map(|a| a.skeleton.clone()).collect();
+    if let Some(n) = opts.max_fit_persons {
+        fit_learned.truncate(n);
+    }
+    let completers = build_completers(&fit, &fit_learned, opts)?;
     let mut regimes = Vec::new();
     for regime in Regime::ALL {
         let mut errs: Vec<Vec<f64>> = vec![Vec::new(); completers.len()];

@@ -60,6 +60,10 @@ pub struct ShapeModel {
     pub temperature: f64,
     /// Standard deviation (normalised units) at which a completed point's confidence is 1/e.
     pub conf_scale: f64,
+    /// Shapes are stored upright (torso axis up); completion estimates the in-plane rotation of the
+    /// visible points (similarity least squares), so lying or tilted persons get the same prior.
+    #[serde(default)]
+    pub upright: bool,
 }
 
 /// Options of [`ShapeModel::fit`].
@@ -79,6 +83,9 @@ pub struct FitOptions {
     pub temperature: f64,
     /// Seed of the k-means++ initialisation.
     pub seed: u64,
+    /// Fit in an upright frame (torso axis turned to image up) and estimate the rotation at
+    /// completion time; see [`ShapeModel::upright`].
+    pub upright: bool,
 }
 
 impl FitOptions {
@@ -92,12 +99,13 @@ impl FitOptions {
             obs_noise: 1e-3,
             temperature: 1.0,
             seed: 1,
+            upright: false,
         }
     }
 
     /// The mixture used as the crate's best learned completer.
     pub fn mixture() -> Self {
-        FitOptions { components: 4, shrinkage: 40.0, temperature: 0.5, ..Self::gaussian() }
+        FitOptions { components: 8, shrinkage: 40.0, temperature: 0.5, ..Self::gaussian() }
     }
 }
 
@@ -169,9 +177,18 @@ impl ShapeModel {
                 let s2 = if flip { s.flipped(cx) } else { s.clone() };
                 let mut x = [0.0; D];
                 let mut mask = 0u32;
+                // Rotation that turns the hip-to-shoulder axis to image up (-y).
+                let (c, sn) = match (s2.midpoint(Joint::LeftShoulder, Joint::RightShoulder), s2.midpoint(Joint::LeftHip, Joint::RightHip)) {
+                    (Some(a), Some(b)) if opts.upright && (a.0 - b.0).hypot(a.1 - b.1) > 1e-3 * sc => {
+                        let d = -std::f64::consts::FRAC_PI_2 - (a.1 - b.1).atan2(a.0 - b.0);
+                        (d.cos(), d.sin())
+                    }
+                    _ => (1.0, 0.0),
+                };
                 for (j, p) in s2.located() {
-                    x[2 * j.index()] = (p.x - cx) / sc;
-                    x[2 * j.index() + 1] = (p.y - cy) / sc;
+                    let (u, v) = ((p.x - cx) / sc, (p.y - cy) / sc);
+                    x[2 * j.index()] = c * u - sn * v;
+                    x[2 * j.index() + 1] = sn * u + c * v;
                     mask |= 1 << j.index();
                 }
                 samples.push(Sample { x, mask });
@@ -213,6 +230,7 @@ impl ShapeModel {
             obs_noise: opts.obs_noise,
             temperature: opts.temperature,
             conf_scale: 0.5,
+            upright: opts.upright,
         };
         let groups = group_by_mask(&samples);
         let single = FitOptions { shrinkage: 0.0, ..opts.clone() };
@@ -404,7 +422,12 @@ impl ShapeModel {
         }
         let mut results = Vec::with_capacity(self.components.len());
         for comp in &self.components {
-            if let Some(r) = align_and_condition(comp, mask, &x, self.obs_noise) {
+            let r = if self.upright {
+                rotated_align(comp, mask, &x, self.obs_noise)
+            } else {
+                align_and_condition(comp, mask, &x, self.obs_noise)
+            };
+            if let Some(r) = r {
                 results.push(r);
             }
         }
@@ -529,6 +552,83 @@ fn align_and_condition(c: &Component, mask: u32, x: &[f64; D], noise: f64) -> Op
     Some(Aligned { xm, var, scale: alpha, logev })
 }
 
+/// Similarity least squares of the visible points against the component mean: in-plane angle.
+fn rotation_of(c: &Component, mask: u32, x: &[f64; D], noise: f64) -> Option<f64> {
+    let (o, _) = obs_dims(mask);
+    let no = o.len();
+    let mut l = vec![0.0; no * no];
+    for (a, &i) in o.iter().enumerate() {
+        for (b, &k) in o.iter().enumerate() {
+            l[a * no + b] = c.cov[i * D + k];
+        }
+        l[a * no + a] += noise;
+    }
+    if !cholesky(&mut l, no) {
+        return None;
+    }
+    // Columns: a * mean, b * (mean rotated by 90 degrees), x and y translation.
+    let mut cols = vec![vec![0.0; no]; 4];
+    for (a, &i) in o.iter().enumerate() {
+        let (mx, my) = (c.mean[i - i % 2], c.mean[i - i % 2 + 1]);
+        let even = i % 2 == 0;
+        cols[0][a] = if even { mx } else { my };
+        cols[1][a] = if even { -my } else { mx };
+        cols[2][a] = if even { 1.0 } else { 0.0 };
+        cols[3][a] = if even { 0.0 } else { 1.0 };
+    }
+    let mut cinv = cols.clone();
+    for col in &mut cinv {
+        chol_solve(&l, no, col);
+    }
+    let mut g = vec![0.0; 16];
+    let mut h = vec![0.0; 4];
+    for r in 0..4 {
+        for s in 0..4 {
+            g[r * 4 + s] = cols[r].iter().zip(&cinv[s]).map(|(u, v)| u * v).sum();
+        }
+        h[r] = o.iter().zip(&cinv[r]).map(|(&i, v)| x[i] * v).sum();
+    }
+    let th = crate::linalg::solve_spd(&g, &h, 4)?;
+    let phi = th[1].atan2(th[0]);
+    phi.is_finite().then_some(phi)
+}
+
+/// Estimates the rotation, de-rotates the visible points about their centroid, completes in the
+/// upright frame and rotates the result back.
+fn rotated_align(c: &Component, mask: u32, x: &[f64; D], noise: f64) -> Option<Aligned> {
+    let (o, m) = obs_dims(mask);
+    let n = (o.len() / 2) as f64;
+    let cx = o.iter().filter(|i| *i % 2 == 0).map(|&i| x[i]).sum::<f64>() / n;
+    let cy = o.iter().filter(|i| *i % 2 == 1).map(|&i| x[i]).sum::<f64>() / n;
+    let rot = |x: &mut [f64; D], dims: &[usize], ang: f64| {
+        let (cs, sn) = (ang.cos(), ang.sin());
+        for p in dims.chunks(2) {
+            let (u, v) = (x[p[0]] - cx, x[p[1]] - cy);
+            x[p[0]] = cx + cs * u - sn * v;
+            x[p[1]] = cy + sn * u + cs * v;
+        }
+    };
+    let mut xr = *x;
+    let mut phi = 0.0;
+    // Two rounds: the second corrects the first for the unrotated covariance it used.
+    for _ in 0..2 {
+        let d = rotation_of(c, mask, &xr, noise)?;
+        phi += d;
+        xr = *x;
+        rot(&mut xr, &o, -phi);
+    }
+    let mut r = align_and_condition(c, mask, &xr, noise)?;
+    let mut full = [0.0; D];
+    for (a, &mi) in m.iter().enumerate() {
+        full[mi] = r.xm[a];
+    }
+    rot(&mut full, &m, phi);
+    for (a, &mi) in m.iter().enumerate() {
+        r.xm[a] = full[mi];
+    }
+    Some(r)
+}
+
 /// Conditional mean of the missing dims and the Mahalanobis term of the observed ones.
 fn cond_mean(c: &Component, cd: &Cond, x: &[f64; D]) -> (Vec<f64>, f64) {
     let no = cd.o.len();
@@ -594,11 +694,12 @@ fn kmeans(x: &[[f64; D]], k: usize, seed: u64, iters: usize) -> Vec<usize> {
     assign
 }
 
-/// Completer backed by a [`ShapeModel`].
+/// Completer backed by one [`ShapeModel`] or an equal-weight ensemble of several (the hidden
+/// points are the average of the members' conditional means).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct GaussianCompleter {
-    /// The prior.
-    pub model: ShapeModel,
+    /// The priors (at least one).
+    pub models: Vec<ShapeModel>,
     /// Name shown in reports.
     pub name: String,
 }
@@ -606,8 +707,18 @@ pub struct GaussianCompleter {
 impl GaussianCompleter {
     /// Wraps a model after validating it.
     pub fn new(model: ShapeModel, name: impl Into<String>) -> Result<Self, PoseError> {
-        model.validate()?;
-        Ok(GaussianCompleter { model, name: name.into() })
+        Self::ensemble(vec![model], name)
+    }
+
+    /// Equal-weight ensemble of models, validated.
+    pub fn ensemble(models: Vec<ShapeModel>, name: impl Into<String>) -> Result<Self, PoseError> {
+        if models.is_empty() {
+            return Err(PoseError::InvalidModel("ensemble without models".into()));
+        }
+        for m in &models {
+            m.validate()?;
+        }
+        Ok(GaussianCompleter { models, name: name.into() })
     }
 }
 
@@ -618,10 +729,18 @@ impl Completer for GaussianCompleter {
 
     fn complete(&self, skeleton: &Skeleton) -> Skeleton {
         let mut out = skeleton.clone();
-        if let Some(pts) = self.model.complete_points(skeleton) {
-            for (j, x, y, c) in pts {
+        let mut acc = [(0.0, 0.0, 0.0, 0usize); NUM_JOINTS];
+        for m in &self.models {
+            for (j, x, y, c) in m.complete_points(skeleton).unwrap_or_default() {
+                let a = &mut acc[j.index()];
+                *a = (a.0 + x, a.1 + y, a.2 + c, a.3 + 1);
+            }
+        }
+        for (j, a) in Joint::ALL.iter().zip(acc) {
+            if a.3 > 0 {
+                let n = a.3 as f64;
                 // A non-finite result leaves the point missing rather than inventing one.
-                let _ = out.set_completed(j, x, y, c);
+                let _ = out.set_completed(*j, a.0 / n, a.1 / n, a.2 / n);
             }
         }
         out
