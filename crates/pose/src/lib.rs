@@ -4,6 +4,7 @@
 //! Pixels: origin top-left corner of the top-left pixel, x right, y down. Keypoints given to
 //! [`distance`] must be undistorted (ideal pinhole) pixels.
 
+pub mod body3d;
 pub mod coco;
 mod error;
 pub mod eval;
