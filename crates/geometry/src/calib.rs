@@ -1,5 +1,10 @@
 //! Camera calibration files: ROS `camera_calibration` YAML and OpenCV FileStorage YAML.
 //!
+//! Pixel convention: OpenCV and ROS put pixel *centres* on integer coordinates (the centre
+//! of the top-left pixel is (0, 0)); sarmap puts the *corner* there (that centre is
+//! (0.5, 0.5)), matching detector box coordinates. The loaders therefore add
+//! [`OPENCV_TO_SARMAP_PX`] to cx and cy; all other parameters are unchanged.
+//!
 //! Both parse from `&str` (no file I/O here). Only the plumb_bob (Brown–Conrady, five
 //! coefficient) model is accepted; fisheye/equidistant or non-zero rational terms are
 //! rejected with an error rather than silently mis-modelled.
@@ -9,6 +14,9 @@ use serde_yaml_ng::{Mapping, Value};
 
 use crate::camera::{Distortion, Intrinsics, PinholeCamera};
 pub use crate::error::GeometryError;
+
+/// Offset added to OpenCV/ROS principal points (and pixel coordinates) to get sarmap pixels.
+pub const OPENCV_TO_SARMAP_PX: f64 = 0.5;
 
 fn err(msg: impl Into<String>) -> GeometryError {
     GeometryError::CalibrationParse(msg.into())
@@ -86,8 +94,8 @@ fn intrinsics_from(data: &[f64], what: &str) -> Result<Intrinsics, GeometryError
     Ok(Intrinsics {
         fx: k[(0, 0)],
         fy: k[(1, 1)],
-        cx: k[(0, 2)],
-        cy: k[(1, 2)],
+        cx: k[(0, 2)] + OPENCV_TO_SARMAP_PX,
+        cy: k[(1, 2)] + OPENCV_TO_SARMAP_PX,
         skew: k[(0, 1)],
     })
 }
@@ -232,7 +240,9 @@ avg_reprojection_error: 2.4e-01
         let c = from_ros_yaml(ROS).unwrap();
         assert_eq!((c.width, c.height), (1280, 720));
         assert_eq!(c.intrinsics.fx, 912.5);
-        assert_eq!(c.intrinsics.cy, 362.5);
+        // Pixel-centre (ROS) to pixel-corner (sarmap) convention.
+        assert_eq!(c.intrinsics.cy, 363.0);
+        assert_eq!(c.intrinsics.cx, 641.75);
         assert_eq!(c.distortion.k3, -0.0103);
         assert_eq!(c.distortion.p2, -0.00052);
     }
@@ -272,7 +282,7 @@ avg_reprojection_error: 2.4e-01
     fn parses_camera_info_message_dump() {
         let msg = "height: 480\nwidth: 640\ndistortion_model: plumb_bob\nd: [0.1, -0.2, 0.0, 0.0, 0.0]\nk: [500.0, 0.0, 320.0, 0.0, 500.0, 240.0, 0.0, 0.0, 1.0]\n";
         let c = from_ros_yaml(msg).unwrap();
-        assert_eq!(c.intrinsics.cx, 320.0);
+        assert_eq!(c.intrinsics.cx, 320.5);
         assert_eq!(c.distortion.k2, -0.2);
     }
 }
