@@ -314,7 +314,7 @@ pub fn to_world(b: &BodyJoints, body_to_world: &Isometry3<f64>) -> BodyJoints {
 pub struct SyntheticView {
     /// True posture.
     pub posture: Posture,
-    /// True view: the camera sees the body within 45 degrees of side-on.
+    /// True view: the shoulder line is within 45 degrees of the view ray.
     pub profile: bool,
     /// Projected keypoints (with pixel noise).
     pub skeleton: Skeleton,
@@ -352,16 +352,10 @@ pub fn synthetic_view(rng: &mut SplitMix64, posture: Posture, elevation_deg: (f6
             let _ = skeleton.set_observed(j, Keypoint::new(p.x + rng.normal(), p.y + rng.normal(), 1.0));
         }
     }
-    // Angle between the body's facing direction and the direction to the camera, folded to [0, 90].
-    let rel = (az - yaw).rem_euclid(std::f64::consts::PI);
-    let side_on = (rel - std::f64::consts::FRAC_PI_2).abs() < std::f64::consts::FRAC_PI_4;
-    let profile = if posture == Posture::Lying {
-        // Lying on a side shows the body's flank to a camera above, whatever the yaw.
-        let on_side = pose.lying_roll.abs() > 1.0 && pose.lying_roll.abs() < 2.0;
-        if elev > std::f64::consts::FRAC_PI_4 { on_side } else { side_on != on_side }
-    } else {
-        side_on
-    };
+    // Profile: the shoulder line within 45 degrees of the view ray (the same rule for every posture).
+    let shoulders = joints.joints[Joint::LeftShoulder.index()] - joints.joints[Joint::RightShoulder.index()];
+    let ray = (centre - eye).normalize();
+    let profile = shoulders.normalize().dot(&ray).abs() > std::f64::consts::FRAC_1_SQRT_2;
     Some(SyntheticView {
         posture,
         profile,

@@ -5,7 +5,9 @@
 //! [`distance`] must be undistorted (ideal pinhole) pixels.
 
 pub mod body3d;
+pub mod classify;
 pub mod coco;
+pub mod distance;
 mod error;
 pub mod eval;
 pub mod gaussian;
@@ -14,7 +16,9 @@ mod rng;
 pub mod rules;
 pub mod skeleton;
 
+pub use classify::{PoseClass, PoseEstimate, View, classify};
 pub use coco::{Annotation, parse_annotations};
+pub use distance::{BodySizes, DistanceEstimate, Measure, distance};
 pub use error::PoseError;
 pub use eval::{EvalOptions, Regime, Report, evaluate};
 pub use gaussian::{FitOptions, GaussianCompleter, ShapeModel};

@@ -1,0 +1,185 @@
+//! Distance to a person from body proportions (pinhole: distance = focal * size / image size).
+//!
+//! Measure per pose: stature for standing and lying (from the shoulder-hip-knee-ankle chain, which
+//! does not depend on the body's orientation in the image), shoulder width for sitting facing the
+//! camera, shoulder-elbow length for sitting in profile. The keypoints must be undistorted pixels
+//! (apply the camera's undistortion first). The distance is the depth along the optical axis.
+
+use serde::{Deserialize, Serialize};
+
+use crate::classify::{PoseClass, PoseEstimate, View};
+use crate::skeleton::{Joint, PointStatus, Skeleton};
+use crate::PoseError;
+
+/// Share of stature covered by the shoulder-hip-knee-ankle chain of the standard body
+/// ((0.818 - 0.53) + 0.245 + 0.246; see [`crate::body3d::BodyModel::standard`]).
+pub const CHAIN_FRACTION_OF_STATURE: f64 = 0.779;
+
+/// Reference body sizes and their relative spread.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BodySizes {
+    /// Stature (m).
+    pub height_m: f64,
+    /// Distance between the shoulder keypoints (m).
+    pub shoulder_width_m: f64,
+    /// Shoulder to elbow (m).
+    pub upper_arm_m: f64,
+    /// Relative sigma of stature across people.
+    pub height_rel_sigma: f64,
+    /// Relative sigma of shoulder width.
+    pub shoulder_width_rel_sigma: f64,
+    /// Relative sigma of the upper arm.
+    pub upper_arm_rel_sigma: f64,
+    /// Extra relative sigma for lying persons (bent limbs shorten the chain).
+    pub lying_extra_rel_sigma: f64,
+    /// Keypoint position sigma (px).
+    pub keypoint_sigma_px: f64,
+    /// Extra relative sigma per completed (not observed) keypoint the measure uses.
+    pub completed_rel_sigma: f64,
+}
+
+impl Default for BodySizes {
+    fn default() -> Self {
+        // Spreads within the 4-10 % the research measured for adult body dimensions.
+        BodySizes {
+            height_m: 1.70,
+            shoulder_width_m: 0.38,
+            upper_arm_m: 0.30,
+            height_rel_sigma: 0.05,
+            shoulder_width_rel_sigma: 0.07,
+            upper_arm_rel_sigma: 0.08,
+            lying_extra_rel_sigma: 0.10,
+            keypoint_sigma_px: 2.0,
+            completed_rel_sigma: 0.05,
+        }
+    }
+}
+
+/// Body measure used.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Measure {
+    /// Stature from the shoulder-hip-knee-ankle chain.
+    Height,
+    /// Shoulder width.
+    ShoulderWidth,
+    /// Shoulder-elbow length.
+    UpperArm,
+}
+
+impl Measure {
+    fn name(self) -> &'static str {
+        match self {
+            Measure::Height => "height",
+            Measure::ShoulderWidth => "shoulder width",
+            Measure::UpperArm => "upper arm",
+        }
+    }
+}
+
+/// Result of [`distance`].
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DistanceEstimate {
+    /// Depth along the optical axis (m).
+    pub distance_m: f64,
+    /// One sigma (m).
+    pub sigma_m: f64,
+    /// Measure used.
+    pub measure: Measure,
+    /// Image size of the measure (px; for height, the stature-equivalent size).
+    pub image_size_px: f64,
+}
+
+/// Smallest image size accepted (px): below it keypoint noise dominates.
+pub const MIN_SIZE_PX: f64 = 4.0;
+
+fn need(s: &Skeleton, m: Measure, joints: &[Joint]) -> Result<(), PoseError> {
+    let missing: Vec<&'static str> = joints.iter().filter(|j| s.get(**j).is_none()).map(|j| j.name()).collect();
+    if missing.is_empty() { Ok(()) } else { Err(PoseError::MeasureUnavailable { measure: m.name(), missing }) }
+}
+
+/// Distance from a (completed, undistorted) skeleton and its pose.
+///
+/// The measure follows the pose (see the module docs). Foreshortening only ever shortens a body
+/// segment in the image, so when the stature chain gives a distance more than two combined sigmas
+/// beyond the shoulder width's (a body lying along the view ray, or a standing person seen from
+/// steeply above), the shoulder width is used instead.
+pub fn distance(s: &Skeleton, pose: &PoseEstimate, focal_px: f64, sizes: &BodySizes) -> Result<DistanceEstimate, PoseError> {
+    let primary = distance_by(s, pose, focal_px, sizes, None)?;
+    if primary.measure == Measure::Height
+        && let Ok(alt) = distance_by(s, pose, focal_px, sizes, Some(Measure::ShoulderWidth))
+    {
+        let rel = ((primary.sigma_m / primary.distance_m).powi(2) + (alt.sigma_m / alt.distance_m).powi(2)).sqrt();
+        if alt.distance_m < primary.distance_m * (1.0 - 2.0 * rel) {
+            return Ok(alt);
+        }
+    }
+    Ok(primary)
+}
+
+fn distance_by(
+    s: &Skeleton,
+    pose: &PoseEstimate,
+    focal_px: f64,
+    sizes: &BodySizes,
+    forced: Option<Measure>,
+) -> Result<DistanceEstimate, PoseError> {
+    if !(focal_px.is_finite() && focal_px > 0.0) {
+        return Err(PoseError::InvalidParameter { name: "focal_px", value: focal_px, reason: "must be positive and finite" });
+    }
+    for (name, v) in [("height_m", sizes.height_m), ("shoulder_width_m", sizes.shoulder_width_m), ("upper_arm_m", sizes.upper_arm_m)] {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(PoseError::InvalidParameter { name, value: v, reason: "body size must be positive and finite" });
+        }
+    }
+    use Joint::*;
+    let measure = forced.unwrap_or(match (pose.class, pose.view) {
+        (PoseClass::Sitting, View::Facing) => Measure::ShoulderWidth,
+        (PoseClass::Sitting, View::Profile) => Measure::UpperArm,
+        (PoseClass::Sitting, View::Unknown) => Measure::ShoulderWidth,
+        _ => Measure::Height,
+    });
+    let (size_px, real_m, rel_sigma, used): (f64, f64, f64, Vec<Joint>) = match measure {
+        Measure::Height => {
+            let used = vec![LeftShoulder, RightShoulder, LeftHip, RightHip, LeftKnee, RightKnee, LeftAnkle, RightAnkle];
+            need(s, measure, &used)?;
+            let d = |a: Joint, b: Joint, c: Joint, e: Joint| -> f64 {
+                // Both midpoints exist: checked above.
+                match (s.midpoint(a, b), s.midpoint(c, e)) {
+                    (Some(p), Some(q)) => (p.0 - q.0).hypot(p.1 - q.1),
+                    _ => 0.0,
+                }
+            };
+            let chain = d(LeftShoulder, RightShoulder, LeftHip, RightHip)
+                + d(LeftHip, RightHip, LeftKnee, RightKnee)
+                + d(LeftKnee, RightKnee, LeftAnkle, RightAnkle);
+            let extra = if pose.class == PoseClass::Lying { sizes.lying_extra_rel_sigma } else { 0.0 };
+            (chain / CHAIN_FRACTION_OF_STATURE, sizes.height_m, sizes.height_rel_sigma.hypot(extra), used)
+        }
+        Measure::ShoulderWidth => {
+            let used = vec![LeftShoulder, RightShoulder];
+            need(s, measure, &used)?;
+            (s.dist(LeftShoulder, RightShoulder).unwrap_or(0.0), sizes.shoulder_width_m, sizes.shoulder_width_rel_sigma, used)
+        }
+        Measure::UpperArm => {
+            // Foreshortening only shortens a segment: take the longer arm, observed ones first.
+            let arms = [(LeftShoulder, LeftElbow), (RightShoulder, RightElbow)];
+            let best = arms
+                .iter()
+                .filter_map(|(a, b)| s.dist(*a, *b).map(|d| (d, *a, *b)))
+                .max_by(|x, y| x.0.total_cmp(&y.0));
+            let Some((d, a, b)) = best else {
+                return Err(PoseError::MeasureUnavailable { measure: measure.name(), missing: vec!["left or right shoulder-elbow"] });
+            };
+            (d, sizes.upper_arm_m, sizes.upper_arm_rel_sigma, vec![a, b])
+        }
+    };
+    if !(size_px.is_finite() && size_px >= MIN_SIZE_PX) {
+        return Err(PoseError::MeasureTooSmall { measure: measure.name(), size_px, min_px: MIN_SIZE_PX });
+    }
+    let completed = used.iter().filter(|j| matches!(s.status(**j), PointStatus::Completed { .. })).count() as f64;
+    let px_rel = sizes.keypoint_sigma_px * (used.len() as f64).sqrt() / size_px;
+    let rel = (rel_sigma.powi(2) + px_rel.powi(2) + (completed * sizes.completed_rel_sigma).powi(2)).sqrt();
+    let distance_m = focal_px * real_m / size_px;
+    Ok(DistanceEstimate { distance_m, sigma_m: distance_m * rel, measure, image_size_px: size_px })
+}
