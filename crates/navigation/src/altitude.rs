@@ -363,6 +363,35 @@ struct Candidate {
     height: f64,
     sigma: f64,
     prior_weight: f64,
+    m: BoxMeasure,
+}
+
+/// What one box measured, enough to recompute its sigma at another height.
+#[derive(Clone, Copy)]
+struct BoxMeasure {
+    h_plane: f64,
+    short_px: f64,
+    plane_height: f64,
+    plane_height_sigma: f64,
+    rel_w: f64,
+    width_sigma_px: f64,
+}
+
+impl BoxMeasure {
+    fn height(&self) -> f64 {
+        self.h_plane + self.plane_height
+    }
+
+    /// Sigma of this box's height if the true height were `h`: the pixel width it would show
+    /// scales with its own measured range, so its own noise does not set its weight.
+    fn sigma_at(&self, h: f64) -> f64 {
+        let hp = (h - self.plane_height).max(1e-3);
+        let expected_px = self.short_px * self.h_plane / hp;
+        ((hp * self.width_sigma_px / expected_px).powi(2)
+            + (hp * self.rel_w).powi(2)
+            + self.plane_height_sigma.powi(2))
+        .sqrt()
+    }
 }
 
 /// Estimate the height from one frame's boxes.
@@ -389,12 +418,14 @@ pub fn estimate_altitude_detailed(
     let mut cands: Vec<Candidate> = Vec::with_capacity(boxes.len());
     for (index, b) in boxes.iter().enumerate() {
         match box_height(b, cam, &down, cfg) {
-            Ok((height, sigma)) => {
+            Ok(m) => {
+                let (height, sigma) = (m.height(), m.sigma_at(m.height()));
                 cands.push(Candidate {
                     index,
                     height,
                     sigma,
-                    prior_weight: b.score / (sigma * sigma),
+                    prior_weight: b.score,
+                    m,
                 });
                 outcomes.push(BoxOutcome {
                     index,
@@ -429,6 +460,13 @@ pub fn estimate_altitude_detailed(
     let mad = median(&heights.iter().map(|h| (h - med).abs()).collect::<Vec<_>>());
     let typical_sigma = median(&cands.iter().map(|c| c.sigma).collect::<Vec<_>>());
     let scale = (1.4826 * mad).max(typical_sigma);
+    // Weights from sigmas evaluated at the median height, times the detector score: a box's
+    // own estimate must not set its weight, or boxes that came out low (wide) would get
+    // smaller sigmas and drag the mean down (−7 % at 200 m in simulation before this).
+    for c in &mut cands {
+        c.sigma = c.m.sigma_at(med);
+        c.prior_weight /= c.sigma * c.sigma;
+    }
     let mut kept: Vec<&Candidate> = Vec::with_capacity(cands.len());
     for c in &cands {
         if (c.height - med).abs() > cfg.mad_gate * scale {
@@ -510,7 +548,7 @@ fn box_height(
     cam: &PinholeCamera,
     down: &Unit<Vector3<f64>>,
     cfg: &AltitudeConfig,
-) -> Result<(f64, f64), BoxStatus> {
+) -> Result<BoxMeasure, BoxStatus> {
     let Some(class) = cfg.classes.iter().find(|c| c.name == b.class) else {
         return Err(BoxStatus::UnknownClass);
     };
@@ -589,14 +627,14 @@ fn box_height(
     if aspect < class.aspect_range.0 || aspect > class.aspect_range.1 {
         return Err(BoxStatus::Aspect);
     }
-    let h_plane = class.width_m / short1;
-    let rel_px = cfg.width_sigma_px / short_px;
-    let rel_w = class.width_sigma_m / class.width_m;
-    let sigma = ((h_plane * rel_px).powi(2)
-        + (h_plane * rel_w).powi(2)
-        + class.plane_height_sigma_m.powi(2))
-    .sqrt();
-    Ok((h_plane + class.plane_height_m, sigma))
+    Ok(BoxMeasure {
+        h_plane: class.width_m / short1,
+        short_px,
+        plane_height: class.plane_height_m,
+        plane_height_sigma: class.plane_height_sigma_m,
+        rel_w: class.width_sigma_m / class.width_m,
+        width_sigma_px: cfg.width_sigma_px,
+    })
 }
 
 /// A vehicle outline on the ground, in the level body frame (for simulation and tests).

@@ -4,6 +4,8 @@
 //! See `docs/localization.md` for conventions, formulas and measured error curves.
 
 pub mod altitude;
+pub mod eval;
 pub mod focal;
+pub mod geolocate;
 pub mod gps;
 pub mod nmea;
