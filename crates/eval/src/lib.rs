@@ -1,1 +1,3 @@
 //! Evaluation metrics and runners comparing the fusion pipeline against simulated ground truth.
+
+pub mod metrics;

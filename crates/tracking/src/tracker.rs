@@ -63,17 +63,17 @@ impl TrackState {
         *self.snap.sources.entry(m.source.clone()).or_insert(0) += 1;
         *self.class_votes.entry(m.class.clone()).or_insert(0) += 1;
         // Highest count wins; among equals the alphabetically first, so the label is deterministic.
-        if let Some((c, _)) =
+        let best =
             self.class_votes
                 .iter()
                 .fold(None::<(&String, u64)>, |best, (c, &n)| match best {
                     Some((_, bn)) if bn >= n => best,
                     _ => Some((c, n)),
-                })
+                });
+        if let Some((c, _)) = best
+            && *c != self.snap.class
         {
-            if *c != self.snap.class {
-                self.snap.class = c.clone();
-            }
+            self.snap.class = c.clone();
         }
         self.score_sum += f64::from(m.score);
         self.snap.max_score = self.snap.max_score.max(m.score);
@@ -283,7 +283,7 @@ impl Tracker {
                     pc[(1, 1)] + m.covariance[(1, 1)],
                 );
                 let det = a * d - b * b;
-                if !(det > 0.0) {
+                if det.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
                     continue;
                 }
                 // yᵀ S⁻¹ y for the symmetric 2×2 S = [[a, b], [b, d]], written out: this loop is the
@@ -491,17 +491,17 @@ impl Tracker {
             if !hit[ti] {
                 continue;
             }
-            if let Some(s) = self.tracks.get(id) {
-                if s.snap.is_confirmed() {
-                    events.push(TrackEvent::Updated {
-                        id: *id,
-                        t,
-                        source: scan.source.clone(),
-                        position: s.snap.position,
-                        smoothed_position: s.snap.smoothed_position,
-                        velocity: s.snap.velocity,
-                    });
-                }
+            if let Some(s) = self.tracks.get(id)
+                && s.snap.is_confirmed()
+            {
+                events.push(TrackEvent::Updated {
+                    id: *id,
+                    t,
+                    source: scan.source.clone(),
+                    position: s.snap.position,
+                    smoothed_position: s.snap.smoothed_position,
+                    velocity: s.snap.velocity,
+                });
             }
         }
         for id in dead {

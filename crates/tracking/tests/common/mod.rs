@@ -1,5 +1,7 @@
 //! Simulation helpers shared by the integration tests.
 #![allow(dead_code)]
+// Test helpers outside #[test] functions; a failed unwrap here is a failed test.
+#![allow(clippy::unwrap_used)]
 
 use nalgebra::{Matrix2, Vector2};
 use rand::Rng;
