@@ -407,6 +407,44 @@ fn circle_at_six_rpm_two_rates_fused_beats_each_robot() {
 }
 
 #[test]
+fn missed_detections_and_outliers_keep_one_id() {
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let truth = |_: usize, t: f64| circle(t, 1.0, 6.0);
+    let ms = simulate(
+        &[drone(), ground()],
+        &truth,
+        1,
+        60.0,
+        &|_, _| true,
+        &mut rng,
+    );
+    // 30 % of frames miss the target; 1 % of detections are 1 m off (a bad ground contact point).
+    let mut kept = Vec::new();
+    for mut m in ms {
+        if uniform(&mut rng, 0.0, 1.0) < 0.3 {
+            continue;
+        }
+        if uniform(&mut rng, 0.0, 1.0) < 0.01 {
+            m.position += Vector2::new(0.8, -0.6);
+        }
+        kept.push(m);
+    }
+    let (tr, events) = run(TrackerConfig::default(), &kept);
+    assert_eq!(single_id(&events), vec![TrackId(1)]);
+    let errs: Vec<f64> = updates(&events)
+        .iter()
+        .filter(|u| u.0 > 2.0)
+        .map(|u| (u.2 - truth(0, u.0)).norm())
+        .collect();
+    assert!(rmse(&errs) < 0.06, "rmse {}", rmse(&errs));
+    assert!(
+        tr.counters().gated_out > 5,
+        "outliers were gated out: {:?}",
+        tr.counters()
+    );
+}
+
+#[test]
 fn invalid_config_is_rejected_with_the_field() {
     let cfg = TrackerConfig {
         ema_alpha: 0.0,
