@@ -11,11 +11,16 @@
 //! Pure crate: no I/O, no async.
 
 pub mod error;
+pub mod eval;
 pub mod grid;
 pub mod marker;
 pub mod pinhole;
 
 pub use error::{Result, TerrainError};
+pub use eval::{
+    EvalOptions, RoughOptions, RoughReport, SensorModel, TerrainReport, evaluate_grid,
+    evaluate_rough_terrain, rough_truth,
+};
 pub use grid::{
     CellIndex, ElevationGrid, FeatureCollection, GridConfig, GridSnapshot, HeightSample,
     HeightSource, MeanSurface,

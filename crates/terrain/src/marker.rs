@@ -12,7 +12,7 @@
 //! Frames: camera rays are in the camera optical frame (x right, y down, z forward); the pose maps
 //! camera to world (local ENU, metres, z up).
 
-use nalgebra::{DMatrix, DVector, Isometry3, Matrix3, Point2, Point3, Rotation3, Unit, Vector3};
+use nalgebra::{DMatrix, Isometry3, Matrix3, Point2, Point3, Rotation3, Unit, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, TerrainError, finite, non_negative, positive};
@@ -174,6 +174,9 @@ pub struct DroneRange {
 pub struct ObservationNoise {
     /// One-sigma error of each edge point, pixels (detector jitter plus pixel noise).
     pub pixel_sigma_px: f64,
+    /// One-sigma shift of the whole detection (all edge points together), pixels per axis.
+    /// Moves the direction, not the size.
+    pub common_shift_sigma_px: f64,
     /// Focal length, pixels (turns pixel sigma into angle).
     pub focal_px: f64,
     /// One-sigma error of the camera centre height, metres.
@@ -187,6 +190,7 @@ impl ObservationNoise {
     pub fn pixels(pixel_sigma_px: f64, focal_px: f64) -> Self {
         Self {
             pixel_sigma_px,
+            common_shift_sigma_px: 0.0,
             focal_px,
             camera_z_sigma_m: 0.0,
             camera_tilt_sigma_rad: 0.0,
@@ -195,6 +199,7 @@ impl ObservationNoise {
 
     fn validate(&self) -> Result<()> {
         non_negative("pixel_sigma_px", self.pixel_sigma_px)?;
+        non_negative("common_shift_sigma_px", self.common_shift_sigma_px)?;
         positive("focal_px", self.focal_px)?;
         non_negative("camera_z_sigma_m", self.camera_z_sigma_m)?;
         non_negative("camera_tilt_sigma_rad", self.camera_tilt_sigma_rad)?;
@@ -253,7 +258,7 @@ pub struct MarkerEstimate {
 /// `cam_to_world` maps camera optical coordinates to world. `drone`, when given, is fused with the
 /// size-based distance by inverse variance. Uncertainty is first-order: the Jacobian (central
 /// differences) of the whole pipeline with respect to every edge ray's two tangent angles
-/// (`pixel_sigma_px / focal_px` each), the marker diameter, the drone range, the camera height and
+/// (`pixel_sigma_px / focal_px` each), a common shift of all rays, the marker diameter, the drone range, the camera height and
 /// the camera tilt, with the fusion weight held at its nominal value.
 pub fn estimate_marker(
     rays: &MarkerRays,
@@ -332,7 +337,9 @@ const P_RHO: usize = 1;
 const P_Z: usize = 2;
 const P_TILT_X: usize = 3;
 const P_TILT_Y: usize = 4;
-const N_TAIL: usize = 5;
+const P_SHIFT_X: usize = 5;
+const P_SHIFT_Y: usize = 6;
+const N_TAIL: usize = 7;
 
 struct Eval {
     direction: Vector3<f64>,
@@ -393,6 +400,8 @@ impl Problem {
         tail[P_Z] = noise.camera_z_sigma_m;
         tail[P_TILT_X] = noise.camera_tilt_sigma_rad;
         tail[P_TILT_Y] = noise.camera_tilt_sigma_rad;
+        tail[P_SHIFT_X] = noise.common_shift_sigma_px / noise.focal_px;
+        tail[P_SHIFT_Y] = noise.common_shift_sigma_px / noise.focal_px;
         sigmas.extend_from_slice(&tail);
         Ok(Self {
             edges,
@@ -425,7 +434,12 @@ impl Problem {
     fn eval(&self, x: &[f64]) -> Result<Eval> {
         let (_, rot) = self.camera(x);
         let radius = self.radius + self.tail(x, P_RADIUS);
-        let perturbed = |i: usize, v: &Vector3<f64>| rot * perturb_ray(v, x[2 * i], x[2 * i + 1]);
+        // A common image shift is a small rotation of every ray about the camera's y (horizontal
+        // shift) and x (vertical shift) axes.
+        let shift = Rotation3::from_axis_angle(&Vector3::y_axis(), self.tail(x, P_SHIFT_X))
+            * Rotation3::from_axis_angle(&Vector3::x_axis(), -self.tail(x, P_SHIFT_Y));
+        let perturbed =
+            |i: usize, v: &Vector3<f64>| rot * (shift * perturb_ray(v, x[2 * i], x[2 * i + 1]));
         let (direction, half_angle, d_size) = if self.has_width {
             let world: Vec<_> = self
                 .edges
@@ -512,37 +526,19 @@ impl Problem {
     fn solve(&self) -> Result<MarkerEstimate> {
         let zero = vec![0.0; self.n_params()];
         let nominal = self.eval(&zero)?;
-        let sig = |j: &DMatrix<f64>| j.row(0).norm();
-        let range_from_size = match nominal.d_size {
-            Some(m) => {
-                let j = self.jacobian(|x| {
-                    self.eval(x)?
-                        .d_size
-                        .map(|d| [d])
-                        .ok_or(TerrainError::NoRange)
-                })?;
-                Some(Range {
-                    m,
-                    sigma_m: sig(&j),
-                })
-            }
-            None => None,
-        };
-        let range_from_drone = match nominal.d_drone {
-            Some(m) => {
-                let j = self.jacobian(|x| {
-                    self.eval(x)?
-                        .d_drone
-                        .map(|d| [d])
-                        .ok_or(TerrainError::NoRange)
-                })?;
-                Some(Range {
-                    m,
-                    sigma_m: sig(&j),
-                })
-            }
-            None => None,
-        };
+        // One pass for both distances' sigmas (the fusion weights need them).
+        let j = self.jacobian(|x| {
+            let e = self.eval(x)?;
+            Ok([e.d_size.unwrap_or(0.0), e.d_drone.unwrap_or(0.0)])
+        })?;
+        let range_from_size = nominal.d_size.map(|m| Range {
+            m,
+            sigma_m: j.row(0).norm(),
+        });
+        let range_from_drone = nominal.d_drone.map(|m| Range {
+            m,
+            sigma_m: j.row(1).norm(),
+        });
         let (w_size, source) = match (&range_from_size, &range_from_drone) {
             (Some(s), Some(d)) => (
                 inverse_variance_weight(s.sigma_m, d.sigma_m),
@@ -613,26 +609,94 @@ fn perturb_ray(v: &Vector3<f64>, a: f64, b: f64) -> Vector3<f64> {
 }
 
 /// Fit the circular cone through unit rays `u_i`: axis `a` and half-angle `alpha` with
-/// `a . u_i = cos(alpha)`. Writing `w = a / cos(alpha)` this is the linear system `U w = 1`;
-/// its least-squares (minimum-norm for two rays: their bisector) solution is exact for three
-/// rays on the cone and for two diametrically opposite ones. The half-angle is the mean angle
-/// between the axis and the rays, which stays accurate for tiny cones.
+/// `a . u_i = cos(alpha)`. Writing `w = a / cos(alpha)` this is linear, `w . u_i = 1`: exact for
+/// three rays on the cone, least squares for four; two rays (an opposite pair) give their
+/// bisector. To stay well conditioned for tiny cones the system is solved in a frame around the
+/// rays' mean direction `m`, for `w - m`, whose components are all small. The half-angle is the
+/// mean angle between the axis and the rays.
 pub(crate) fn fit_cone(rays: &[Vector3<f64>]) -> Result<(Vector3<f64>, f64)> {
     let n = rays.len();
-    let u = DMatrix::from_fn(n, 3, |i, j| rays[i][j]);
-    let ones = DVector::from_element(n, 1.0);
-    let svd = u.svd(true, true);
-    let w = svd
-        .solve(&ones, 1e-10)
-        .map_err(|_| TerrainError::DegenerateSilhouette { norm: f64::NAN })?;
-    let w = Vector3::new(w[0], w[1], w[2]);
-    let norm = w.norm();
-    if !norm.is_finite() || norm <= 1.0 {
-        return Err(TerrainError::DegenerateSilhouette { norm });
+    if !(2..=4).contains(&n) {
+        return Err(TerrainError::DegenerateSilhouette { norm: f64::NAN });
     }
-    let axis = w / norm;
+    let axis = if n == 2 {
+        let s = rays[0] + rays[1];
+        let norm = s.norm();
+        if norm < 1e-12 {
+            return Err(TerrainError::DegenerateSilhouette { norm });
+        }
+        s / norm
+    } else {
+        let m = rays.iter().sum::<Vector3<f64>>().normalize();
+        let helper = if m.x.abs() < 0.9 {
+            Vector3::x()
+        } else {
+            Vector3::y()
+        };
+        let e1 = m.cross(&helper).normalize();
+        let e2 = m.cross(&e1);
+        // Row i: (a_i, b_i, c_i) . (wx, wy, 1 + dz) = 1  <=>  a wx + b wy + c dz = 1 - c,
+        // with 1 - c computed without cancellation.
+        let mut ata = [[0.0f64; 3]; 3];
+        let mut atb = [0.0f64; 3];
+        for u in rays {
+            let (a, b, c) = (u.dot(&e1), u.dot(&e2), u.dot(&m));
+            if c <= 0.0 {
+                return Err(TerrainError::DegenerateSilhouette { norm: c });
+            }
+            let one_minus_c = (a * a + b * b) / (1.0 + c);
+            let row = [a, b, c];
+            for i in 0..3 {
+                for j in 0..3 {
+                    ata[i][j] += row[i] * row[j];
+                }
+                atb[i] += row[i] * one_minus_c;
+            }
+        }
+        let sol = solve3(&ata, &atb).ok_or(TerrainError::DegenerateSilhouette { norm: 0.0 })?;
+        let w = e1 * sol[0] + e2 * sol[1] + m * (1.0 + sol[2]);
+        let norm = w.norm();
+        if !norm.is_finite() || norm <= 1.0 {
+            return Err(TerrainError::DegenerateSilhouette { norm });
+        }
+        w / norm
+    };
     let alpha = rays.iter().map(|r| angle(&axis, r)).sum::<f64>() / n as f64;
     Ok((axis, alpha))
+}
+
+/// Solve a symmetric 3x3 system by Cramer's rule after scaling rows and columns to unit
+/// diagonal (the normal equations mix O(1) and O(alpha^2) entries).
+fn solve3(a: &[[f64; 3]; 3], b: &[f64; 3]) -> Option<[f64; 3]> {
+    let d: Vec<f64> = (0..3).map(|i| a[i][i].sqrt()).collect();
+    if d.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
+        return None;
+    }
+    let s = |i: usize, j: usize| a[i][j] / (d[i] * d[j]);
+    let m = [
+        [s(0, 0), s(0, 1), s(0, 2)],
+        [s(1, 0), s(1, 1), s(1, 2)],
+        [s(2, 0), s(2, 1), s(2, 2)],
+    ];
+    let r = [b[0] / d[0], b[1] / d[1], b[2] / d[2]];
+    let det3 = |m: &[[f64; 3]; 3]| {
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+    };
+    let det = det3(&m);
+    if det.is_nan() || det.abs() <= 1e-14 {
+        return None;
+    }
+    let mut out = [0.0; 3];
+    for (k, o) in out.iter_mut().enumerate() {
+        let mut mk = m;
+        for i in 0..3 {
+            mk[i][k] = r[i];
+        }
+        *o = det3(&mk) / det / d[k];
+    }
+    Some(out)
 }
 
 #[cfg(test)]
