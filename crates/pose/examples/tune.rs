@@ -32,6 +32,7 @@ fn main() {
                     o.mixture.obs_noise = n;
                     o.gaussian.obs_noise = n;
                     o.mixture.upright = up;
+                    o.mixture.em_iters = std::env::var("ITERS").map_or(15, |v| v.parse().unwrap());
                     o.learned_min_labelled = std::env::var("LML").map_or(10, |v| v.parse().unwrap());
                     let t0 = std::time::Instant::now();
                     let r = evaluate_annotations(&anns, &o).unwrap();

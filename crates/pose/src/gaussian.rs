@@ -17,7 +17,7 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-use crate::linalg::{chol_logdet, chol_solve, cholesky};
+use crate::linalg::{chol_forward, chol_logdet, chol_solve, cholesky, dot};
 use crate::rng::SplitMix64;
 use crate::skeleton::{Joint, NUM_JOINTS, Skeleton};
 use crate::{Completer, PoseError};
@@ -105,7 +105,7 @@ impl FitOptions {
 
     /// The mixture used as the crate's best learned completer.
     pub fn mixture() -> Self {
-        FitOptions { components: 8, shrinkage: 40.0, temperature: 0.5, ..Self::gaussian() }
+        FitOptions { components: 8, em_iters: 4, shrinkage: 40.0, temperature: 0.5, ..Self::gaussian() }
     }
 }
 
@@ -148,16 +148,22 @@ fn condition(c: &Component, mask: u32, noise: f64) -> Option<Cond> {
         return None;
     }
     let logdet = chol_logdet(&l, no);
-    let mut ccov = vec![0.0; nm * nm];
-    let mut col = vec![0.0; no];
+    // V = L^-1 Sigma_om (one forward solve per missing dim); Sigma_mo C^-1 Sigma_om = V^T V.
+    let mut v = vec![0.0; nm * no];
     for (b, &kk) in m.iter().enumerate() {
+        let col = &mut v[b * no..(b + 1) * no];
         for (a, &i) in o.iter().enumerate() {
             col[a] = c.cov[i * D + kk];
         }
-        chol_solve(&l, no, &mut col);
-        for (a2, &ii) in m.iter().enumerate() {
-            let s: f64 = o.iter().zip(&col).map(|(&i, v)| c.cov[ii * D + i] * v).sum();
-            ccov[a2 * nm + b] = c.cov[ii * D + kk] - s;
+        chol_forward(&l, no, col);
+    }
+    let mut ccov = vec![0.0; nm * nm];
+    for a2 in 0..nm {
+        for b in a2..nm {
+            let s = dot(&v[a2 * no..(a2 + 1) * no], &v[b * no..(b + 1) * no]);
+            let val = c.cov[m[a2] * D + m[b]] - s;
+            ccov[a2 * nm + b] = val;
+            ccov[b * nm + a2] = val;
         }
     }
     Some(Cond { o, m, l, logdet, ccov })
@@ -349,12 +355,20 @@ impl ShapeModel {
                 for &i in idx {
                     let r = resp[i * k + c];
                     rsum += r;
+                    // Negligible responsibilities change nothing but cost D^2 each.
+                    if r < 1e-6 {
+                        continue;
+                    }
                     let x = &xhat[c][i];
+                    let mut dx = [0.0; D];
                     for a in 0..D {
-                        let da = r * (x[a] - mu[a]);
+                        dx[a] = x[a] - mu[a];
+                    }
+                    for a in 0..D {
+                        let da = r * dx[a];
                         let row = &mut cv[a * D..(a + 1) * D];
-                        for b in 0..D {
-                            row[b] += da * (x[b] - mu[b]);
+                        for b in a..D {
+                            row[b] += da * dx[b];
                         }
                     }
                 }
@@ -362,6 +376,11 @@ impl ShapeModel {
                     for (b, &ib) in cd.m.iter().enumerate() {
                         cv[ia * D + ib] += rsum * cd.ccov[a * nm + b];
                     }
+                }
+            }
+            for a in 0..D {
+                for b in 0..a {
+                    cv[a * D + b] = cv[b * D + a];
                 }
             }
             let lam = if pooled.is_some() { opts.shrinkage } else { 0.0 };
@@ -495,7 +514,6 @@ fn align_and_condition(c: &Component, mask: u32, x: &[f64; D], noise: f64) -> Op
     }
     let mut cinv_x = xo.clone();
     chol_solve(&l, no, &mut cinv_x);
-    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(u, v)| u * v).sum::<f64>();
     let mut g = [0.0; 9];
     let mut h = [0.0; 3];
     for r in 0..3 {
@@ -530,15 +548,19 @@ fn align_and_condition(c: &Component, mask: u32, x: &[f64; D], noise: f64) -> Op
     let mut var = Vec::with_capacity(m.len() / 2);
     let mut col = vec![0.0; no];
     for (b, &mi) in m.iter().enumerate() {
-        let s: f64 = o.iter().zip(&beta).map(|(&i, bv)| c.cov[mi * D + i] * bv).sum();
+        let row = &c.cov[mi * D..(mi + 1) * D];
+        let mut s = 0.0;
+        for a in 0..no {
+            s += row[o[a]] * beta[a];
+        }
         let t = if mi % 2 == 0 { tx } else { ty };
         xm.push(alpha * c.mean[mi] + t + s);
         // Conditional variance of this coordinate (normalised units).
         for (a, &i) in o.iter().enumerate() {
             col[a] = c.cov[i * D + mi];
         }
-        chol_solve(&l, no, &mut col);
-        let red: f64 = o.iter().zip(&col).map(|(&i, v)| c.cov[mi * D + i] * v).sum();
+        chol_forward(&l, no, &mut col);
+        let red = dot(&col, &col);
         let v = (c.cov[mi * D + mi] - red).max(0.0);
         if b % 2 == 0 {
             var.push(v / 2.0);
@@ -635,12 +657,16 @@ fn cond_mean(c: &Component, cd: &Cond, x: &[f64; D]) -> (Vec<f64>, f64) {
     let r: Vec<f64> = cd.o.iter().map(|&i| x[i] - c.mean[i]).collect();
     let mut a = r.clone();
     chol_solve(&cd.l, no, &mut a);
-    let quad: f64 = r.iter().zip(&a).map(|(u, v)| u * v).sum();
-    let xm = cd
-        .m
-        .iter()
-        .map(|&mi| c.mean[mi] + cd.o.iter().zip(&a).map(|(&i, v)| c.cov[mi * D + i] * v).sum::<f64>())
-        .collect();
+    let quad = dot(&r, &a);
+    let mut xm = Vec::with_capacity(cd.m.len());
+    for &mi in &cd.m {
+        let row = &c.cov[mi * D..(mi + 1) * D];
+        let mut s = c.mean[mi];
+        for t in 0..no {
+            s += row[cd.o[t]] * a[t];
+        }
+        xm.push(s);
+    }
     (xm, quad)
 }
 
@@ -744,5 +770,93 @@ impl Completer for GaussianCompleter {
             }
         }
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::body3d::{Posture, synthetic_view};
+    use crate::PointStatus;
+    use crate::rules::{RuleCompleter, RuleTable};
+
+    fn views(n: usize, seed: u64) -> Vec<Skeleton> {
+        let mut rng = SplitMix64::new(seed);
+        (0..n).filter_map(|_| synthetic_view(&mut rng, Posture::Standing, (0.0, 20.0)).map(|v| v.skeleton)).collect()
+    }
+
+    fn head_error(c: &dyn Completer, test: &[Skeleton]) -> f64 {
+        let head = [Joint::Nose, Joint::LeftEye, Joint::RightEye, Joint::LeftEar, Joint::RightEar];
+        let mut e = 0.0;
+        for s in test {
+            let mut inp = s.clone();
+            for j in head {
+                inp.set_missing(j);
+            }
+            let out = c.complete(&inp);
+            let torso = torso_frame(s).unwrap().1;
+            for j in head {
+                let (p, t) = (out.get(j).unwrap(), s.get(j).unwrap());
+                e += (p.x - t.x).hypot(p.y - t.y) / torso;
+            }
+        }
+        e / (test.len() * head.len()) as f64
+    }
+
+    #[test]
+    fn fitted_prior_beats_convex_rules_on_held_out_synthetic_people() {
+        let train = views(200, 1);
+        let test = views(50, 2);
+        let g = GaussianCompleter::new(ShapeModel::fit(&train, &FitOptions::gaussian()).unwrap(), "g").unwrap();
+        let mix = GaussianCompleter::new(
+            ShapeModel::fit(&train, &FitOptions { components: 3, ..FitOptions::mixture() }).unwrap(),
+            "m",
+        )
+        .unwrap();
+        let rules = RuleCompleter::new(RuleTable::published(), "r");
+        let (eg, em, er) = (head_error(&g, &test), head_error(&mix, &test), head_error(&rules, &test));
+        assert!(eg < 0.5 * er && em < 0.5 * er, "gaussian {eg:.3} mixture {em:.3} rules {er:.3}");
+    }
+
+    #[test]
+    fn completion_is_equivariant_to_image_scale_and_shift() {
+        let train = views(120, 3);
+        let g = GaussianCompleter::new(ShapeModel::fit(&train, &FitOptions::gaussian()).unwrap(), "g").unwrap();
+        let mut s = views(1, 4).remove(0);
+        s.set_missing(Joint::LeftWrist);
+        let mut moved = Skeleton::empty();
+        for (j, p) in s.located() {
+            moved.set_observed(j, crate::Keypoint::new(2.0 * p.x + 100.0, 2.0 * p.y - 50.0, 1.0)).unwrap();
+        }
+        let (a, b) = (g.complete(&s), g.complete(&moved));
+        let (pa, pb) = (a.get(Joint::LeftWrist).unwrap(), b.get(Joint::LeftWrist).unwrap());
+        assert!((2.0 * pa.x + 100.0 - pb.x).abs() < 1e-6 && (2.0 * pa.y - 50.0 - pb.y).abs() < 1e-6);
+        assert!(matches!(a.status(Joint::LeftWrist), PointStatus::Completed { confidence } if confidence > 0.0 && confidence < 1.0));
+    }
+
+    #[test]
+    fn model_round_trips_through_json_and_bad_models_are_rejected() {
+        let m = ShapeModel::fit(&views(60, 5), &FitOptions::gaussian()).unwrap();
+        let js = serde_json::to_string(&m).unwrap();
+        let back: ShapeModel = serde_json::from_str(&js).unwrap();
+        assert!(back.validate().is_ok());
+        let mut bad = back.clone();
+        bad.components[0].mean.pop();
+        assert!(GaussianCompleter::new(bad, "x").is_err());
+        let mut bad = back.clone();
+        bad.components[0].cov[0] = f64::NAN;
+        assert!(bad.validate().is_err());
+        let mut bad = back;
+        bad.components[0].cov[0] = -1.0;
+        assert!(bad.validate().is_err());
+        assert!(matches!(ShapeModel::fit(&[], &FitOptions::gaussian()), Err(PoseError::NotEnoughData { .. })));
+    }
+
+    #[test]
+    fn one_point_gives_nothing_to_align() {
+        let g = GaussianCompleter::new(ShapeModel::fit(&views(60, 6), &FitOptions::gaussian()).unwrap(), "g").unwrap();
+        let mut s = Skeleton::empty();
+        s.set_observed(Joint::Nose, crate::Keypoint::new(5.0, 5.0, 1.0)).unwrap();
+        assert_eq!(g.complete(&s), s);
     }
 }

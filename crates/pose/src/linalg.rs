@@ -35,8 +35,8 @@ pub fn chol_solve(l: &[f64], n: usize, b: &mut [f64]) {
     for i in 0..n {
         let row = &l[i * n..i * n + i];
         let mut s = b[i];
-        for (k, lk) in row.iter().enumerate() {
-            s -= lk * b[k];
+        for k in 0..i {
+            s -= row[k] * b[k];
         }
         b[i] = s / l[i * n + i];
     }
@@ -47,6 +47,29 @@ pub fn chol_solve(l: &[f64], n: usize, b: &mut [f64]) {
         }
         b[i] = s / l[i * n + i];
     }
+}
+
+/// Solves L y = b in place (forward substitution only): |y|^2 = b^T A^-1 b.
+pub fn chol_forward(l: &[f64], n: usize, b: &mut [f64]) {
+    for i in 0..n {
+        let row = &l[i * n..i * n + i];
+        let mut s = b[i];
+        for k in 0..i {
+            s -= row[k] * b[k];
+        }
+        b[i] = s / l[i * n + i];
+    }
+}
+
+/// Dot product (index loop: stays fast in unoptimised test builds).
+pub fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut s = 0.0;
+    for i in 0..n {
+        s += a[i] * b[i];
+    }
+    s
 }
 
 /// log det of A from its Cholesky factor.

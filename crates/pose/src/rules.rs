@@ -426,3 +426,222 @@ impl Completer for RuleCompleter {
         cur
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Keypoint, PointStatus};
+
+    /// A hand-made frontal standing person, ~170 px tall (x right, y down; person's left on the
+    /// image right as when facing the camera).
+    fn person() -> Skeleton {
+        let pts: [(f64, f64); NUM_JOINTS] = [
+            (100.0, 20.0),  // nose
+            (104.0, 16.0),  // left eye
+            (96.0, 16.0),   // right eye
+            (110.0, 19.0),  // left ear
+            (90.0, 19.0),   // right ear
+            (119.0, 40.0),  // left shoulder
+            (81.0, 40.0),   // right shoulder
+            (124.0, 70.0),  // left elbow
+            (76.0, 70.0),   // right elbow
+            (126.0, 95.0),  // left wrist
+            (74.0, 95.0),   // right wrist
+            (110.0, 90.0),  // left hip
+            (90.0, 90.0),   // right hip
+            (111.0, 132.0), // left knee
+            (89.0, 132.0),  // right knee
+            (112.0, 173.0), // left ankle
+            (88.0, 173.0),  // right ankle
+        ];
+        let mut s = Skeleton::empty();
+        for (j, (x, y)) in Joint::ALL.iter().zip(pts) {
+            s.set_observed(*j, Keypoint::new(x, y, 1.0)).unwrap();
+        }
+        s
+    }
+
+    fn sources(r: &Rule) -> Vec<Joint> {
+        match &r.kind {
+            RuleKind::Weighted(t) => t.iter().map(|x| x.0).collect(),
+            RuleKind::Mirror(j) => {
+                let mut v = vec![*j, anchor(*j).unwrap(), anchor(r.target).unwrap()];
+                v.extend([Joint::LeftShoulder, Joint::RightShoulder]);
+                v
+            }
+        }
+    }
+
+    fn only(s: &Skeleton, keep: &[Joint]) -> Skeleton {
+        let mut out = Skeleton::empty();
+        for j in keep {
+            out.set_observed(*j, *s.get(*j).unwrap()).unwrap();
+        }
+        out
+    }
+
+    fn apply_single(r: &Rule, s: &Skeleton) -> Keypoint {
+        let c = RuleCompleter::new(RuleTable { rules: vec![r.clone()] }, "one rule");
+        let out = c.complete(&only(s, &sources(r)));
+        assert!(matches!(out.status(r.target), PointStatus::Completed { .. }), "{:?} did not fire", r);
+        *out.get(r.target).unwrap()
+    }
+
+    #[test]
+    fn every_published_rule_is_convex_and_computes_its_weighted_average() {
+        let p = person();
+        for r in &RuleTable::published().rules {
+            let got = apply_single(r, &p);
+            if let RuleKind::Weighted(terms) = &r.kind {
+                let (ex, ey) = terms.iter().fold((0.0, 0.0), |a, (j, w)| {
+                    let q = p.get(*j).unwrap();
+                    (a.0 + w * q.x, a.1 + w * q.y)
+                });
+                assert!((got.x - ex).abs() < 1e-9 && (got.y - ey).abs() < 1e-9, "{r:?}");
+                // Convex: inside the sources' bounding box.
+                let xs: Vec<f64> = terms.iter().map(|(j, _)| p.get(*j).unwrap().x).collect();
+                let ys: Vec<f64> = terms.iter().map(|(j, _)| p.get(*j).unwrap().y).collect();
+                let inside = |v: f64, s: &[f64]| v >= s.iter().cloned().fold(f64::INFINITY, f64::min) - 1e-9 && v <= s.iter().cloned().fold(f64::NEG_INFINITY, f64::max) + 1e-9;
+                assert!(inside(got.x, &xs) && inside(got.y, &ys), "{r:?}");
+                assert!(terms.iter().all(|(_, w)| (0.0..=1.0).contains(w)));
+            }
+            assert!(got.conf > 0.0 && got.conf < 1.0);
+        }
+    }
+
+    #[test]
+    fn every_affine_rule_lands_near_the_true_point() {
+        let p = person();
+        let torso = 50.0;
+        for r in &RuleTable::affine().rules {
+            let got = apply_single(r, &p);
+            let t = p.get(r.target).unwrap();
+            let err = (got.x - t.x).hypot(got.y - t.y) / torso;
+            // Copy-style last resorts (low fitted quality) are allowed to be rough.
+            let bound = if r.quality >= 0.5 { 0.6 } else { 1.6 };
+            assert!(err < bound, "{} err {err:.2} torso lengths: {r:?}", r.target.name());
+        }
+    }
+
+    #[test]
+    fn mirror_rule_reflects_the_other_side_across_the_mid_line() {
+        let p = person();
+        let rule = Rule { target: Joint::RightElbow, kind: RuleKind::Mirror(Joint::LeftElbow), quality: 0.5 };
+        let got = apply_single(&rule, &p);
+        // The hand-made person is symmetric about x = 100.
+        assert!((got.x - 76.0).abs() < 1e-9 && (got.y - 70.0).abs() < 1e-9, "{got:?}");
+    }
+
+    #[test]
+    fn affine_rules_extrapolate_the_head_above_the_shoulders() {
+        let p = person();
+        let keep = [Joint::LeftShoulder, Joint::RightShoulder, Joint::LeftHip, Joint::RightHip];
+        let convex = RuleCompleter::new(RuleTable::published(), "c").complete(&only(&p, &keep));
+        let affine = RuleCompleter::new(RuleTable::affine(), "a").complete(&only(&p, &keep));
+        let nose_y = |s: &Skeleton| s.get(Joint::Nose).unwrap().y;
+        // Convex rules sink the head onto the shoulder line (y = 40); affine ones lift it.
+        assert!((nose_y(&convex) - 40.0).abs() < 1e-9);
+        assert!(nose_y(&affine) < 35.0, "{}", nose_y(&affine));
+    }
+
+    #[test]
+    fn passes_chain_completions_and_keep_observed_points() {
+        let p = person();
+        let keep = [Joint::LeftShoulder, Joint::RightShoulder, Joint::LeftHip, Joint::RightHip, Joint::LeftElbow];
+        for table in [RuleTable::published(), RuleTable::affine()] {
+            let out = RuleCompleter::new(table, "t").complete(&only(&p, &keep));
+            assert_eq!(out.located_count(), NUM_JOINTS);
+            for j in keep {
+                assert_eq!(out.status(j), PointStatus::Observed);
+                assert_eq!(out.get(j), p.get(j));
+            }
+            // The ankle needs the knee, which needs the hip: a later pass, lower confidence.
+            let (PointStatus::Completed { confidence: knee }, PointStatus::Completed { confidence: ankle }) =
+                (out.status(Joint::LeftKnee), out.status(Joint::LeftAnkle))
+            else {
+                panic!("knee and ankle should be completed");
+            };
+            assert!(ankle < knee);
+        }
+        // One pass only: the ankle cannot be reached.
+        let mut one = RuleCompleter::new(RuleTable::published(), "1");
+        one.max_passes = 1;
+        let out = one.complete(&only(&p, &keep));
+        assert!(out.get(Joint::LeftAnkle).is_none());
+    }
+
+    #[test]
+    fn unreachable_points_stay_missing_not_zero() {
+        let p = person();
+        let out = RuleCompleter::new(RuleTable::published(), "c").complete(&only(&p, &[Joint::Nose]));
+        assert_eq!(out.located_count(), 1);
+        assert!(Joint::ALL.iter().filter(|j| **j != Joint::Nose).all(|j| out.status(*j) == PointStatus::Missing));
+    }
+
+    #[test]
+    fn tables_parse_cover_all_joints_and_round_trip_as_text() {
+        for t in [RuleTable::published(), RuleTable::affine(), RuleTable::parse(AFFINE_RULE_SETS).unwrap()] {
+            for j in Joint::ALL {
+                assert!(t.rules.iter().any(|r| r.target == j), "{}", j.name());
+            }
+            let back = RuleTable::parse(&t.to_text()).unwrap();
+            assert_eq!(back.rules.len(), t.rules.len());
+            for (a, b) in back.rules.iter().zip(&t.rules) {
+                assert_eq!(a.target, b.target);
+                assert!((a.quality - b.quality).abs() < 1e-3);
+            }
+        }
+    }
+
+    #[test]
+    fn parse_rejects_bad_rows_with_line_numbers() {
+        let bad = [
+            "nose <- 0.5 left_eye + 0.4 right_eye",
+            "nose <- 0.5 left_eye 0.5 right_eye",
+            "nosee <- 1.0 left_eye",
+            "left_eye <- mirror left_ear",
+            "nose <- 1.0 nose",
+            "left_eye <- 1.0 nose [1.5]",
+        ];
+        for b in bad {
+            let err = RuleTable::parse(b).unwrap_err();
+            assert!(matches!(err, PoseError::RuleTable { line: 1, .. }), "{b}: {err}");
+        }
+        // A table missing joints is rejected too.
+        assert!(RuleTable::parse("nose <- 0.5 left_eye + 0.5 right_eye").is_err());
+    }
+
+    #[test]
+    fn affine_fit_recovers_known_weights() {
+        // Targets that are an exact affine combination of the sources: nose = 1.5 * mid-shoulder
+        // - 0.5 * mid-hip (extrapolated above the shoulders).
+        let mut rng = crate::rng::SplitMix64::new(3);
+        let mut train = Vec::new();
+        for _ in 0..200 {
+            let mut s = person();
+            for j in Joint::ALL {
+                let p = *s.get(j).unwrap();
+                s.set_observed(j, Keypoint::new(p.x + 6.0 * rng.normal(), p.y + 6.0 * rng.normal(), 1.0)).unwrap();
+            }
+            let (sx, sy) = s.midpoint(Joint::LeftShoulder, Joint::RightShoulder).unwrap();
+            let (hx, hy) = s.midpoint(Joint::LeftHip, Joint::RightHip).unwrap();
+            s.set_observed(Joint::Nose, Keypoint::new(1.5 * sx - 0.5 * hx, 1.5 * sy - 0.5 * hy, 1.0)).unwrap();
+            train.push(s);
+        }
+        let sets = RuleTable::parse(AFFINE_RULE_SETS).unwrap();
+        let fitted = sets.fit_affine(&train, 1e-6);
+        let rule = fitted
+            .rules
+            .iter()
+            .find(|r| {
+                r.target == Joint::Nose
+                    && matches!(&r.kind, RuleKind::Weighted(t) if t.len() == 4 && t[0].0 == Joint::LeftShoulder && t[2].0 == Joint::LeftHip)
+            })
+            .unwrap();
+        let RuleKind::Weighted(t) = &rule.kind else { unreachable!() };
+        for (got, want) in t.iter().map(|x| x.1).zip([0.75, 0.75, -0.25, -0.25]) {
+            assert!((got - want).abs() < 0.02, "{t:?}");
+        }
+        assert!(rule.quality > 0.9);
+    }
+}
