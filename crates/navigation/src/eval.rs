@@ -458,14 +458,24 @@ impl fmt::Display for AltitudeReport {
                     .unwrap_or_else(|| "-".into()),
             )?;
         }
+        let misses = |pick: fn(&AltitudeRow) -> f64| {
+            let v: Vec<String> = self
+                .rows
+                .iter()
+                .filter(|r| r.height_m <= 50.0 && (pick(r).is_nan() || pick(r) > r.aim_m))
+                .map(|r| format!("{} m", r.height_m))
+                .collect();
+            if v.is_empty() {
+                "met".to_string()
+            } else {
+                format!("NOT met at {}", v.join(", "))
+            }
+        };
         write!(
             f,
-            "aim (p90 within max(0.5 m, 2 %) up to 50 m): {}",
-            if self.aim_met_up_to_50m {
-                "met"
-            } else {
-                "NOT met"
-            }
+            "aim max(0.5 m, 2 %) up to 50 m: MAE {}; p90 {}",
+            misses(|r| r.mae_m),
+            misses(|r| r.p90_m)
         )
     }
 }
