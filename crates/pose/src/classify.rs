@@ -267,3 +267,69 @@ impl fmt::Display for SyntheticReport {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::body3d::{BodyModel, BodyPose, Pinhole, body_joints, body_to_world, look_at, project_joints, to_world};
+    use nalgebra::Point3;
+
+    /// A body seen from a camera 8 m away at a given elevation, body yaw relative to the camera.
+    fn view(posture: Posture, pose: Option<BodyPose>, yaw_deg: f64, elev_deg: f64) -> (Skeleton, [f64; 4]) {
+        let m = BodyModel::standard(1.70);
+        let pose = pose.unwrap_or_else(|| BodyPose::neutral(posture));
+        // Camera on the world -x side looking at the pelvis; body yaw 180 faces the camera.
+        let j = to_world(&body_joints(&m, &pose), &body_to_world(0.0, 0.0, 0.0, yaw_deg.to_radians()));
+        let c = Point3::from((j.joints[11].coords + j.joints[12].coords) / 2.0);
+        let e = elev_deg.to_radians();
+        let eye = c + nalgebra::Vector3::new(-8.0 * e.cos(), 0.0, 8.0 * e.sin());
+        let cam = Pinhole { fx: 900.0, fy: 900.0, cx: 640.0, cy: 360.0, width: 1280, height: 720 };
+        let (s, b) = project_joints(&j, &look_at(&eye, &c).unwrap(), &cam);
+        (s, b.unwrap())
+    }
+
+    #[test]
+    fn standing_facing_and_profile() {
+        let (s, b) = view(Posture::Standing, None, 180.0, 5.0);
+        let e = classify(&s, Some(b));
+        assert_eq!((e.class, e.view), (PoseClass::Standing, View::Facing));
+        assert!(e.confidence > 0.5);
+        let (s, b) = view(Posture::Standing, None, 90.0, 5.0);
+        assert_eq!(classify(&s, Some(b)).view, View::Profile);
+    }
+
+    #[test]
+    fn sitting_on_a_seat_in_profile_and_facing() {
+        for yaw in [90.0, 180.0] {
+            let (s, b) = view(Posture::Sitting, None, yaw, 10.0);
+            assert_eq!(classify(&s, Some(b)).class, PoseClass::Sitting, "yaw {yaw}");
+        }
+    }
+
+    #[test]
+    fn lying_across_and_along_the_view() {
+        for yaw in [0.0, 90.0] {
+            let (s, b) = view(Posture::Lying, None, yaw, 15.0);
+            assert_eq!(classify(&s, Some(b)).class, PoseClass::Lying, "yaw {yaw}");
+        }
+    }
+
+    #[test]
+    fn without_torso_falls_back_on_the_box_or_unknown() {
+        let s = Skeleton::empty();
+        assert_eq!(classify(&s, None).class, PoseClass::Unknown);
+        assert_eq!(classify(&s, Some([0.0, 0.0, 50.0, 200.0])).class, PoseClass::Standing);
+        assert_eq!(classify(&s, Some([0.0, 0.0, 200.0, 50.0])).class, PoseClass::Lying);
+        assert_eq!(classify(&s, Some([0.0, 0.0, f64::NAN, 50.0])).class, PoseClass::Unknown);
+    }
+
+    #[test]
+    fn synthetic_evaluation_separates_postures_at_low_elevation() {
+        let r = evaluate_synthetic(60, 11, (0.0, 35.0));
+        assert!(r.class_accuracy > 0.85, "{r}");
+        for i in 0..3 {
+            assert!(r.class[i][i] as f64 > 0.75 * 60.0, "{r}");
+            assert!(r.distance_median_rel_err[i] < 0.2, "{r}");
+        }
+    }
+}

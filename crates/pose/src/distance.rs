@@ -183,3 +183,108 @@ fn distance_by(
     let distance_m = focal_px * real_m / size_px;
     Ok(DistanceEstimate { distance_m, sigma_m: distance_m * rel, measure, image_size_px: size_px })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Keypoint;
+
+    fn pose(class: PoseClass, view: View) -> PoseEstimate {
+        PoseEstimate { class, view, confidence: 0.9 }
+    }
+
+    /// Upright body with shoulders 38 px apart, a 132.43 px (= 0.779 * 170 px) chain and 30 px
+    /// upper arms: at focal 1000 px the standard sizes all say 10 m.
+    fn body(completed_knees: bool) -> Skeleton {
+        let mut s = Skeleton::empty();
+        let mut put = |j, x, y| s.set_observed(j, Keypoint::new(x, y, 1.0)).unwrap();
+        put(Joint::LeftShoulder, 119.0, 100.0);
+        put(Joint::RightShoulder, 81.0, 100.0);
+        put(Joint::LeftElbow, 119.0, 130.0);
+        put(Joint::RightElbow, 81.0, 125.0);
+        put(Joint::LeftHip, 110.0, 148.96);
+        put(Joint::RightHip, 90.0, 148.96);
+        put(Joint::LeftAnkle, 110.0, 232.43);
+        put(Joint::RightAnkle, 90.0, 232.43);
+        if completed_knees {
+            s.set_completed(Joint::LeftKnee, 110.0, 190.61, 0.5).unwrap();
+            s.set_completed(Joint::RightKnee, 90.0, 190.61, 0.5).unwrap();
+        } else {
+            put(Joint::LeftKnee, 110.0, 190.61);
+            put(Joint::RightKnee, 90.0, 190.61);
+        }
+        s
+    }
+
+    #[test]
+    fn measure_follows_pose_and_gives_pinhole_distance() {
+        let s = body(false);
+        let sizes = BodySizes::default();
+        let cases = [
+            (PoseClass::Standing, View::Facing, Measure::Height, 170.0),
+            (PoseClass::Lying, View::Profile, Measure::Height, 170.0),
+            (PoseClass::Sitting, View::Facing, Measure::ShoulderWidth, 38.0),
+            (PoseClass::Sitting, View::Profile, Measure::UpperArm, 30.0),
+        ];
+        for (c, v, m, px) in cases {
+            let d = distance(&s, &pose(c, v), 1000.0, &sizes).unwrap();
+            assert_eq!(d.measure, m);
+            assert!((d.image_size_px - px).abs() < 0.05, "{d:?}");
+            assert!((d.distance_m - 10.0).abs() < 0.02, "{d:?}");
+            assert!(d.sigma_m > 0.04 * 10.0 && d.sigma_m < 0.2 * 10.0, "{d:?}");
+        }
+        let lying = distance(&s, &pose(PoseClass::Lying, View::Profile), 1000.0, &sizes).unwrap();
+        let standing = distance(&s, &pose(PoseClass::Standing, View::Facing), 1000.0, &sizes).unwrap();
+        assert!(lying.sigma_m > standing.sigma_m);
+    }
+
+    #[test]
+    fn completed_points_widen_sigma_and_sizes_are_configurable() {
+        let p = pose(PoseClass::Standing, View::Facing);
+        let a = distance(&body(false), &p, 1000.0, &BodySizes::default()).unwrap();
+        let b = distance(&body(true), &p, 1000.0, &BodySizes::default()).unwrap();
+        assert!(b.sigma_m > a.sigma_m);
+        let child = BodySizes { height_m: 1.20, ..BodySizes::default() };
+        let c = distance(&body(false), &p, 1000.0, &child).unwrap();
+        assert!((c.distance_m - 10.0 * 1.20 / 1.70).abs() < 0.02);
+    }
+
+    #[test]
+    fn foreshortened_chain_switches_to_shoulder_width() {
+        // Halve all vertical offsets (shoulder line is horizontal, so its width is kept):
+        // the chain says 20 m, the shoulders still say 10 m.
+        let s0 = body(false);
+        let mut s = Skeleton::empty();
+        for (j, p) in s0.located() {
+            s.set_observed(j, Keypoint::new(p.x, 100.0 + (p.y - 100.0) / 2.0, 1.0)).unwrap();
+        }
+        let d = distance(&s, &pose(PoseClass::Lying, View::Facing), 1000.0, &BodySizes::default()).unwrap();
+        assert_eq!(d.measure, Measure::ShoulderWidth);
+        assert!((d.distance_m - 10.0).abs() < 0.05);
+    }
+
+    #[test]
+    fn bad_inputs_are_errors() {
+        let s = body(false);
+        let p = pose(PoseClass::Standing, View::Facing);
+        for f in [0.0, -1.0, f64::NAN] {
+            assert!(matches!(distance(&s, &p, f, &BodySizes::default()), Err(PoseError::InvalidParameter { .. })));
+        }
+        let bad = BodySizes { height_m: 0.0, ..BodySizes::default() };
+        assert!(distance(&s, &p, 1000.0, &bad).is_err());
+        let mut no_legs = s.clone();
+        no_legs.set_missing(Joint::LeftAnkle);
+        no_legs.set_missing(Joint::RightAnkle);
+        match distance(&no_legs, &p, 1000.0, &BodySizes::default()) {
+            Err(PoseError::MeasureUnavailable { missing, .. }) => assert_eq!(missing, vec!["left_ankle", "right_ankle"]),
+            other => panic!("{other:?}"),
+        }
+        let mut tiny = Skeleton::empty();
+        tiny.set_observed(Joint::LeftShoulder, Keypoint::new(0.0, 0.0, 1.0)).unwrap();
+        tiny.set_observed(Joint::RightShoulder, Keypoint::new(1.0, 0.0, 1.0)).unwrap();
+        assert!(matches!(
+            distance(&tiny, &pose(PoseClass::Sitting, View::Facing), 1000.0, &BodySizes::default()),
+            Err(PoseError::MeasureTooSmall { .. })
+        ));
+    }
+}
