@@ -729,6 +729,47 @@ mod tests {
     }
 
     #[test]
+    fn published_receiver_examples() {
+        // u-blox protocol manual GGA / RMC examples and a NovAtel DGPS GGA, checksums as printed.
+        let Sentence::Gga(g) = parse_sentence(
+            "$GPGGA,092725.00,4717.11399,N,00833.91590,E,1,08,1.01,499.6,M,48.0,M,,*5B",
+        )
+        .unwrap() else {
+            panic!()
+        };
+        assert!((g.lat_deg.unwrap() - (47.0 + 17.11399 / 60.0)).abs() < 1e-12);
+        assert!((g.ellipsoidal_height_m().unwrap() - 547.6).abs() < 1e-9);
+        let Sentence::Rmc(r) = parse_sentence(
+            "$GPRMC,083559.00,A,4717.11437,N,00833.91522,E,0.004,77.52,091202,,,A*57",
+        )
+        .unwrap() else {
+            panic!()
+        };
+        assert_eq!(r.mode, Some('A'));
+        assert_eq!(r.magnetic_variation_deg, None);
+        assert_eq!(r.date.unwrap().year, 2002);
+        let Sentence::Gga(g) = parse_sentence(
+            "$GPGGA,172814.0,3723.46587704,N,12202.26957864,W,2,6,1.2,18.893,M,-25.669,M,2.0,0031*4F",
+        )
+        .unwrap() else {
+            panic!()
+        };
+        assert_eq!(g.quality, FixQuality::Dgps);
+        assert!((g.lon_deg.unwrap() + (122.0 + 2.269_578_64 / 60.0)).abs() < 1e-12);
+        assert!((g.ellipsoidal_height_m().unwrap() - (18.893 - 25.669)).abs() < 1e-9);
+        assert_eq!(g.dgps_age_s, Some(2.0));
+        let Sentence::Gns(n) = parse_sentence(
+            "$GNGNS,014035.00,4332.69262,S,17235.48549,E,RR,13,0.9,25.63,11.24,,*70",
+        )
+        .unwrap() else {
+            panic!()
+        };
+        assert_eq!(n.quality, FixQuality::RtkFixed);
+        assert!(n.lat_deg.unwrap() < -43.5);
+        assert_eq!(n.satellites, Some(13));
+    }
+
+    #[test]
     fn southern_western_hemispheres_are_negative() {
         let s = with_checksum(
             "GNGGA,010203.50,3351.5000,S,15112.7500,W,4,20,0.6,12.0,M,22.0,M,1.0,0001",
