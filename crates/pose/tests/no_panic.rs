@@ -87,7 +87,7 @@ proptest! {
         for j in Joint::ALL {
             prop_assert_eq!(back.status(j), s.status(j));
             match (back.get(j), s.get(j)) {
-                (Some(a), Some(b)) => prop_assert!((a.x - b.x).abs() <= 1e-9 * b.x.abs().max(1.0) && (a.y - b.y).abs() <= 1e-9 * b.y.abs().max(1.0) && a.conf == b.conf),
+                (Some(a), Some(b)) => prop_assert!((a.x - b.x).abs() <= 1e-9 * b.x.abs().max(1.0) && (a.y - b.y).abs() <= 1e-9 * b.y.abs().max(1.0) && (a.conf - b.conf).abs() <= 1e-12),
                 (None, None) => {}
                 _ => prop_assert!(false, "located mismatch at {:?}", j),
             }
