@@ -60,8 +60,19 @@ impl TrackState {
         self.snap.smoothed_position = self.ema.push(p);
         self.snap.last_seen = m.t;
         self.snap.hits += 1;
-        *self.snap.sources.entry(m.source.clone()).or_insert(0) += 1;
-        *self.class_votes.entry(m.class.clone()).or_insert(0) += 1;
+        // get_mut first: the keys are Strings and this runs for every associated measurement.
+        match self.snap.sources.get_mut(&m.source) {
+            Some(n) => *n += 1,
+            None => {
+                self.snap.sources.insert(m.source.clone(), 1);
+            }
+        }
+        match self.class_votes.get_mut(&m.class) {
+            Some(n) => *n += 1,
+            None => {
+                self.class_votes.insert(m.class.clone(), 1);
+            }
+        }
         // Highest count wins; among equals the alphabetically first, so the label is deterministic.
         let best =
             self.class_votes
@@ -268,13 +279,28 @@ impl Tracker {
         subset: &[usize],
     ) -> Vec<(usize, usize, f64)> {
         let mut pairs = Vec::new();
+        // Sweep on x: yᵀS⁻¹y ≥ y_x² / S_xx for any positive definite S, so a measurement further
+        // than sqrt(γ · (P_xx + max R_xx)) from a track in x cannot be inside its gate. With many
+        // tracks this replaces the all-pairs test by a binary search per track.
+        let mut by_x: Vec<(f64, usize)> =
+            subset.iter().map(|&mj| (ms[mj].position.x, mj)).collect();
+        by_x.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let max_rxx = subset
+            .iter()
+            .map(|&mj| ms[mj].covariance[(0, 0)])
+            .fold(0.0, f64::max);
         for (ti, id) in ids.iter().enumerate() {
             let Some(s) = self.tracks.get(id) else {
                 continue;
             };
             let p = s.kf.position();
             let pc = s.kf.position_covariance();
-            for &mj in subset {
+            let reach = (self.gate * (pc[(0, 0)] + max_rxx)).sqrt();
+            let start = by_x.partition_point(|e| e.0 < p.x - reach);
+            for &(mx, mj) in &by_x[start..] {
+                if mx > p.x + reach {
+                    break;
+                }
                 let m = &ms[mj];
                 let y = m.position - p;
                 let (a, b, d) = (
@@ -286,8 +312,7 @@ impl Tracker {
                 if det.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
                     continue;
                 }
-                // yᵀ S⁻¹ y for the symmetric 2×2 S = [[a, b], [b, d]], written out: this loop is the
-                // hot path with many tracks.
+                // yᵀ S⁻¹ y for the symmetric 2×2 S = [[a, b], [b, d]], written out (hot path).
                 let d2 = (d * y.x * y.x - 2.0 * b * y.x * y.y + a * y.y * y.y) / det;
                 if d2 <= self.gate {
                     pairs.push((ti, mj, d2));
@@ -450,12 +475,14 @@ impl Tracker {
             let Some(s) = self.tracks.get_mut(id) else {
                 continue;
             };
-            if hit[ti] {
-                s.windows.entry(scan.source.clone()).or_default().push(true);
-            } else if let Some(w) = s.windows.get_mut(&scan.source) {
-                w.push(false);
-            } else {
-                continue;
+            match s.windows.get_mut(&scan.source) {
+                Some(w) => w.push(hit[ti]),
+                None if hit[ti] => {
+                    let mut w = Window::default();
+                    w.push(true);
+                    s.windows.insert(scan.source.clone(), w);
+                }
+                None => continue,
             }
             match s.snap.status {
                 TrackStatus::Tentative => {
