@@ -1,6 +1,7 @@
 //! Prints the altitude evaluation table (default settings, then sensitivity variants).
 //! `cargo run --release -p sarmap-navigation --example eval_altitude [-- --json]`
 
+use sarmap_navigation::altitude::AltitudeConfig;
 use sarmap_navigation::eval::{AltitudeEvalOptions, evaluate_altitude};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -29,6 +30,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             "busy car park: 15-25 vehicles",
             AltitudeEvalOptions {
                 vehicles_per_frame: (15, 25),
+                ..base.clone()
+            },
+        ),
+        (
+            "estimator requires 2 agreeing boxes (min_used = 2)",
+            AltitudeEvalOptions {
+                estimator: AltitudeConfig {
+                    min_used: 2,
+                    ..AltitudeConfig::default()
+                },
                 ..base.clone()
             },
         ),

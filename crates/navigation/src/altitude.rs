@@ -30,6 +30,14 @@ pub enum AltitudeError {
         /// Count per filter reason, e.g. `aspect=2 class=1`.
         reasons: String,
     },
+    /// Fewer boxes survived than [`AltitudeConfig::min_used`] requires.
+    #[error("only {used} vehicle boxes survived filtering and outlier rejection, {need} required")]
+    TooFewBoxes {
+        /// Boxes that survived.
+        used: usize,
+        /// Required.
+        need: usize,
+    },
     /// The camera attitude is not finite or points the camera at or above the horizon.
     #[error(
         "invalid camera attitude: pitch {pitch_from_nadir_rad} rad, roll {roll_rad} rad ({why})"
@@ -220,6 +228,13 @@ pub struct AltitudeConfig {
     pub mad_gate: f64,
     /// Huber tuning constant in standardised residuals (1.345 = 95 % Gaussian efficiency).
     pub huber_c: f64,
+    /// Fewest boxes that must survive for an estimate (1 accepts a single, unverifiable box).
+    #[serde(default = "one")]
+    pub min_used: usize,
+}
+
+fn one() -> usize {
+    1
 }
 
 impl Default for AltitudeConfig {
@@ -242,6 +257,7 @@ impl Default for AltitudeConfig {
             fleet_width_sigma_rel: 0.01,
             mad_gate: 3.5,
             huber_c: 1.345,
+            min_used: 1,
         }
     }
 }
@@ -476,6 +492,13 @@ pub fn estimate_altitude_detailed(
         }
     }
 
+    if kept.len() < cfg.min_used.max(1) {
+        return Err(AltitudeError::TooFewBoxes {
+            used: kept.len(),
+            need: cfg.min_used,
+        });
+    }
+
     // Stage 2: Huber M-estimator by IRLS, started at the median.
     let mut mu = med;
     let mut hw = vec![1.0; kept.len()];
@@ -515,7 +538,7 @@ pub fn estimate_altitude_detailed(
         .sum::<f64>()
         / (sum_a * sum_a);
     let n = kept.len();
-    let birge = if n >= 3 {
+    let birge = if n >= 2 {
         let chi2: f64 = kept
             .iter()
             .zip(&hw)
@@ -999,6 +1022,32 @@ pub(crate) mod tests {
         assert_eq!(out[7].status, BoxStatus::Aspect);
         assert_eq!(out[8].status, BoxStatus::UnknownClass);
         assert_eq!(out[9].status, BoxStatus::LowScore);
+    }
+
+    #[test]
+    fn min_used_refuses_single_box() {
+        let q = project_car(
+            &cam(),
+            &CameraAttitude::NADIR,
+            30.0,
+            (0.0, 0.0),
+            4.5,
+            1.85,
+            0.8,
+            0.0,
+        )
+        .unwrap();
+        let boxes = [obb_of_quad(&q, "car", 0.9)];
+        let cfg = AltitudeConfig {
+            min_used: 2,
+            ..AltitudeConfig::default()
+        };
+        assert_eq!(
+            estimate_altitude(&boxes, &cam(), &CameraAttitude::NADIR, &cfg),
+            Err(AltitudeError::TooFewBoxes { used: 1, need: 2 })
+        );
+        let one = AltitudeConfig::default();
+        assert!(estimate_altitude(&boxes, &cam(), &CameraAttitude::NADIR, &one).is_ok());
     }
 
     #[test]

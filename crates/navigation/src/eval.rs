@@ -56,6 +56,8 @@ pub struct AltitudeEvalOptions {
     pub van_as_car_fraction: f64,
     /// False car-labelled boxes per frame: uniform in 0..=this.
     pub max_false_boxes: usize,
+    /// Estimator settings under test.
+    pub estimator: AltitudeConfig,
 }
 
 impl Default for AltitudeEvalOptions {
@@ -77,6 +79,7 @@ impl Default for AltitudeEvalOptions {
             van_fraction: 0.15,
             van_as_car_fraction: 0.5,
             max_false_boxes: 2,
+            estimator: AltitudeConfig::default(),
         }
     }
 }
@@ -141,7 +144,7 @@ pub fn evaluate_altitude(opts: &AltitudeEvalOptions) -> Result<AltitudeReport, A
         f64::from(opts.image_width) / 2.0,
         f64::from(opts.image_height) / 2.0,
     )?;
-    let cfg = AltitudeConfig::default();
+    let cfg = opts.estimator.clone();
     for (what, v) in [
         ("corner_sigma_px", opts.corner_sigma_px),
         ("roll_sigma_deg", opts.roll_sigma_deg),

@@ -184,7 +184,7 @@ pub fn fit_focal(
         let att = f.attitude.as_ref().unwrap_or(default_attitude);
         match estimate_altitude(&f.boxes, cam, att, cfg) {
             Ok(e) => used.push((f, h, 1.0 / (e.sigma_m * e.sigma_m))),
-            Err(AltitudeError::NoUsableBoxes { .. }) => {}
+            Err(AltitudeError::NoUsableBoxes { .. } | AltitudeError::TooFewBoxes { .. }) => {}
             Err(e) => return Err(e.into()),
         }
     }

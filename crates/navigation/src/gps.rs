@@ -38,6 +38,16 @@ pub struct GpsFix {
     pub received_s: f64,
 }
 
+impl GpsFix {
+    /// WGS84 position with ellipsoidal height, when the receiver gave MSL altitude and geoid
+    /// separation (or an ellipsoidal height directly); `None` otherwise, because MSL used as
+    /// ellipsoidal height is off by the geoid undulation (up to ~100 m).
+    pub fn geodetic(&self) -> Option<sarmap_geometry::Geodetic> {
+        let h = self.ellipsoidal_height_m?;
+        sarmap_geometry::Geodetic::new(self.lat_deg, self.lon_deg, h).ok()
+    }
+}
+
 /// Thresholds for accepting a fix and declaring a dropout.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct FixTrackerConfig {
@@ -479,6 +489,8 @@ mod tests {
         assert_eq!(fix.course_deg, Some(84.4));
         assert!((fix.unix_time_s.unwrap() - 764_426_119.0).abs() < 1e-6);
         assert!((fix.ellipsoidal_height_m.unwrap() - 592.3).abs() < 1e-9);
+        let g = fix.geodetic().unwrap();
+        assert!((g.alt_m - 592.3).abs() < 1e-9 && (g.lat_deg - fix.lat_deg).abs() < 1e-15);
     }
 
     #[test]
@@ -490,6 +502,7 @@ mod tests {
             panic!()
         };
         assert!(fix.alt_msl_m.is_none());
+        assert!(fix.geodetic().is_none());
         assert!(fix.speed_mps.is_some());
         let v = line("GPRMC,123520,V,,,,,,,230394,,");
         assert!(tr.push_line(&v, 1.0).unwrap().is_some());
