@@ -153,7 +153,10 @@ fn dlt_normalized(
             a[(2 * i + 1, k)] = r1[k];
         }
     }
-    let svd = a.svd(false, true);
+    // QR first: R (9x9) has A's singular values and right singular vectors, and a static
+    // 9x9 SVD is ~10x faster than nalgebra's dynamic SVD of the tall 2n x 9 matrix.
+    let r: SMatrix<f64, 9, 9> = a.qr().r().fixed_view::<9, 9>(0, 0).into_owned();
+    let svd = r.svd(false, true);
     let vt = svd.v_t.ok_or(GeometryError::Singular {
         what: "DLT system (SVD failed)",
         condition: f64::INFINITY,
@@ -165,6 +168,36 @@ fn dlt_normalized(
     let h = vt.row(imin);
     let m = Matrix3::new(h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], h[8]);
     Ok((m, sv[i8] / sv[imax]))
+}
+
+/// Exact 4-point solve in normalised coordinates with h33 = 1 (8x8 LU, no SVD). `None` when
+/// the system is (near) singular, e.g. when h33 ≈ 0; callers then fall back to the SVD.
+fn four_point_normalized(src: &[Point2<f64>], dst: &[Point2<f64>]) -> Option<Matrix3<f64>> {
+    let mut a = SMatrix::<f64, 8, 8>::zeros();
+    let mut b = SVector::<f64, 8>::zeros();
+    for (i, (s, d)) in src.iter().zip(dst).enumerate() {
+        let (x, y, u, v) = (s.x, s.y, d.x, d.y);
+        a.row_mut(2 * i)
+            .copy_from_slice(&[x, y, 1.0, 0.0, 0.0, 0.0, -u * x, -u * y]);
+        a.row_mut(2 * i + 1)
+            .copy_from_slice(&[0.0, 0.0, 0.0, x, y, 1.0, -v * x, -v * y]);
+        b[2 * i] = u;
+        b[2 * i + 1] = v;
+    }
+    let lu = a.lu();
+    // Pivot-ratio guard: normalised data has O(1) entries, so tiny pivots mean near-singular.
+    let u = lu.u();
+    let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
+    for k in 0..8 {
+        lo = lo.min(u[(k, k)].abs());
+        hi = hi.max(u[(k, k)].abs());
+    }
+    if lo.is_nan() || lo <= 1e-10 * hi {
+        return None;
+    }
+    let h = lu.solve(&b)?;
+    let m = Matrix3::new(h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], 1.0);
+    m.iter().all(|v| v.is_finite()).then_some(m)
 }
 
 /// Scales so |h33| = 1 (or unit Frobenius norm when h33 ≈ 0) and `w > 0` at the given points.
@@ -264,10 +297,16 @@ fn refine_lm(m: Matrix3<f64>, src: &[Point2<f64>], dst: &[Point2<f64>]) -> Matri
             h = cand;
             (cost, jtj, jtr) = cost_and_normal(&h, true);
             lambda = (lambda * 0.1).max(1e-12);
-            if rel < 1e-14 || step.norm() < 1e-15 * (1.0 + h.norm()) {
+            // Gauss–Newton converges about quadratically here, so a 1e-12 relative gain
+            // leaves a negligible remainder.
+            if rel < 1e-12 || step.norm() < 1e-15 * (1.0 + h.norm()) {
                 break;
             }
         } else {
+            // A step that changes the cost only at round-off level means we are at the minimum.
+            if c_new.is_finite() && (c_new - cost).abs() <= 1e-12 * cost {
+                break;
+            }
             lambda *= 10.0;
             if lambda > 1e12 {
                 break;
@@ -294,7 +333,16 @@ fn fit(
         check_not_collinear(&ns, "source")?;
         check_not_collinear(&nd, "destination")?;
     }
-    let (mut hn, ratio) = dlt_normalized(&ns, &nd)?;
+    // Four points in general position (checked above) determine H exactly.
+    let fast = if src.len() == 4 {
+        four_point_normalized(&ns, &nd)
+    } else {
+        None
+    };
+    let (mut hn, ratio) = match fast {
+        Some(m) => (m, 1.0),
+        None => dlt_normalized(&ns, &nd)?,
+    };
     if ratio.is_nan() || ratio <= RANK_EPS {
         return Err(GeometryError::DegenerateConfiguration {
             reason: format!(
