@@ -611,3 +611,81 @@ impl Tracker {
         self.tracks.insert(id, s);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Matrix2;
+
+    fn m(t: f64, x: f64, y: f64, var: f64, rho: f64) -> Measurement {
+        let c = rho * var;
+        Measurement {
+            t,
+            source: SourceId::from("s"),
+            position: Vector2::new(x, y),
+            covariance: Matrix2::new(var, c, c, var * 2.0),
+            class: "person".into(),
+            score: 0.5,
+            meta: None,
+        }
+    }
+
+    /// The x-sweep must find exactly the pairs the all-pairs chi-square test finds.
+    #[test]
+    fn sweep_gating_equals_all_pairs() {
+        let cfg = TrackerConfig {
+            reorder_window_s: 0.0,
+            ..TrackerConfig::default()
+        };
+        let mut tr = Tracker::new(cfg).unwrap();
+        // A deterministic scatter of tracks with different covariances (born at different times).
+        let mut seed = 12345u64;
+        let mut next = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for k in 0..60 {
+            let t = f64::from(k) * 0.01;
+            tr.push(m(t, next() * 20.0, next() * 20.0, 0.01 + next() * 0.2, 0.5))
+                .unwrap();
+            tr.advance_to(t).unwrap();
+        }
+        tr.advance_to(1.0).unwrap();
+        let ids: Vec<TrackId> = tr.tracks.keys().copied().collect();
+        let ms: Vec<Measurement> = (0..200)
+            .map(|_| {
+                m(
+                    1.0,
+                    next() * 20.0,
+                    next() * 20.0,
+                    0.005 + next() * 0.5,
+                    next() - 0.5,
+                )
+            })
+            .collect();
+        let all: Vec<usize> = (0..ms.len()).collect();
+        let mut fast = tr.gate_pairs(&ids, &ms, &all);
+        let mut brute = Vec::new();
+        for (ti, id) in ids.iter().enumerate() {
+            for (mj, mm) in ms.iter().enumerate() {
+                let inn = tr.tracks[id].kf.innovation(&mm.position, &mm.covariance);
+                if inn.mahalanobis2 <= tr.gate {
+                    brute.push((ti, mj, inn.mahalanobis2));
+                }
+            }
+        }
+        fast.sort_by(|a, b| (a.0, a.1).cmp(&(b.0, b.1)));
+        assert!(
+            brute.len() > 20,
+            "the case exercises gating: {}",
+            brute.len()
+        );
+        assert_eq!(fast.len(), brute.len());
+        for (f, b) in fast.iter().zip(&brute) {
+            assert_eq!((f.0, f.1), (b.0, b.1));
+            assert!((f.2 - b.2).abs() < 1e-9 * b.2.max(1.0));
+        }
+    }
+}
