@@ -676,7 +676,7 @@ mod tests {
                 }
             }
         }
-        fast.sort_by(|a, b| (a.0, a.1).cmp(&(b.0, b.1)));
+        fast.sort_by_key(|a| (a.0, a.1));
         assert!(
             brute.len() > 20,
             "the case exercises gating: {}",
