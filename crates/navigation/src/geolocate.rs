@@ -229,6 +229,128 @@ pub fn geolocate_pixel(
     })
 }
 
+/// 1-sigma uncertainties of the inputs to a geolocation.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct GeolocationSigmas {
+    /// Detector noise on the contact pixel (px, per axis).
+    pub pixel: f64,
+    /// Camera height above ground / terrain height error (m).
+    pub height_m: f64,
+    /// Heading error (degrees).
+    pub heading_deg: f64,
+    /// Camera pitch and roll error (degrees, each).
+    pub attitude_deg: f64,
+    /// Horizontal GPS position error (m, per axis).
+    pub position_m: f64,
+}
+
+impl Default for GeolocationSigmas {
+    fn default() -> Self {
+        // A consumer GNSS + IMU drone: 2 px detector noise, 1 m height, 2° heading (magnetometer),
+        // 0.5° gimbal, 1.5 m horizontal GPS.
+        Self {
+            pixel: 2.0,
+            height_m: 1.0,
+            heading_deg: 2.0,
+            attitude_deg: 0.5,
+            position_m: 1.5,
+        }
+    }
+}
+
+/// [`geolocate_pixel`] plus the 2x2 horizontal covariance (east, north; m²) of the ground point,
+/// by first-order propagation of `sigmas` through central differences of the full ray cast
+/// (so tilt, terrain and distortion are all accounted for).
+pub fn geolocate_with_covariance(
+    cam: &PinholeCamera,
+    pose: &DronePose,
+    px: &Point2<f64>,
+    ground: &Ground<'_>,
+    sigmas: &GeolocationSigmas,
+) -> Result<(Geolocation, nalgebra::Matrix2<f64>), GeolocateError> {
+    for (what, v) in [
+        ("sigma pixel", sigmas.pixel),
+        ("sigma height_m", sigmas.height_m),
+        ("sigma heading_deg", sigmas.heading_deg),
+        ("sigma attitude_deg", sigmas.attitude_deg),
+        ("sigma position_m", sigmas.position_m),
+    ] {
+        if !(v.is_finite() && v >= 0.0) {
+            return Err(GeolocateError::InvalidInput {
+                what,
+                value: v,
+                expected: "finite and >= 0",
+            });
+        }
+    }
+    let base = geolocate_pixel(cam, pose, px, ground)?;
+    let mut cov = nalgebra::Matrix2::identity() * sigmas.position_m.powi(2);
+    // Each input perturbed by ±h (small against its sigma so curvature does not leak in); a
+    // perturbation that fails (ray tips over the horizon) makes the covariance unbounded.
+    let mut add = |sigma: f64, h: f64, f: &dyn Fn(f64) -> Result<Geolocation, GeolocateError>| {
+        if sigma == 0.0 {
+            return Ok(());
+        }
+        let plus = f(h)?;
+        let minus = f(-h)?;
+        let j = (plus.offset_enu_m.xy() - minus.offset_enu_m.xy()) / (2.0 * h);
+        cov += j * j.transpose() * sigma * sigma;
+        Ok::<(), GeolocateError>(())
+    };
+    add(sigmas.pixel, 0.25, &|e| {
+        geolocate_pixel(cam, pose, &Point2::new(px.x + e, px.y), ground)
+    })?;
+    add(sigmas.pixel, 0.25, &|e| {
+        geolocate_pixel(cam, pose, &Point2::new(px.x, px.y + e), ground)
+    })?;
+    add(sigmas.heading_deg, 0.01, &|e| {
+        let mut p = *pose;
+        p.heading_deg += e;
+        geolocate_pixel(cam, &p, px, ground)
+    })?;
+    let (att_sigma, da) = (sigmas.attitude_deg.to_radians(), 0.01f64.to_radians());
+    add(att_sigma, da, &|e| {
+        let mut p = *pose;
+        p.attitude.pitch_from_nadir_rad += e;
+        geolocate_pixel(cam, &p, px, ground)
+    })?;
+    add(att_sigma, da, &|e| {
+        let mut p = *pose;
+        p.attitude.roll_rad += e;
+        geolocate_pixel(cam, &p, px, ground)
+    })?;
+    add(sigmas.height_m, 0.01, &|e| match ground {
+        Ground::Flat {
+            height_above_ground_m,
+        } => geolocate_pixel(
+            cam,
+            pose,
+            px,
+            &Ground::Flat {
+                height_above_ground_m: height_above_ground_m + e,
+            },
+        ),
+        Ground::Terrain {
+            frame,
+            height,
+            fallback_height_above_ground_m,
+        } => {
+            let shifted = |x: f64, y: f64| height(x, y).map(|z| z - e);
+            geolocate_pixel(
+                cam,
+                pose,
+                px,
+                &Ground::Terrain {
+                    frame,
+                    height: &shifted,
+                    fallback_height_above_ground_m: fallback_height_above_ground_m + e,
+                },
+            )
+        }
+    })?;
+    Ok((base, cov))
+}
+
 /// Ray `p0 + t·d` (mission ENU) against terrain `z = h(x, y)`.
 ///
 /// Fixed-point iteration on the ground height first (converges when the terrain slope along
@@ -565,6 +687,71 @@ mod tests {
                 }
             )
             .is_err()
+        );
+    }
+
+    #[test]
+    fn covariance_matches_hand_propagation() {
+        let only = |f: fn(&mut GeolocationSigmas)| {
+            let mut s = GeolocationSigmas {
+                pixel: 0.0,
+                height_m: 0.0,
+                heading_deg: 0.0,
+                attitude_deg: 0.0,
+                position_m: 0.0,
+            };
+            f(&mut s);
+            s
+        };
+        let flat = Ground::Flat {
+            height_above_ground_m: 40.0,
+        };
+        // 45° down, heading north: a height error moves the point north by σ_H / tan 45°.
+        let p = pose(0.0, CameraAttitude::from_depression(FRAC_PI_4, 0.0));
+        let c = Point2::new(960.0, 540.0);
+        let (_, cov) =
+            geolocate_with_covariance(&cam(), &p, &c, &flat, &only(|s| s.height_m = 2.0)).unwrap();
+        assert!(
+            (cov[(1, 1)] - 4.0).abs() < 1e-4 && cov[(0, 0)].abs() < 1e-8,
+            "{cov}"
+        );
+        // Heading error swings the point across the line of sight: σ = range · σ_ψ.
+        let (g, cov) =
+            geolocate_with_covariance(&cam(), &p, &c, &flat, &only(|s| s.heading_deg = 1.0))
+                .unwrap();
+        let expect = (g.ground_range_m * 1f64.to_radians()).powi(2);
+        assert!(
+            (cov[(0, 0)] - expect).abs() < 1e-3 * expect && cov[(1, 1)] < 1e-6,
+            "{cov}"
+        );
+        // Nadir: a pixel of noise is H/f metres on the ground in each axis.
+        let p = pose(0.0, CameraAttitude::NADIR);
+        let (_, cov) =
+            geolocate_with_covariance(&cam(), &p, &c, &flat, &only(|s| s.pixel = 1.0)).unwrap();
+        let e = (40.0f64 / 1416.0).powi(2);
+        assert!((cov[(0, 0)] - e).abs() < 1e-3 * e && (cov[(1, 1)] - e).abs() < 1e-3 * e);
+        // GPS error adds isotropically; negative sigmas are rejected.
+        let (_, cov) =
+            geolocate_with_covariance(&cam(), &p, &c, &flat, &only(|s| s.position_m = 1.5))
+                .unwrap();
+        assert!((cov[(0, 0)] - 2.25).abs() < 1e-12 && cov[(0, 1)] == 0.0);
+        assert!(
+            geolocate_with_covariance(&cam(), &p, &c, &flat, &only(|s| s.pixel = -1.0)).is_err()
+        );
+        // Defaults at the research's 18° tilt: the height term dominates (3.08 m per m).
+        let p = pose(
+            0.0,
+            CameraAttitude::from_depression(18f64.to_radians(), 0.0),
+        );
+        let flat30 = Ground::Flat {
+            height_above_ground_m: 30.0,
+        };
+        let (_, cov) =
+            geolocate_with_covariance(&cam(), &p, &c, &flat30, &GeolocationSigmas::default())
+                .unwrap();
+        assert!(
+            cov[(1, 1)].sqrt() > 3.0 && cov[(1, 1)] > cov[(0, 0)],
+            "{cov}"
         );
     }
 
