@@ -2,9 +2,18 @@
 #![allow(clippy::unwrap_used)]
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let path = args.iter().skip(1).find(|a| !a.starts_with("--")).cloned().unwrap_or_else(|| {
-        concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data/coco-keypoints/person_keypoints_val2017_slice.json").to_string()
-    });
+    let path = args
+        .iter()
+        .skip(1)
+        .find(|a| !a.starts_with("--"))
+        .cloned()
+        .unwrap_or_else(|| {
+            concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/../../../shared/data/coco-keypoints/person_keypoints_val2017_slice.json"
+            )
+            .to_string()
+        });
     let json = std::fs::read_to_string(&path).unwrap();
     let t = std::time::Instant::now();
     let report = sarmap_pose::evaluate(&json, &sarmap_pose::EvalOptions::default()).unwrap();

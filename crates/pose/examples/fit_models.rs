@@ -7,7 +7,10 @@ use sarmap_pose::{EvalOptions, GaussianCompleter, ShapeModel, eval::fit_split, p
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let default = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data/coco-keypoints/person_keypoints_val2017_slice.json");
+    let default = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../../shared/data/coco-keypoints/person_keypoints_val2017_slice.json"
+    );
     let path = args.get(1).map_or(default, |s| s.as_str());
     let anns = parse_annotations(&std::fs::read_to_string(path).unwrap()).unwrap();
     let opts = EvalOptions::default();
@@ -15,16 +18,26 @@ fn main() {
     match args.get(2).map(|s| s.as_str()).unwrap_or("rules") {
         "model" => {
             let c = GaussianCompleter::ensemble(
-                vec![ShapeModel::fit(&fit, &opts.mixture).unwrap(), ShapeModel::fit(&fit, &opts.gaussian).unwrap()],
+                vec![
+                    ShapeModel::fit(&fit, &opts.mixture).unwrap(),
+                    ShapeModel::fit(&fit, &opts.gaussian).unwrap(),
+                ],
                 "mixture+gaussian",
             )
             .unwrap();
             println!("{}", serde_json::to_string(&c).unwrap());
         }
         _ => {
-            let t = RuleTable::parse(AFFINE_RULE_SETS).unwrap().fit_affine(&fit, opts.affine_ridge);
-            println!("# Affine rules fitted by `cargo run --example fit_models` on the even-id half of");
-            println!("# person_keypoints_val2017_slice.json ({} persons): target <- weighted set  [confidence factor]", fit.len());
+            let t = RuleTable::parse(AFFINE_RULE_SETS)
+                .unwrap()
+                .fit_affine(&fit, opts.affine_ridge);
+            println!(
+                "# Affine rules fitted by `cargo run --example fit_models` on the even-id half of"
+            );
+            println!(
+                "# person_keypoints_val2017_slice.json ({} persons): target <- weighted set  [confidence factor]",
+                fit.len()
+            );
             print!("{}", t.to_text());
         }
     }

@@ -133,7 +133,11 @@ impl BodyPose {
                 let on_ground = rng.uniform() < 0.5;
                 for s in 0..2 {
                     p.hip_flexion[s] = rng.range(d(75.0), d(105.0));
-                    p.knee_flexion[s] = if on_ground { rng.range(d(0.0), d(110.0)) } else { rng.range(d(70.0), d(110.0)) };
+                    p.knee_flexion[s] = if on_ground {
+                        rng.range(d(0.0), d(110.0))
+                    } else {
+                        rng.range(d(70.0), d(110.0))
+                    };
                 }
                 p.torso_lean = rng.range(d(-15.0), d(20.0));
             }
@@ -143,7 +147,12 @@ impl BodyPose {
                     p.knee_flexion[s] = rng.range(d(0.0), d(70.0));
                     p.arm_abduction[s] = rng.range(d(0.0), d(90.0));
                 }
-                p.lying_roll = [0.0, std::f64::consts::PI, std::f64::consts::FRAC_PI_2, -std::f64::consts::FRAC_PI_2][rng.index(4)];
+                p.lying_roll = [
+                    0.0,
+                    std::f64::consts::PI,
+                    std::f64::consts::FRAC_PI_2,
+                    -std::f64::consts::FRAC_PI_2,
+                ][rng.index(4)];
             }
         }
         p
@@ -171,17 +180,35 @@ pub fn body_joints(m: &BodyModel, pose: &BodyPose) -> BodyJoints {
     let sh_z = m.shoulder_height_m;
     // Upper body around the hip midpoint, upright, then leaned.
     let mut upper: Vec<(usize, Vector3<f64>)> = vec![
-        (Joint::Nose.index(), Vector3::new(0.06 * h, 0.0, 0.915 * h - hip_z)),
-        (Joint::LeftEye.index(), Vector3::new(0.05 * h, 0.019 * h, 0.93 * h - hip_z)),
-        (Joint::RightEye.index(), Vector3::new(0.05 * h, -0.019 * h, 0.93 * h - hip_z)),
-        (Joint::LeftEar.index(), Vector3::new(0.0, 0.045 * h, 0.925 * h - hip_z)),
-        (Joint::RightEar.index(), Vector3::new(0.0, -0.045 * h, 0.925 * h - hip_z)),
+        (
+            Joint::Nose.index(),
+            Vector3::new(0.06 * h, 0.0, 0.915 * h - hip_z),
+        ),
+        (
+            Joint::LeftEye.index(),
+            Vector3::new(0.05 * h, 0.019 * h, 0.93 * h - hip_z),
+        ),
+        (
+            Joint::RightEye.index(),
+            Vector3::new(0.05 * h, -0.019 * h, 0.93 * h - hip_z),
+        ),
+        (
+            Joint::LeftEar.index(),
+            Vector3::new(0.0, 0.045 * h, 0.925 * h - hip_z),
+        ),
+        (
+            Joint::RightEar.index(),
+            Vector3::new(0.0, -0.045 * h, 0.925 * h - hip_z),
+        ),
     ];
     let head_top = Vector3::new(0.0, 0.0, h - hip_z);
     for (s, sign) in [(0usize, 1.0), (1, -1.0)] {
         let sh = Vector3::new(0.0, sign * m.shoulder_width_m / 2.0, sh_z - hip_z);
         let (f, a) = (pose.arm_flexion[s], pose.arm_abduction[s]);
-        let d1 = unit(Vector3::new(f.sin() * a.cos(), sign * a.sin(), -f.cos() * a.cos()), -Vector3::z());
+        let d1 = unit(
+            Vector3::new(f.sin() * a.cos(), sign * a.sin(), -f.cos() * a.cos()),
+            -Vector3::z(),
+        );
         let fwd = Vector3::x() - d1 * d1.x;
         let fwd = unit(fwd, Vector3::z());
         let e = pose.elbow_flexion[s];
@@ -207,7 +234,10 @@ pub fn body_joints(m: &BodyModel, pose: &BodyPose) -> BodyJoints {
         j[Joint::LeftKnee.index() + s] = Point3::from(knee);
         j[Joint::LeftAnkle.index() + s] = Point3::from(ankle);
     }
-    let mut out = BodyJoints { joints: j, head_top };
+    let mut out = BodyJoints {
+        joints: j,
+        head_top,
+    };
     if pose.posture == Posture::Lying {
         // Head toward -x, face up; then roll about the long axis.
         let r = Rotation3::from_axis_angle(&Vector3::x_axis(), pose.lying_roll)
@@ -220,7 +250,9 @@ pub fn body_joints(m: &BodyModel, pose: &BodyPose) -> BodyJoints {
     // Rest the lowest joint just above the ground (the body has thickness).
     let min_z = out.joints.iter().map(|p| p.z).fold(f64::INFINITY, f64::min);
     let lift = 0.04 * h - min_z;
-    let mid = (out.joints[Joint::LeftHip.index()].coords + out.joints[Joint::RightHip.index()].coords) / 2.0;
+    let mid = (out.joints[Joint::LeftHip.index()].coords
+        + out.joints[Joint::RightHip.index()].coords)
+        / 2.0;
     let shift = Vector3::new(-mid.x, -mid.y, lift);
     for p in out.joints.iter_mut() {
         *p += shift;
@@ -232,7 +264,10 @@ pub fn body_joints(m: &BodyModel, pose: &BodyPose) -> BodyJoints {
 /// Body frame -> world transform of a body standing at `(x, y, ground_z)` facing `yaw` (radians
 /// from world +x toward +y).
 pub fn body_to_world(x: f64, y: f64, ground_z: f64, yaw: f64) -> Isometry3<f64> {
-    Isometry3::from_parts(Translation3::new(x, y, ground_z), UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw))
+    Isometry3::from_parts(
+        Translation3::new(x, y, ground_z),
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw),
+    )
 }
 
 /// Camera -> world pose of an optical-frame camera at `eye` looking at `target` with world +z up
@@ -242,7 +277,10 @@ pub fn look_at(eye: &Point3<f64>, target: &Point3<f64>) -> Option<Isometry3<f64>
     let x = z.cross(&Vector3::z()).try_normalize(1e-9)?;
     let y = z.cross(&x);
     let rot = Rotation3::from_basis_unchecked(&[x, y, z]);
-    Some(Isometry3::from_parts(Translation3::from(eye.coords), UnitQuaternion::from_rotation_matrix(&rot)))
+    Some(Isometry3::from_parts(
+        Translation3::from(eye.coords),
+        UnitQuaternion::from_rotation_matrix(&rot),
+    ))
 }
 
 /// An ideal pinhole camera (no distortion), pixels as in the crate docs.
@@ -279,7 +317,12 @@ pub fn project_joints(
 ) -> (Skeleton, Option<[f64; 4]>) {
     let inv = cam_to_world.inverse();
     let mut s = Skeleton::empty();
-    let (mut x0, mut y0, mut x1, mut y1) = (f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY);
+    let (mut x0, mut y0, mut x1, mut y1) = (
+        f64::INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NEG_INFINITY,
+    );
     let mut grow = |u: f64, v: f64| {
         x0 = x0.min(u);
         y0 = y0.min(v);
@@ -306,7 +349,10 @@ pub fn project_joints(
 
 /// Transforms body-frame joints into the world.
 pub fn to_world(b: &BodyJoints, body_to_world: &Isometry3<f64>) -> BodyJoints {
-    BodyJoints { joints: b.joints.map(|p| body_to_world * p), head_top: body_to_world * b.head_top }
+    BodyJoints {
+        joints: b.joints.map(|p| body_to_world * p),
+        head_top: body_to_world * b.head_top,
+    }
 }
 
 /// One synthetic camera view of a random body.
@@ -332,28 +378,49 @@ pub struct SyntheticView {
 
 /// A random view: stature N(1.70, 0.07) m, random pose, yaw, range 4-25 m and camera elevation
 /// uniform in `elevation_deg`, 1280x720 camera with 900 px focal length, 1 px keypoint noise.
-pub fn synthetic_view(rng: &mut SplitMix64, posture: Posture, elevation_deg: (f64, f64)) -> Option<SyntheticView> {
+pub fn synthetic_view(
+    rng: &mut SplitMix64,
+    posture: Posture,
+    elevation_deg: (f64, f64),
+) -> Option<SyntheticView> {
     let body = BodyModel::standard((1.70 + 0.07 * rng.normal()).clamp(1.45, 2.0));
     let pose = BodyPose::random(posture, rng);
     let yaw = rng.range(0.0, std::f64::consts::TAU);
-    let joints = to_world(&body_joints(&body, &pose), &body_to_world(0.0, 0.0, 0.0, yaw));
+    let joints = to_world(
+        &body_joints(&body, &pose),
+        &body_to_world(0.0, 0.0, 0.0, yaw),
+    );
     let elev = rng.range(elevation_deg.0, elevation_deg.1).to_radians();
     let range = rng.range(4.0, 25.0);
     let az = rng.range(0.0, std::f64::consts::TAU);
     let centre = Point3::from(
-        (joints.joints[Joint::LeftHip.index()].coords + joints.joints[Joint::RightHip.index()].coords) / 2.0,
+        (joints.joints[Joint::LeftHip.index()].coords
+            + joints.joints[Joint::RightHip.index()].coords)
+            / 2.0,
     );
-    let eye = centre + Vector3::new(az.cos() * elev.cos(), az.sin() * elev.cos(), elev.sin()) * range;
+    let eye =
+        centre + Vector3::new(az.cos() * elev.cos(), az.sin() * elev.cos(), elev.sin()) * range;
     let cam_pose = look_at(&eye, &centre)?;
-    let cam = Pinhole { fx: 900.0, fy: 900.0, cx: 640.0, cy: 360.0, width: 1280, height: 720 };
+    let cam = Pinhole {
+        fx: 900.0,
+        fy: 900.0,
+        cx: 640.0,
+        cy: 360.0,
+        width: 1280,
+        height: 720,
+    };
     let (mut skeleton, bbox) = project_joints(&joints, &cam_pose, &cam);
     for j in Joint::ALL {
         if let Some(p) = skeleton.get(j).copied() {
-            let _ = skeleton.set_observed(j, Keypoint::new(p.x + rng.normal(), p.y + rng.normal(), 1.0));
+            let _ = skeleton.set_observed(
+                j,
+                Keypoint::new(p.x + rng.normal(), p.y + rng.normal(), 1.0),
+            );
         }
     }
     // Profile: the shoulder line within 45 degrees of the view ray (the same rule for every posture).
-    let shoulders = joints.joints[Joint::LeftShoulder.index()] - joints.joints[Joint::RightShoulder.index()];
+    let shoulders =
+        joints.joints[Joint::LeftShoulder.index()] - joints.joints[Joint::RightShoulder.index()];
     let ray = (centre - eye).normalize();
     let profile = shoulders.normalize().dot(&ray).abs() > std::f64::consts::FRAC_1_SQRT_2;
     Some(SyntheticView {
@@ -398,13 +465,26 @@ mod tests {
 
     #[test]
     fn look_at_projects_target_to_principal_point_and_up_is_up() {
-        let cam = Pinhole { fx: 500.0, fy: 500.0, cx: 320.0, cy: 240.0, width: 640, height: 480 };
+        let cam = Pinhole {
+            fx: 500.0,
+            fy: 500.0,
+            cx: 320.0,
+            cy: 240.0,
+            width: 640,
+            height: 480,
+        };
         let pose = look_at(&Point3::new(-10.0, 0.0, 1.0), &Point3::new(0.0, 0.0, 1.0)).unwrap();
-        let (u, v) = cam.project(&(pose.inverse() * Point3::new(0.0, 0.0, 1.0))).unwrap();
+        let (u, v) = cam
+            .project(&(pose.inverse() * Point3::new(0.0, 0.0, 1.0)))
+            .unwrap();
         assert!((u - 320.0).abs() < 1e-9 && (v - 240.0).abs() < 1e-9);
         // A higher world point appears higher in the image (smaller v); world +y (left) at smaller u.
-        let (_, v2) = cam.project(&(pose.inverse() * Point3::new(0.0, 0.0, 2.0))).unwrap();
-        let (u3, _) = cam.project(&(pose.inverse() * Point3::new(0.0, 1.0, 1.0))).unwrap();
+        let (_, v2) = cam
+            .project(&(pose.inverse() * Point3::new(0.0, 0.0, 2.0)))
+            .unwrap();
+        let (u3, _) = cam
+            .project(&(pose.inverse() * Point3::new(0.0, 1.0, 1.0)))
+            .unwrap();
         assert!(v2 < 240.0 && u3 < 320.0);
         assert!(cam.project(&Point3::new(0.0, 0.0, -1.0)).is_none());
     }

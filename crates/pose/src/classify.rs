@@ -74,13 +74,18 @@ fn squash(margin: f64, scale: f64) -> f64 {
 }
 
 fn mid(s: &Skeleton, a: Joint, b: Joint) -> Option<(f64, f64)> {
-    s.midpoint(a, b).or_else(|| s.get(a).or(s.get(b)).map(|p| (p.x, p.y)))
+    s.midpoint(a, b)
+        .or_else(|| s.get(a).or(s.get(b)).map(|p| (p.x, p.y)))
 }
 
 /// Classifies a (completed) skeleton; `bbox` is `[x, y, w, h]` in pixels when known.
 /// Never fails: without a torso it falls back on the box shape, else `Unknown`.
 pub fn classify(s: &Skeleton, bbox: Option<[f64; 4]>) -> PoseEstimate {
-    let unknown = PoseEstimate { class: PoseClass::Unknown, view: View::Unknown, confidence: 0.0 };
+    let unknown = PoseEstimate {
+        class: PoseClass::Unknown,
+        view: View::Unknown,
+        confidence: 0.0,
+    };
     let bbox = bbox.filter(|b| b.iter().all(|v| v.is_finite()) && b[2] > 0.0 && b[3] > 0.0);
     let torso = match (
         s.midpoint(Joint::LeftShoulder, Joint::RightShoulder),
@@ -92,8 +97,16 @@ pub fn classify(s: &Skeleton, bbox: Option<[f64; 4]>) -> PoseEstimate {
     let Some((sh, hp)) = torso.filter(|(a, b)| (a.0 - b.0).hypot(a.1 - b.1) > 1e-6) else {
         // Box shape alone.
         return match bbox {
-            Some(b) if b[3] > 1.8 * b[2] => PoseEstimate { class: PoseClass::Standing, view: View::Unknown, confidence: 0.4 },
-            Some(b) if b[2] > 1.5 * b[3] => PoseEstimate { class: PoseClass::Lying, view: View::Unknown, confidence: 0.4 },
+            Some(b) if b[3] > 1.8 * b[2] => PoseEstimate {
+                class: PoseClass::Standing,
+                view: View::Unknown,
+                confidence: 0.4,
+            },
+            Some(b) if b[2] > 1.5 * b[3] => PoseEstimate {
+                class: PoseClass::Lying,
+                view: View::Unknown,
+                confidence: 0.4,
+            },
             _ => unknown,
         };
     };
@@ -101,9 +114,15 @@ pub fn classify(s: &Skeleton, bbox: Option<[f64; 4]>) -> PoseEstimate {
     let lt = tx.hypot(ty);
     let (ux, uy) = (tx / lt, ty / lt);
     let upright = -uy; // image up is -y
-    let (x0, x1, y0, y1) = s.located().fold((f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY), |a, (_, p)| {
-        (a.0.min(p.x), a.1.max(p.x), a.2.min(p.y), a.3.max(p.y))
-    });
+    let (x0, x1, y0, y1) = s.located().fold(
+        (
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        ),
+        |a, (_, p)| (a.0.min(p.x), a.1.max(p.x), a.2.min(p.y), a.3.max(p.y)),
+    );
     let aspect = match bbox {
         Some(b) => b[2] / b[3],
         None => (x1 - x0) / (y1 - y0).max(1e-6),
@@ -116,14 +135,22 @@ pub fn classify(s: &Skeleton, bbox: Option<[f64; 4]>) -> PoseEstimate {
         }
         None => (f64::NAN, f64::NAN),
     };
-    let shoulder_ratio = s.dist(Joint::LeftShoulder, Joint::RightShoulder).map_or(0.0, |w| w / lt);
+    let shoulder_ratio = s
+        .dist(Joint::LeftShoulder, Joint::RightShoulder)
+        .map_or(0.0, |w| w / lt);
     let (class, confidence) = if upright < LYING_MAX_UPRIGHTNESS {
-        (PoseClass::Lying, squash(LYING_MAX_UPRIGHTNESS - upright, 0.3))
+        (
+            PoseClass::Lying,
+            squash(LYING_MAX_UPRIGHTNESS - upright, 0.3),
+        )
     } else if aspect > WIDE_FIGURE {
         (PoseClass::Lying, squash(aspect - WIDE_FIGURE, 0.5) * 0.9)
     } else if shoulder_ratio > LYING_MIN_SHOULDER_RATIO {
         // A torso far shorter than the shoulders are wide: lying along the view ray.
-        (PoseClass::Lying, squash(shoulder_ratio - LYING_MIN_SHOULDER_RATIO, 0.5) * 0.8)
+        (
+            PoseClass::Lying,
+            squash(shoulder_ratio - LYING_MIN_SHOULDER_RATIO, 0.5) * 0.8,
+        )
     } else if drop.is_nan() {
         // No legs located: an upright torso in a tall box is most likely standing.
         (PoseClass::Standing, 0.4)
@@ -139,16 +166,31 @@ pub fn classify(s: &Skeleton, bbox: Option<[f64; 4]>) -> PoseEstimate {
     // View: shoulder width against a length that does not shrink when the body turns.
     let view = match s.dist(Joint::LeftShoulder, Joint::RightShoulder) {
         Some(w) => {
-            let thigh = [(Joint::LeftHip, Joint::LeftKnee), (Joint::RightHip, Joint::RightKnee)]
-                .iter()
-                .filter_map(|(a, b)| s.dist(*a, *b))
-                .fold(0.0, f64::max);
-            let reference = if class == PoseClass::Lying { lt.max(thigh * 0.288 / 0.245) } else { lt };
-            if w / reference < PROFILE_MAX_SHOULDER_RATIO { View::Profile } else { View::Facing }
+            let thigh = [
+                (Joint::LeftHip, Joint::LeftKnee),
+                (Joint::RightHip, Joint::RightKnee),
+            ]
+            .iter()
+            .filter_map(|(a, b)| s.dist(*a, *b))
+            .fold(0.0, f64::max);
+            let reference = if class == PoseClass::Lying {
+                lt.max(thigh * 0.288 / 0.245)
+            } else {
+                lt
+            };
+            if w / reference < PROFILE_MAX_SHOULDER_RATIO {
+                View::Profile
+            } else {
+                View::Facing
+            }
         }
         None => View::Unknown,
     };
-    PoseEstimate { class, view, confidence }
+    PoseEstimate {
+        class,
+        view,
+        confidence,
+    }
 }
 
 /// Confusion matrices of the classifier on synthetic views.
@@ -183,7 +225,11 @@ fn class_idx(c: PoseClass) -> usize {
 
 /// Classifies `per_posture` random views of each posture (camera elevation uniform in the range)
 /// and estimates their distance.
-pub fn evaluate_synthetic(per_posture: usize, seed: u64, elevation_deg: (f64, f64)) -> SyntheticReport {
+pub fn evaluate_synthetic(
+    per_posture: usize,
+    seed: u64,
+    elevation_deg: (f64, f64),
+) -> SyntheticReport {
     let mut rng = SplitMix64::new(seed);
     let mut class = [[0usize; 4]; 3];
     let mut view = [[0usize; 3]; 2];
@@ -194,7 +240,9 @@ pub fn evaluate_synthetic(per_posture: usize, seed: u64, elevation_deg: (f64, f6
     for (pi, posture) in Posture::ALL.iter().enumerate() {
         let mut made = 0;
         while made < per_posture {
-            let Some(v) = synthetic_view(&mut rng, *posture, elevation_deg) else { continue };
+            let Some(v) = synthetic_view(&mut rng, *posture, elevation_deg) else {
+                continue;
+            };
             made += 1;
             n += 1;
             let est = classify(&v.skeleton, Some(v.bbox));
@@ -243,7 +291,10 @@ impl fmt::Display for SyntheticReport {
             100.0 * self.class_accuracy,
             100.0 * self.view_accuracy
         )?;
-        writeln!(f, "| true \\ predicted | standing | sitting | lying | unknown | distance median rel. err | within 2 sigma |")?;
+        writeln!(
+            f,
+            "| true \\ predicted | standing | sitting | lying | unknown | distance median rel. err | within 2 sigma |"
+        )?;
         writeln!(f, "|---|---|---|---|---|---|---|")?;
         for (i, name) in ["standing", "sitting", "lying"].iter().enumerate() {
             let r = self.class[i];
@@ -258,7 +309,10 @@ impl fmt::Display for SyntheticReport {
                 100.0 * self.distance_within_2sigma[i]
             )?;
         }
-        writeln!(f, "| view: true \\ predicted | facing | profile | unknown |")?;
+        writeln!(
+            f,
+            "| view: true \\ predicted | facing | profile | unknown |"
+        )?;
         writeln!(f, "|---|---|---|---|")?;
         for (i, name) in ["facing", "profile"].iter().enumerate() {
             let r = self.view[i];
@@ -271,19 +325,36 @@ impl fmt::Display for SyntheticReport {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::body3d::{BodyModel, BodyPose, Pinhole, body_joints, body_to_world, look_at, project_joints, to_world};
+    use crate::body3d::{
+        BodyModel, BodyPose, Pinhole, body_joints, body_to_world, look_at, project_joints, to_world,
+    };
     use nalgebra::Point3;
 
     /// A body seen from a camera 8 m away at a given elevation, body yaw relative to the camera.
-    fn view(posture: Posture, pose: Option<BodyPose>, yaw_deg: f64, elev_deg: f64) -> (Skeleton, [f64; 4]) {
+    fn view(
+        posture: Posture,
+        pose: Option<BodyPose>,
+        yaw_deg: f64,
+        elev_deg: f64,
+    ) -> (Skeleton, [f64; 4]) {
         let m = BodyModel::standard(1.70);
         let pose = pose.unwrap_or_else(|| BodyPose::neutral(posture));
         // Camera on the world -x side looking at the pelvis; body yaw 180 faces the camera.
-        let j = to_world(&body_joints(&m, &pose), &body_to_world(0.0, 0.0, 0.0, yaw_deg.to_radians()));
+        let j = to_world(
+            &body_joints(&m, &pose),
+            &body_to_world(0.0, 0.0, 0.0, yaw_deg.to_radians()),
+        );
         let c = Point3::from((j.joints[11].coords + j.joints[12].coords) / 2.0);
         let e = elev_deg.to_radians();
         let eye = c + nalgebra::Vector3::new(-8.0 * e.cos(), 0.0, 8.0 * e.sin());
-        let cam = Pinhole { fx: 900.0, fy: 900.0, cx: 640.0, cy: 360.0, width: 1280, height: 720 };
+        let cam = Pinhole {
+            fx: 900.0,
+            fy: 900.0,
+            cx: 640.0,
+            cy: 360.0,
+            width: 1280,
+            height: 720,
+        };
         let (s, b) = project_joints(&j, &look_at(&eye, &c).unwrap(), &cam);
         (s, b.unwrap())
     }
@@ -318,9 +389,18 @@ mod tests {
     fn without_torso_falls_back_on_the_box_or_unknown() {
         let s = Skeleton::empty();
         assert_eq!(classify(&s, None).class, PoseClass::Unknown);
-        assert_eq!(classify(&s, Some([0.0, 0.0, 50.0, 200.0])).class, PoseClass::Standing);
-        assert_eq!(classify(&s, Some([0.0, 0.0, 200.0, 50.0])).class, PoseClass::Lying);
-        assert_eq!(classify(&s, Some([0.0, 0.0, f64::NAN, 50.0])).class, PoseClass::Unknown);
+        assert_eq!(
+            classify(&s, Some([0.0, 0.0, 50.0, 200.0])).class,
+            PoseClass::Standing
+        );
+        assert_eq!(
+            classify(&s, Some([0.0, 0.0, 200.0, 50.0])).class,
+            PoseClass::Lying
+        );
+        assert_eq!(
+            classify(&s, Some([0.0, 0.0, f64::NAN, 50.0])).class,
+            PoseClass::Unknown
+        );
     }
 
     #[test]

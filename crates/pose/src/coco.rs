@@ -50,7 +50,12 @@ pub fn parse_annotations(json: &str) -> Result<Vec<Annotation>, PoseError> {
             [x, y, w, h] => [*x, *y, *w, *h],
             _ => [f64::NAN; 4],
         };
-        out.push(Annotation { id: a.id, image_id: a.image_id, bbox, skeleton });
+        out.push(Annotation {
+            id: a.id,
+            image_id: a.image_id,
+            bbox,
+            skeleton,
+        });
     }
     Ok(out)
 }
@@ -73,7 +78,11 @@ mod tests {
         assert_eq!(a[0].skeleton.located_count(), 1);
         assert!(a[0].skeleton.get(crate::Joint::LeftShoulder).is_some());
         assert!(parse_annotations("{\"annotations\": 3}").is_err());
-        let bad = serde_json::json!({"annotations": [{"id": 1, "keypoints": [1.0, 2.0]}]}).to_string();
-        assert!(matches!(parse_annotations(&bad), Err(PoseError::KeypointArrayLength { id: 1, len: 2 })));
+        let bad =
+            serde_json::json!({"annotations": [{"id": 1, "keypoints": [1.0, 2.0]}]}).to_string();
+        assert!(matches!(
+            parse_annotations(&bad),
+            Err(PoseError::KeypointArrayLength { id: 1, len: 2 })
+        ));
     }
 }

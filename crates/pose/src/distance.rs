@@ -7,9 +7,9 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::PoseError;
 use crate::classify::{PoseClass, PoseEstimate, View};
 use crate::skeleton::{Joint, PointStatus, Skeleton};
-use crate::PoseError;
 
 /// Share of stature covered by the shoulder-hip-knee-ankle chain of the standard body
 /// ((0.818 - 0.53) + 0.245 + 0.246; see [`crate::body3d::BodyModel::standard`]).
@@ -94,8 +94,19 @@ pub struct DistanceEstimate {
 pub const MIN_SIZE_PX: f64 = 4.0;
 
 fn need(s: &Skeleton, m: Measure, joints: &[Joint]) -> Result<(), PoseError> {
-    let missing: Vec<&'static str> = joints.iter().filter(|j| s.get(**j).is_none()).map(|j| j.name()).collect();
-    if missing.is_empty() { Ok(()) } else { Err(PoseError::MeasureUnavailable { measure: m.name(), missing }) }
+    let missing: Vec<&'static str> = joints
+        .iter()
+        .filter(|j| s.get(**j).is_none())
+        .map(|j| j.name())
+        .collect();
+    if missing.is_empty() {
+        Ok(())
+    } else {
+        Err(PoseError::MeasureUnavailable {
+            measure: m.name(),
+            missing,
+        })
+    }
 }
 
 /// Distance from a (completed, undistorted) skeleton and its pose.
@@ -104,12 +115,19 @@ fn need(s: &Skeleton, m: Measure, joints: &[Joint]) -> Result<(), PoseError> {
 /// segment in the image, so when the stature chain gives a distance more than two combined sigmas
 /// beyond the shoulder width's (a body lying along the view ray, or a standing person seen from
 /// steeply above), the shoulder width is used instead.
-pub fn distance(s: &Skeleton, pose: &PoseEstimate, focal_px: f64, sizes: &BodySizes) -> Result<DistanceEstimate, PoseError> {
+pub fn distance(
+    s: &Skeleton,
+    pose: &PoseEstimate,
+    focal_px: f64,
+    sizes: &BodySizes,
+) -> Result<DistanceEstimate, PoseError> {
     let primary = distance_by(s, pose, focal_px, sizes, None)?;
     if primary.measure == Measure::Height
         && let Ok(alt) = distance_by(s, pose, focal_px, sizes, Some(Measure::ShoulderWidth))
     {
-        let rel = ((primary.sigma_m / primary.distance_m).powi(2) + (alt.sigma_m / alt.distance_m).powi(2)).sqrt();
+        let rel = ((primary.sigma_m / primary.distance_m).powi(2)
+            + (alt.sigma_m / alt.distance_m).powi(2))
+        .sqrt();
         if alt.distance_m < primary.distance_m * (1.0 - 2.0 * rel) {
             return Ok(alt);
         }
@@ -125,11 +143,23 @@ fn distance_by(
     forced: Option<Measure>,
 ) -> Result<DistanceEstimate, PoseError> {
     if !(focal_px.is_finite() && focal_px > 0.0) {
-        return Err(PoseError::InvalidParameter { name: "focal_px", value: focal_px, reason: "must be positive and finite" });
+        return Err(PoseError::InvalidParameter {
+            name: "focal_px",
+            value: focal_px,
+            reason: "must be positive and finite",
+        });
     }
-    for (name, v) in [("height_m", sizes.height_m), ("shoulder_width_m", sizes.shoulder_width_m), ("upper_arm_m", sizes.upper_arm_m)] {
+    for (name, v) in [
+        ("height_m", sizes.height_m),
+        ("shoulder_width_m", sizes.shoulder_width_m),
+        ("upper_arm_m", sizes.upper_arm_m),
+    ] {
         if !(v.is_finite() && v > 0.0) {
-            return Err(PoseError::InvalidParameter { name, value: v, reason: "body size must be positive and finite" });
+            return Err(PoseError::InvalidParameter {
+                name,
+                value: v,
+                reason: "body size must be positive and finite",
+            });
         }
     }
     use Joint::*;
@@ -141,7 +171,16 @@ fn distance_by(
     });
     let (size_px, real_m, rel_sigma, used): (f64, f64, f64, Vec<Joint>) = match measure {
         Measure::Height => {
-            let used = vec![LeftShoulder, RightShoulder, LeftHip, RightHip, LeftKnee, RightKnee, LeftAnkle, RightAnkle];
+            let used = vec![
+                LeftShoulder,
+                RightShoulder,
+                LeftHip,
+                RightHip,
+                LeftKnee,
+                RightKnee,
+                LeftAnkle,
+                RightAnkle,
+            ];
             need(s, measure, &used)?;
             let d = |a: Joint, b: Joint, c: Joint, e: Joint| -> f64 {
                 // Both midpoints exist: checked above.
@@ -153,13 +192,27 @@ fn distance_by(
             let chain = d(LeftShoulder, RightShoulder, LeftHip, RightHip)
                 + d(LeftHip, RightHip, LeftKnee, RightKnee)
                 + d(LeftKnee, RightKnee, LeftAnkle, RightAnkle);
-            let extra = if pose.class == PoseClass::Lying { sizes.lying_extra_rel_sigma } else { 0.0 };
-            (chain / CHAIN_FRACTION_OF_STATURE, sizes.height_m, sizes.height_rel_sigma.hypot(extra), used)
+            let extra = if pose.class == PoseClass::Lying {
+                sizes.lying_extra_rel_sigma
+            } else {
+                0.0
+            };
+            (
+                chain / CHAIN_FRACTION_OF_STATURE,
+                sizes.height_m,
+                sizes.height_rel_sigma.hypot(extra),
+                used,
+            )
         }
         Measure::ShoulderWidth => {
             let used = vec![LeftShoulder, RightShoulder];
             need(s, measure, &used)?;
-            (s.dist(LeftShoulder, RightShoulder).unwrap_or(0.0), sizes.shoulder_width_m, sizes.shoulder_width_rel_sigma, used)
+            (
+                s.dist(LeftShoulder, RightShoulder).unwrap_or(0.0),
+                sizes.shoulder_width_m,
+                sizes.shoulder_width_rel_sigma,
+                used,
+            )
         }
         Measure::UpperArm => {
             // Foreshortening only shortens a segment: take the longer arm, observed ones first.
@@ -169,19 +222,36 @@ fn distance_by(
                 .filter_map(|(a, b)| s.dist(*a, *b).map(|d| (d, *a, *b)))
                 .max_by(|x, y| x.0.total_cmp(&y.0));
             let Some((d, a, b)) = best else {
-                return Err(PoseError::MeasureUnavailable { measure: measure.name(), missing: vec!["left or right shoulder-elbow"] });
+                return Err(PoseError::MeasureUnavailable {
+                    measure: measure.name(),
+                    missing: vec!["left or right shoulder-elbow"],
+                });
             };
             (d, sizes.upper_arm_m, sizes.upper_arm_rel_sigma, vec![a, b])
         }
     };
     if !(size_px.is_finite() && size_px >= MIN_SIZE_PX) {
-        return Err(PoseError::MeasureTooSmall { measure: measure.name(), size_px, min_px: MIN_SIZE_PX });
+        return Err(PoseError::MeasureTooSmall {
+            measure: measure.name(),
+            size_px,
+            min_px: MIN_SIZE_PX,
+        });
     }
-    let completed = used.iter().filter(|j| matches!(s.status(**j), PointStatus::Completed { .. })).count() as f64;
+    let completed = used
+        .iter()
+        .filter(|j| matches!(s.status(**j), PointStatus::Completed { .. }))
+        .count() as f64;
     let px_rel = sizes.keypoint_sigma_px * (used.len() as f64).sqrt() / size_px;
-    let rel = (rel_sigma.powi(2) + px_rel.powi(2) + (completed * sizes.completed_rel_sigma).powi(2)).sqrt();
+    let rel =
+        (rel_sigma.powi(2) + px_rel.powi(2) + (completed * sizes.completed_rel_sigma).powi(2))
+            .sqrt();
     let distance_m = focal_px * real_m / size_px;
-    Ok(DistanceEstimate { distance_m, sigma_m: distance_m * rel, measure, image_size_px: size_px })
+    Ok(DistanceEstimate {
+        distance_m,
+        sigma_m: distance_m * rel,
+        measure,
+        image_size_px: size_px,
+    })
 }
 
 #[cfg(test)]
@@ -190,7 +260,11 @@ mod tests {
     use crate::Keypoint;
 
     fn pose(class: PoseClass, view: View) -> PoseEstimate {
-        PoseEstimate { class, view, confidence: 0.9 }
+        PoseEstimate {
+            class,
+            view,
+            confidence: 0.9,
+        }
     }
 
     /// Upright body with shoulders 38 px apart, a 132.43 px (= 0.779 * 170 px) chain and 30 px
@@ -207,8 +281,10 @@ mod tests {
         put(Joint::LeftAnkle, 110.0, 232.43);
         put(Joint::RightAnkle, 90.0, 232.43);
         if completed_knees {
-            s.set_completed(Joint::LeftKnee, 110.0, 190.61, 0.5).unwrap();
-            s.set_completed(Joint::RightKnee, 90.0, 190.61, 0.5).unwrap();
+            s.set_completed(Joint::LeftKnee, 110.0, 190.61, 0.5)
+                .unwrap();
+            s.set_completed(Joint::RightKnee, 90.0, 190.61, 0.5)
+                .unwrap();
         } else {
             put(Joint::LeftKnee, 110.0, 190.61);
             put(Joint::RightKnee, 90.0, 190.61);
@@ -223,7 +299,12 @@ mod tests {
         let cases = [
             (PoseClass::Standing, View::Facing, Measure::Height, 170.0),
             (PoseClass::Lying, View::Profile, Measure::Height, 170.0),
-            (PoseClass::Sitting, View::Facing, Measure::ShoulderWidth, 38.0),
+            (
+                PoseClass::Sitting,
+                View::Facing,
+                Measure::ShoulderWidth,
+                38.0,
+            ),
             (PoseClass::Sitting, View::Profile, Measure::UpperArm, 30.0),
         ];
         for (c, v, m, px) in cases {
@@ -234,7 +315,8 @@ mod tests {
             assert!(d.sigma_m > 0.04 * 10.0 && d.sigma_m < 0.2 * 10.0, "{d:?}");
         }
         let lying = distance(&s, &pose(PoseClass::Lying, View::Profile), 1000.0, &sizes).unwrap();
-        let standing = distance(&s, &pose(PoseClass::Standing, View::Facing), 1000.0, &sizes).unwrap();
+        let standing =
+            distance(&s, &pose(PoseClass::Standing, View::Facing), 1000.0, &sizes).unwrap();
         assert!(lying.sigma_m > standing.sigma_m);
     }
 
@@ -244,7 +326,10 @@ mod tests {
         let a = distance(&body(false), &p, 1000.0, &BodySizes::default()).unwrap();
         let b = distance(&body(true), &p, 1000.0, &BodySizes::default()).unwrap();
         assert!(b.sigma_m > a.sigma_m);
-        let child = BodySizes { height_m: 1.20, ..BodySizes::default() };
+        let child = BodySizes {
+            height_m: 1.20,
+            ..BodySizes::default()
+        };
         let c = distance(&body(false), &p, 1000.0, &child).unwrap();
         assert!((c.distance_m - 10.0 * 1.20 / 1.70).abs() < 0.02);
     }
@@ -256,9 +341,16 @@ mod tests {
         let s0 = body(false);
         let mut s = Skeleton::empty();
         for (j, p) in s0.located() {
-            s.set_observed(j, Keypoint::new(p.x, 100.0 + (p.y - 100.0) / 2.0, 1.0)).unwrap();
+            s.set_observed(j, Keypoint::new(p.x, 100.0 + (p.y - 100.0) / 2.0, 1.0))
+                .unwrap();
         }
-        let d = distance(&s, &pose(PoseClass::Lying, View::Facing), 1000.0, &BodySizes::default()).unwrap();
+        let d = distance(
+            &s,
+            &pose(PoseClass::Lying, View::Facing),
+            1000.0,
+            &BodySizes::default(),
+        )
+        .unwrap();
         assert_eq!(d.measure, Measure::ShoulderWidth);
         assert!((d.distance_m - 10.0).abs() < 0.05);
     }
@@ -268,22 +360,37 @@ mod tests {
         let s = body(false);
         let p = pose(PoseClass::Standing, View::Facing);
         for f in [0.0, -1.0, f64::NAN] {
-            assert!(matches!(distance(&s, &p, f, &BodySizes::default()), Err(PoseError::InvalidParameter { .. })));
+            assert!(matches!(
+                distance(&s, &p, f, &BodySizes::default()),
+                Err(PoseError::InvalidParameter { .. })
+            ));
         }
-        let bad = BodySizes { height_m: 0.0, ..BodySizes::default() };
+        let bad = BodySizes {
+            height_m: 0.0,
+            ..BodySizes::default()
+        };
         assert!(distance(&s, &p, 1000.0, &bad).is_err());
         let mut no_legs = s.clone();
         no_legs.set_missing(Joint::LeftAnkle);
         no_legs.set_missing(Joint::RightAnkle);
         match distance(&no_legs, &p, 1000.0, &BodySizes::default()) {
-            Err(PoseError::MeasureUnavailable { missing, .. }) => assert_eq!(missing, vec!["left_ankle", "right_ankle"]),
+            Err(PoseError::MeasureUnavailable { missing, .. }) => {
+                assert_eq!(missing, vec!["left_ankle", "right_ankle"])
+            }
             other => panic!("{other:?}"),
         }
         let mut tiny = Skeleton::empty();
-        tiny.set_observed(Joint::LeftShoulder, Keypoint::new(0.0, 0.0, 1.0)).unwrap();
-        tiny.set_observed(Joint::RightShoulder, Keypoint::new(1.0, 0.0, 1.0)).unwrap();
+        tiny.set_observed(Joint::LeftShoulder, Keypoint::new(0.0, 0.0, 1.0))
+            .unwrap();
+        tiny.set_observed(Joint::RightShoulder, Keypoint::new(1.0, 0.0, 1.0))
+            .unwrap();
         assert!(matches!(
-            distance(&tiny, &pose(PoseClass::Sitting, View::Facing), 1000.0, &BodySizes::default()),
+            distance(
+                &tiny,
+                &pose(PoseClass::Sitting, View::Facing),
+                1000.0,
+                &BodySizes::default()
+            ),
             Err(PoseError::MeasureTooSmall { .. })
         ));
     }

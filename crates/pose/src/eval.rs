@@ -35,7 +35,13 @@ pub enum Regime {
 
 impl Regime {
     /// All regimes in report order.
-    pub const ALL: [Regime; 5] = [Regime::Random30, Regime::OneArm, Regime::BothLegs, Regime::Head, Regime::ArmAndLeg];
+    pub const ALL: [Regime; 5] = [
+        Regime::Random30,
+        Regime::OneArm,
+        Regime::BothLegs,
+        Regime::Head,
+        Regime::ArmAndLeg,
+    ];
 
     /// Short label.
     pub fn label(self) -> &'static str {
@@ -57,7 +63,12 @@ impl Regime {
             Regime::OneArm => vec![side(LeftElbow), side(LeftWrist)],
             Regime::BothLegs => vec![LeftKnee, RightKnee, LeftAnkle, RightAnkle],
             Regime::Head => vec![Nose, LeftEye, RightEye, LeftEar, RightEar],
-            Regime::ArmAndLeg => vec![side(LeftElbow), side(LeftWrist), side(LeftKnee), side(LeftAnkle)],
+            Regime::ArmAndLeg => vec![
+                side(LeftElbow),
+                side(LeftWrist),
+                side(LeftKnee),
+                side(LeftAnkle),
+            ],
         }
     }
 }
@@ -161,7 +172,11 @@ impl fmt::Display for Report {
             "keypoint completion: {} persons fitted (even ids), {} evaluated (odd ids); error / torso length",
             self.fit_persons, self.eval_persons
         )?;
-        writeln!(f, "{:<11} {:<24} {:>6} {:>7} {:>6} {:>7} {:>7}", "regime", "completer", "mean", "median", "p90", "filled", "hidden")?;
+        writeln!(
+            f,
+            "{:<11} {:<24} {:>6} {:>7} {:>6} {:>7} {:>7}",
+            "regime", "completer", "mean", "median", "p90", "filled", "hidden"
+        )?;
         for r in &self.regimes {
             for s in &r.stats {
                 writeln!(
@@ -203,7 +218,11 @@ fn mask_for(regime: Regime, a: &Annotation, opts: &EvalOptions) -> Vec<Joint> {
     }
     let right = rng.next_u64() & 1 == 1;
     for side in [right, !right] {
-        let hidden: Vec<Joint> = regime.block(side).into_iter().filter(|j| labelled.contains(j)).collect();
+        let hidden: Vec<Joint> = regime
+            .block(side)
+            .into_iter()
+            .filter(|j| labelled.contains(j))
+            .collect();
         if !hidden.is_empty() {
             return hidden;
         }
@@ -227,26 +246,44 @@ pub fn evaluate(annotations_json: &str, opts: &EvalOptions) -> Result<Report, Po
 
 /// Persons of the fitting half (even ids) with enough labels, sorted by id.
 pub fn fit_split(anns: &[Annotation], min_labelled: usize) -> Vec<Skeleton> {
-    split(anns, min_labelled, 0).into_iter().map(|a| a.skeleton.clone()).collect()
+    split(anns, min_labelled, 0)
+        .into_iter()
+        .map(|a| a.skeleton.clone())
+        .collect()
 }
 
 fn split(anns: &[Annotation], min_labelled: usize, parity: u64) -> Vec<&Annotation> {
     let mut v: Vec<&Annotation> = anns
         .iter()
-        .filter(|a| a.id % 2 == parity && a.skeleton.located_count() >= min_labelled && torso_length(&a.skeleton).is_some())
+        .filter(|a| {
+            a.id % 2 == parity
+                && a.skeleton.located_count() >= min_labelled
+                && torso_length(&a.skeleton).is_some()
+        })
         .collect();
     v.sort_by_key(|a| a.id);
     v
 }
 
 /// Builds the four completers of the report from the fitting persons.
-pub fn build_completers(fit: &[Skeleton], fit_learned: &[Skeleton], opts: &EvalOptions) -> Result<Vec<Box<dyn Completer>>, PoseError> {
+pub fn build_completers(
+    fit: &[Skeleton],
+    fit_learned: &[Skeleton],
+    opts: &EvalOptions,
+) -> Result<Vec<Box<dyn Completer>>, PoseError> {
     let affine = RuleTable::parse(AFFINE_RULE_SETS)?.fit_affine(fit, opts.affine_ridge);
     let gauss = ShapeModel::fit(fit, &opts.gaussian)?;
-    let gauss_learned = if fit_learned.len() == fit.len() { gauss.clone() } else { ShapeModel::fit(fit_learned, &opts.gaussian)? };
+    let gauss_learned = if fit_learned.len() == fit.len() {
+        gauss.clone()
+    } else {
+        ShapeModel::fit(fit_learned, &opts.gaussian)?
+    };
     let mix = ShapeModel::fit(fit_learned, &opts.mixture)?;
     Ok(vec![
-        Box::new(RuleCompleter::new(RuleTable::published(), "rules (published, convex)")),
+        Box::new(RuleCompleter::new(
+            RuleTable::published(),
+            "rules (published, convex)",
+        )),
         Box::new(RuleCompleter::new(affine, "rules (affine, fitted)")),
         Box::new(GaussianCompleter::new(gauss, "gaussian prior")?),
         Box::new(GaussianCompleter::ensemble(
@@ -258,7 +295,10 @@ pub fn build_completers(fit: &[Skeleton], fit_learned: &[Skeleton], opts: &EvalO
 
 /// Runs the evaluation on parsed annotations.
 pub fn evaluate_annotations(anns: &[Annotation], opts: &EvalOptions) -> Result<Report, PoseError> {
-    let mut fit: Vec<Skeleton> = split(anns, opts.min_labelled, 0).into_iter().map(|a| a.skeleton.clone()).collect();
+    let mut fit: Vec<Skeleton> = split(anns, opts.min_labelled, 0)
+        .into_iter()
+        .map(|a| a.skeleton.clone())
+        .collect();
     if let Some(n) = opts.max_fit_persons {
         fit.truncate(n);
     }
@@ -267,7 +307,10 @@ pub fn evaluate_annotations(anns: &[Annotation], opts: &EvalOptions) -> Result<R
         eval.truncate(n);
     }
     let mut fit_learned: Vec<Skeleton> =
-        split(anns, opts.learned_min_labelled.min(opts.min_labelled), 0).into_iter().map(|a| a.skeleton.clone()).collect();
+        split(anns, opts.learned_min_labelled.min(opts.min_labelled), 0)
+            .into_iter()
+            .map(|a| a.skeleton.clone())
+            .collect();
     if let Some(n) = opts.max_fit_persons {
         fit_learned.truncate(n);
     }
@@ -279,7 +322,9 @@ pub fn evaluate_annotations(anns: &[Annotation], opts: &EvalOptions) -> Result<R
         let mut persons = 0usize;
         for a in &eval {
             let hidden = mask_for(regime, a, opts);
-            let Some(torso) = torso_length(&a.skeleton) else { continue };
+            let Some(torso) = torso_length(&a.skeleton) else {
+                continue;
+            };
             if hidden.is_empty() {
                 continue;
             }
@@ -305,15 +350,31 @@ pub fn evaluate_annotations(anns: &[Annotation], opts: &EvalOptions) -> Result<R
                 e.sort_by(f64::total_cmp);
                 Stats {
                     completer: c.name().to_string(),
-                    mean: if e.is_empty() { f64::NAN } else { e.iter().sum::<f64>() / e.len() as f64 },
+                    mean: if e.is_empty() {
+                        f64::NAN
+                    } else {
+                        e.iter().sum::<f64>() / e.len() as f64
+                    },
                     median: percentile(&e, 0.5),
                     p90: percentile(&e, 0.9),
-                    filled_share: if hidden_total == 0 { 0.0 } else { e.len() as f64 / hidden_total as f64 },
+                    filled_share: if hidden_total == 0 {
+                        0.0
+                    } else {
+                        e.len() as f64 / hidden_total as f64
+                    },
                     hidden: hidden_total,
                 }
             })
             .collect();
-        regimes.push(RegimeReport { regime, persons, stats });
+        regimes.push(RegimeReport {
+            regime,
+            persons,
+            stats,
+        });
     }
-    Ok(Report { fit_persons: fit.len(), eval_persons: eval.len(), regimes })
+    Ok(Report {
+        fit_persons: fit.len(),
+        eval_persons: eval.len(),
+        regimes,
+    })
 }

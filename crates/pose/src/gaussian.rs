@@ -26,14 +26,23 @@ const D: usize = 2 * NUM_JOINTS;
 
 /// Torso frame of a skeleton: centre of the four torso points and their RMS distance from it.
 pub fn torso_frame(s: &Skeleton) -> Option<((f64, f64), f64)> {
-    let pts: Option<Vec<_>> = [Joint::LeftShoulder, Joint::RightShoulder, Joint::LeftHip, Joint::RightHip]
-        .iter()
-        .map(|j| s.get(*j))
-        .collect();
+    let pts: Option<Vec<_>> = [
+        Joint::LeftShoulder,
+        Joint::RightShoulder,
+        Joint::LeftHip,
+        Joint::RightHip,
+    ]
+    .iter()
+    .map(|j| s.get(*j))
+    .collect();
     let pts = pts?;
     let cx = pts.iter().map(|p| p.x).sum::<f64>() / 4.0;
     let cy = pts.iter().map(|p| p.y).sum::<f64>() / 4.0;
-    let ms = pts.iter().map(|p| (p.x - cx).powi(2) + (p.y - cy).powi(2)).sum::<f64>() / 4.0;
+    let ms = pts
+        .iter()
+        .map(|p| (p.x - cx).powi(2) + (p.y - cy).powi(2))
+        .sum::<f64>()
+        / 4.0;
     let scale = ms.sqrt();
     (scale > 1e-6 && scale.is_finite()).then_some(((cx, cy), scale))
 }
@@ -105,7 +114,13 @@ impl FitOptions {
 
     /// The mixture used as the crate's best learned completer.
     pub fn mixture() -> Self {
-        FitOptions { components: 8, em_iters: 4, shrinkage: 40.0, temperature: 0.5, ..Self::gaussian() }
+        FitOptions {
+            components: 8,
+            em_iters: 4,
+            shrinkage: 40.0,
+            temperature: 0.5,
+            ..Self::gaussian()
+        }
     }
 }
 
@@ -166,7 +181,13 @@ fn condition(c: &Component, mask: u32, noise: f64) -> Option<Cond> {
             ccov[b * nm + a2] = val;
         }
     }
-    Some(Cond { o, m, l, logdet, ccov })
+    Some(Cond {
+        o,
+        m,
+        l,
+        logdet,
+        ccov,
+    })
 }
 
 impl ShapeModel {
@@ -178,14 +199,21 @@ impl ShapeModel {
             if s.located_count() < 8 {
                 continue;
             }
-            let Some(((cx, cy), sc)) = torso_frame(s) else { continue };
+            let Some(((cx, cy), sc)) = torso_frame(s) else {
+                continue;
+            };
             for flip in [false, true] {
                 let s2 = if flip { s.flipped(cx) } else { s.clone() };
                 let mut x = [0.0; D];
                 let mut mask = 0u32;
                 // Rotation that turns the hip-to-shoulder axis to image up (-y).
-                let (c, sn) = match (s2.midpoint(Joint::LeftShoulder, Joint::RightShoulder), s2.midpoint(Joint::LeftHip, Joint::RightHip)) {
-                    (Some(a), Some(b)) if opts.upright && (a.0 - b.0).hypot(a.1 - b.1) > 1e-3 * sc => {
+                let (c, sn) = match (
+                    s2.midpoint(Joint::LeftShoulder, Joint::RightShoulder),
+                    s2.midpoint(Joint::LeftHip, Joint::RightHip),
+                ) {
+                    (Some(a), Some(b))
+                        if opts.upright && (a.0 - b.0).hypot(a.1 - b.1) > 1e-3 * sc =>
+                    {
                         let d = -std::f64::consts::FRAC_PI_2 - (a.1 - b.1).atan2(a.0 - b.0);
                         (d.cos(), d.sin())
                     }
@@ -203,7 +231,11 @@ impl ShapeModel {
         let k = opts.components.max(1);
         let need = 20 * k;
         if samples.len() < need {
-            return Err(PoseError::NotEnoughData { what: "shape model", have: samples.len(), need });
+            return Err(PoseError::NotEnoughData {
+                what: "shape model",
+                have: samples.len(),
+                need,
+            });
         }
         // Single Gaussian init: per-dimension observed mean and variance.
         let mut mean = vec![0.0; D];
@@ -232,14 +264,21 @@ impl ShapeModel {
             cov[d * D + d] = (var[d] / cnt[d].max(1.0)).max(1e-2);
         }
         let mut model = ShapeModel {
-            components: vec![Component { weight: 1.0, mean, cov }],
+            components: vec![Component {
+                weight: 1.0,
+                mean,
+                cov,
+            }],
             obs_noise: opts.obs_noise,
             temperature: opts.temperature,
             conf_scale: 0.5,
             upright: opts.upright,
         };
         let groups = group_by_mask(&samples);
-        let single = FitOptions { shrinkage: 0.0, ..opts.clone() };
+        let single = FitOptions {
+            shrinkage: 0.0,
+            ..opts.clone()
+        };
         for _ in 0..opts.em_iters {
             model.em_step(&samples, &groups, &single, None)?;
         }
@@ -252,7 +291,12 @@ impl ShapeModel {
         let assign = kmeans(&imputed, k, opts.seed, 20);
         let mut comps = Vec::new();
         for c in 0..k {
-            let members: Vec<&[f64; D]> = imputed.iter().zip(&assign).filter(|(_, a)| **a == c).map(|(x, _)| x).collect();
+            let members: Vec<&[f64; D]> = imputed
+                .iter()
+                .zip(&assign)
+                .filter(|(_, a)| **a == c)
+                .map(|(x, _)| x)
+                .collect();
             let n = members.len().max(1) as f64;
             let mut mu = vec![0.0; D];
             for x in &members {
@@ -269,9 +313,14 @@ impl ShapeModel {
                 }
             }
             for i in 0..D * D {
-                cv[i] = (cv[i] + opts.shrinkage.max(1.0) * pooled[i]) / (n + opts.shrinkage.max(1.0));
+                cv[i] =
+                    (cv[i] + opts.shrinkage.max(1.0) * pooled[i]) / (n + opts.shrinkage.max(1.0));
             }
-            comps.push(Component { weight: n / imputed.len() as f64, mean: mu, cov: cv });
+            comps.push(Component {
+                weight: n / imputed.len() as f64,
+                mean: mu,
+                cov: cv,
+            });
         }
         model.components = comps;
         for _ in 0..opts.em_iters {
@@ -280,12 +329,17 @@ impl ShapeModel {
         Ok(model)
     }
 
-    fn impute(&self, samples: &[Sample], groups: &BTreeMap<u32, Vec<usize>>) -> Result<Vec<[f64; D]>, PoseError> {
+    fn impute(
+        &self,
+        samples: &[Sample],
+        groups: &BTreeMap<u32, Vec<usize>>,
+    ) -> Result<Vec<[f64; D]>, PoseError> {
         let c = &self.components[0];
         let mut out: Vec<[f64; D]> = samples.iter().map(|s| s.x).collect();
         for (&mask, idx) in groups {
-            let cd = condition(c, mask, self.obs_noise)
-                .ok_or_else(|| PoseError::InvalidModel("covariance not positive definite".into()))?;
+            let cd = condition(c, mask, self.obs_noise).ok_or_else(|| {
+                PoseError::InvalidModel("covariance not positive definite".into())
+            })?;
             for &i in idx {
                 let (xm, _) = cond_mean(c, &cd, &samples[i].x);
                 for (a, &d) in cd.m.iter().enumerate() {
@@ -311,8 +365,9 @@ impl ShapeModel {
         let mut conds: Vec<BTreeMap<u32, Cond>> = (0..k).map(|_| BTreeMap::new()).collect();
         for (c, comp) in self.components.iter().enumerate() {
             for (&mask, idx) in groups {
-                let cd = condition(comp, mask, self.obs_noise)
-                    .ok_or_else(|| PoseError::InvalidModel("covariance not positive definite".into()))?;
+                let cd = condition(comp, mask, self.obs_noise).ok_or_else(|| {
+                    PoseError::InvalidModel("covariance not positive definite".into())
+                })?;
                 for &i in idx {
                     let (xm, quad) = cond_mean(comp, &cd, &samples[i].x);
                     logp[i * k + c] = comp.weight.max(1e-300).ln() - 0.5 * (quad + cd.logdet);
@@ -383,7 +438,11 @@ impl ShapeModel {
                     cv[a * D + b] = cv[b * D + a];
                 }
             }
-            let lam = if pooled.is_some() { opts.shrinkage } else { 0.0 };
+            let lam = if pooled.is_some() {
+                opts.shrinkage
+            } else {
+                0.0
+            };
             for i in 0..D * D {
                 let p = pooled.map_or(0.0, |p| p[i]);
                 cv[i] = (cv[i] + lam * p) / (nk + lam);
@@ -391,7 +450,11 @@ impl ShapeModel {
             for d in 0..D {
                 cv[d * D + d] += opts.min_var;
             }
-            self.components[c] = Component { weight: nk / n as f64, mean: mu, cov: cv };
+            self.components[c] = Component {
+                weight: nk / n as f64,
+                mean: mu,
+                cov: cv,
+            };
         }
         Ok(())
     }
@@ -410,17 +473,28 @@ impl ShapeModel {
                     D * D
                 )));
             }
-            if !(c.weight > 0.0) || c.mean.iter().chain(&c.cov).any(|v| !v.is_finite()) {
-                return Err(PoseError::InvalidModel(format!("component {i}: non-finite values or weight {}", c.weight)));
+            if !(c.weight.is_finite() && c.weight > 0.0) || c.mean.iter().chain(&c.cov).any(|v| !v.is_finite()) {
+                return Err(PoseError::InvalidModel(format!(
+                    "component {i}: non-finite values or weight {}",
+                    c.weight
+                )));
             }
             let mut l = c.cov.clone();
             if !cholesky(&mut l, D) {
-                return Err(PoseError::InvalidModel(format!("component {i}: covariance not positive definite")));
+                return Err(PoseError::InvalidModel(format!(
+                    "component {i}: covariance not positive definite"
+                )));
             }
         }
-        for (name, v) in [("obs_noise", self.obs_noise), ("temperature", self.temperature), ("conf_scale", self.conf_scale)] {
+        for (name, v) in [
+            ("obs_noise", self.obs_noise),
+            ("temperature", self.temperature),
+            ("conf_scale", self.conf_scale),
+        ] {
             if !(v.is_finite() && v > 0.0) {
-                return Err(PoseError::InvalidModel(format!("{name} = {v} must be positive")));
+                return Err(PoseError::InvalidModel(format!(
+                    "{name} = {v} must be positive"
+                )));
             }
         }
         Ok(())
@@ -453,8 +527,14 @@ impl ShapeModel {
         if results.is_empty() {
             return None;
         }
-        let mx = results.iter().map(|r| r.logev).fold(f64::NEG_INFINITY, f64::max);
-        let w: Vec<f64> = results.iter().map(|r| (self.temperature * (r.logev - mx)).exp()).collect();
+        let mx = results
+            .iter()
+            .map(|r| r.logev)
+            .fold(f64::NEG_INFINITY, f64::max);
+        let w: Vec<f64> = results
+            .iter()
+            .map(|r| (self.temperature * (r.logev - mx)).exp())
+            .collect();
         let z: f64 = w.iter().sum();
         let (_, m) = obs_dims(mask);
         let mut out = Vec::new();
@@ -535,7 +615,12 @@ fn align_and_condition(c: &Component, mask: u32, x: &[f64; D], noise: f64) -> Op
     }
     // beta = C^-1 (x - A theta)
     let beta: Vec<f64> = (0..no)
-        .map(|a| cinv_x[a] - theta[0] * cinv_cols[0][a] - theta[1] * cinv_cols[1][a] - theta[2] * cinv_cols[2][a])
+        .map(|a| {
+            cinv_x[a]
+                - theta[0] * cinv_cols[0][a]
+                - theta[1] * cinv_cols[1][a]
+                - theta[2] * cinv_cols[2][a]
+        })
         .collect();
     let resid_q: f64 = (0..no)
         .map(|a| xo[a] - theta[0] * cols[0][a] - theta[1] * cols[1][a] - theta[2] * cols[2][a])
@@ -543,7 +628,8 @@ fn align_and_condition(c: &Component, mask: u32, x: &[f64; D], noise: f64) -> Op
         .map(|(r, b)| r * b)
         .sum();
     let a2 = alpha * alpha;
-    let logev = -0.5 * (resid_q / a2 + (no as f64 - 3.0) * a2.ln() + chol_logdet(&l, no) + logdet_g);
+    let logev =
+        -0.5 * (resid_q / a2 + (no as f64 - 3.0) * a2.ln() + chol_logdet(&l, no) + logdet_g);
     let mut xm = Vec::with_capacity(m.len());
     let mut var = Vec::with_capacity(m.len() / 2);
     let mut col = vec![0.0; no];
@@ -571,7 +657,12 @@ fn align_and_condition(c: &Component, mask: u32, x: &[f64; D], noise: f64) -> Op
     if xm.iter().any(|v| !v.is_finite()) || !logev.is_finite() {
         return None;
     }
-    Some(Aligned { xm, var, scale: alpha, logev })
+    Some(Aligned {
+        xm,
+        var,
+        scale: alpha,
+        logev,
+    })
 }
 
 /// Similarity least squares of the visible points against the component mean: in-plane angle.
@@ -679,11 +770,20 @@ fn group_by_mask(samples: &[Sample]) -> BTreeMap<u32, Vec<usize>> {
 }
 
 fn kmeans(x: &[[f64; D]], k: usize, seed: u64, iters: usize) -> Vec<usize> {
-    let d2 = |a: &[f64; D], b: &[f64; D]| a.iter().zip(b).map(|(u, v)| (u - v).powi(2)).sum::<f64>();
+    let d2 =
+        |a: &[f64; D], b: &[f64; D]| a.iter().zip(b).map(|(u, v)| (u - v).powi(2)).sum::<f64>();
     let mut rng = SplitMix64::new(seed);
     let mut centres: Vec<[f64; D]> = vec![x[rng.index(x.len())]];
     while centres.len() < k {
-        let dist: Vec<f64> = x.iter().map(|p| centres.iter().map(|c| d2(p, c)).fold(f64::INFINITY, f64::min)).collect();
+        let dist: Vec<f64> = x
+            .iter()
+            .map(|p| {
+                centres
+                    .iter()
+                    .map(|c| d2(p, c))
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .collect();
         let total: f64 = dist.iter().sum();
         let mut t = rng.uniform() * total;
         let mut pick = x.len() - 1;
@@ -704,7 +804,12 @@ fn kmeans(x: &[[f64; D]], k: usize, seed: u64, iters: usize) -> Vec<usize> {
                 .unwrap_or(0);
         }
         for (c, centre) in centres.iter_mut().enumerate() {
-            let members: Vec<&[f64; D]> = x.iter().zip(&assign).filter(|(_, a)| **a == c).map(|(p, _)| p).collect();
+            let members: Vec<&[f64; D]> = x
+                .iter()
+                .zip(&assign)
+                .filter(|(_, a)| **a == c)
+                .map(|(p, _)| p)
+                .collect();
             if members.is_empty() {
                 continue;
             }
@@ -744,7 +849,10 @@ impl GaussianCompleter {
         for m in &models {
             m.validate()?;
         }
-        Ok(GaussianCompleter { models, name: name.into() })
+        Ok(GaussianCompleter {
+            models,
+            name: name.into(),
+        })
     }
 }
 
@@ -776,17 +884,27 @@ impl Completer for GaussianCompleter {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::body3d::{Posture, synthetic_view};
     use crate::PointStatus;
+    use crate::body3d::{Posture, synthetic_view};
     use crate::rules::{RuleCompleter, RuleTable};
 
     fn views(n: usize, seed: u64) -> Vec<Skeleton> {
         let mut rng = SplitMix64::new(seed);
-        (0..n).filter_map(|_| synthetic_view(&mut rng, Posture::Standing, (0.0, 20.0)).map(|v| v.skeleton)).collect()
+        (0..n)
+            .filter_map(|_| {
+                synthetic_view(&mut rng, Posture::Standing, (0.0, 20.0)).map(|v| v.skeleton)
+            })
+            .collect()
     }
 
     fn head_error(c: &dyn Completer, test: &[Skeleton]) -> f64 {
-        let head = [Joint::Nose, Joint::LeftEye, Joint::RightEye, Joint::LeftEar, Joint::RightEar];
+        let head = [
+            Joint::Nose,
+            Joint::LeftEye,
+            Joint::RightEye,
+            Joint::LeftEar,
+            Joint::RightEar,
+        ];
         let mut e = 0.0;
         for s in test {
             let mut inp = s.clone();
@@ -807,31 +925,65 @@ mod tests {
     fn fitted_prior_beats_convex_rules_on_held_out_synthetic_people() {
         let train = views(200, 1);
         let test = views(50, 2);
-        let g = GaussianCompleter::new(ShapeModel::fit(&train, &FitOptions::gaussian()).unwrap(), "g").unwrap();
+        let g = GaussianCompleter::new(
+            ShapeModel::fit(&train, &FitOptions::gaussian()).unwrap(),
+            "g",
+        )
+        .unwrap();
         let mix = GaussianCompleter::new(
-            ShapeModel::fit(&train, &FitOptions { components: 3, ..FitOptions::mixture() }).unwrap(),
+            ShapeModel::fit(
+                &train,
+                &FitOptions {
+                    components: 3,
+                    ..FitOptions::mixture()
+                },
+            )
+            .unwrap(),
             "m",
         )
         .unwrap();
         let rules = RuleCompleter::new(RuleTable::published(), "r");
-        let (eg, em, er) = (head_error(&g, &test), head_error(&mix, &test), head_error(&rules, &test));
-        assert!(eg < 0.5 * er && em < 0.5 * er, "gaussian {eg:.3} mixture {em:.3} rules {er:.3}");
+        let (eg, em, er) = (
+            head_error(&g, &test),
+            head_error(&mix, &test),
+            head_error(&rules, &test),
+        );
+        assert!(
+            eg < 0.5 * er && em < 0.5 * er,
+            "gaussian {eg:.3} mixture {em:.3} rules {er:.3}"
+        );
     }
 
     #[test]
     fn completion_is_equivariant_to_image_scale_and_shift() {
         let train = views(120, 3);
-        let g = GaussianCompleter::new(ShapeModel::fit(&train, &FitOptions::gaussian()).unwrap(), "g").unwrap();
+        let g = GaussianCompleter::new(
+            ShapeModel::fit(&train, &FitOptions::gaussian()).unwrap(),
+            "g",
+        )
+        .unwrap();
         let mut s = views(1, 4).remove(0);
         s.set_missing(Joint::LeftWrist);
         let mut moved = Skeleton::empty();
         for (j, p) in s.located() {
-            moved.set_observed(j, crate::Keypoint::new(2.0 * p.x + 100.0, 2.0 * p.y - 50.0, 1.0)).unwrap();
+            moved
+                .set_observed(
+                    j,
+                    crate::Keypoint::new(2.0 * p.x + 100.0, 2.0 * p.y - 50.0, 1.0),
+                )
+                .unwrap();
         }
         let (a, b) = (g.complete(&s), g.complete(&moved));
-        let (pa, pb) = (a.get(Joint::LeftWrist).unwrap(), b.get(Joint::LeftWrist).unwrap());
-        assert!((2.0 * pa.x + 100.0 - pb.x).abs() < 1e-6 && (2.0 * pa.y - 50.0 - pb.y).abs() < 1e-6);
-        assert!(matches!(a.status(Joint::LeftWrist), PointStatus::Completed { confidence } if confidence > 0.0 && confidence < 1.0));
+        let (pa, pb) = (
+            a.get(Joint::LeftWrist).unwrap(),
+            b.get(Joint::LeftWrist).unwrap(),
+        );
+        assert!(
+            (2.0 * pa.x + 100.0 - pb.x).abs() < 1e-6 && (2.0 * pa.y - 50.0 - pb.y).abs() < 1e-6
+        );
+        assert!(
+            matches!(a.status(Joint::LeftWrist), PointStatus::Completed { confidence } if confidence > 0.0 && confidence < 1.0)
+        );
     }
 
     #[test]
@@ -849,14 +1001,22 @@ mod tests {
         let mut bad = back;
         bad.components[0].cov[0] = -1.0;
         assert!(bad.validate().is_err());
-        assert!(matches!(ShapeModel::fit(&[], &FitOptions::gaussian()), Err(PoseError::NotEnoughData { .. })));
+        assert!(matches!(
+            ShapeModel::fit(&[], &FitOptions::gaussian()),
+            Err(PoseError::NotEnoughData { .. })
+        ));
     }
 
     #[test]
     fn one_point_gives_nothing_to_align() {
-        let g = GaussianCompleter::new(ShapeModel::fit(&views(60, 6), &FitOptions::gaussian()).unwrap(), "g").unwrap();
+        let g = GaussianCompleter::new(
+            ShapeModel::fit(&views(60, 6), &FitOptions::gaussian()).unwrap(),
+            "g",
+        )
+        .unwrap();
         let mut s = Skeleton::empty();
-        s.set_observed(Joint::Nose, crate::Keypoint::new(5.0, 5.0, 1.0)).unwrap();
+        s.set_observed(Joint::Nose, crate::Keypoint::new(5.0, 5.0, 1.0))
+            .unwrap();
         assert_eq!(g.complete(&s), s);
     }
 }

@@ -96,7 +96,9 @@ mod tests {
     fn solves_spd_system_and_rejects_indefinite() {
         let a = [4.0, 2.0, 0.6, 2.0, 5.0, 1.0, 0.6, 1.0, 3.0];
         let x_true = [1.0, -2.0, 0.5];
-        let b: Vec<f64> = (0..3).map(|i| (0..3).map(|k| a[i * 3 + k] * x_true[k]).sum()).collect();
+        let b: Vec<f64> = (0..3)
+            .map(|i| (0..3).map(|k| a[i * 3 + k] * x_true[k]).sum())
+            .collect();
         let x = solve_spd(&a, &b, 3).unwrap();
         for (u, v) in x.iter().zip(x_true) {
             assert!((u - v).abs() < 1e-12);

@@ -148,9 +148,12 @@ impl RuleTable {
                 rhs = rhs[..open].trim();
             }
             let kind = if let Some(src) = rhs.strip_prefix("mirror") {
-                let src = Joint::from_name(src.trim()).ok_or_else(|| err("unknown mirror source"))?;
+                let src =
+                    Joint::from_name(src.trim()).ok_or_else(|| err("unknown mirror source"))?;
                 if src != target.mirror() || anchor(target).is_none() {
-                    return Err(err("mirror needs a limb or face joint and its other-side joint"));
+                    return Err(err(
+                        "mirror needs a limb or face joint and its other-side joint",
+                    ));
                 }
                 RuleKind::Mirror(src)
             } else {
@@ -164,7 +167,9 @@ impl RuleTable {
                     let w: f64 = w.parse().map_err(|_| err("weight is not a number"))?;
                     let j = Joint::from_name(j).ok_or_else(|| err("unknown source joint"))?;
                     if !w.is_finite() || j == target || terms.iter().any(|(k, _)| *k == j) {
-                        return Err(err("weight not finite, or source repeated or equal to target"));
+                        return Err(err(
+                            "weight not finite, or source repeated or equal to target",
+                        ));
                     }
                     terms.push((j, w));
                 }
@@ -180,17 +185,25 @@ impl RuleTable {
                 RuleKind::Mirror(_) => 0.5,
                 RuleKind::Weighted(_) => 0.9 * 0.85f64.powi(rank as i32),
             });
-            rules.push(Rule { target, kind, quality });
+            rules.push(Rule {
+                target,
+                kind,
+                quality,
+            });
         }
         // Right-side rows are the mirror images of the left-side rows, unless listed explicitly.
         let explicit_right: Vec<bool> = Joint::ALL.iter().map(|j| counts[j.index()] > 0).collect();
         let mirrored: Vec<Rule> = rules
             .iter()
-            .filter(|r| r.target.name().starts_with("left_") && !explicit_right[r.target.mirror().index()])
+            .filter(|r| {
+                r.target.name().starts_with("left_") && !explicit_right[r.target.mirror().index()]
+            })
             .map(|r| Rule {
                 target: r.target.mirror(),
                 kind: match &r.kind {
-                    RuleKind::Weighted(t) => RuleKind::Weighted(t.iter().map(|(j, w)| (j.mirror(), *w)).collect()),
+                    RuleKind::Weighted(t) => {
+                        RuleKind::Weighted(t.iter().map(|(j, w)| (j.mirror(), *w)).collect())
+                    }
                     RuleKind::Mirror(j) => RuleKind::Mirror(j.mirror()),
                 },
                 quality: r.quality,
@@ -198,7 +211,10 @@ impl RuleTable {
             .collect();
         rules.extend(mirrored);
         let table = RuleTable { rules };
-        if let Some(j) = Joint::ALL.iter().find(|j| !table.rules.iter().any(|r| r.target == **j)) {
+        if let Some(j) = Joint::ALL
+            .iter()
+            .find(|j| !table.rules.iter().any(|r| r.target == **j))
+        {
             return Err(PoseError::RuleTable {
                 line: 0,
                 reason: format!("no rule for {}", j.name()),
@@ -232,7 +248,11 @@ impl RuleTable {
                     .collect::<Vec<_>>()
                     .join(" + "),
             };
-            s.push_str(&format!("{:<15} <- {rhs}  [{:.3}]\n", r.target.name(), r.quality));
+            s.push_str(&format!(
+                "{:<15} <- {rhs}  [{:.3}]\n",
+                r.target.name(),
+                r.quality
+            ));
         }
         s
     }
@@ -311,7 +331,10 @@ fn normalise(s: &Skeleton, c: (f64, f64), scale: f64) -> Skeleton {
     let mut out = Skeleton::empty();
     for (j, p) in s.located() {
         // Values come from a valid skeleton and a positive scale: stays finite.
-        let _ = out.set_observed(j, crate::Keypoint::new((p.x - c.0) / scale, (p.y - c.1) / scale, 1.0));
+        let _ = out.set_observed(
+            j,
+            crate::Keypoint::new((p.x - c.0) / scale, (p.y - c.1) / scale, 1.0),
+        );
     }
     out
 }
@@ -330,11 +353,16 @@ fn fit_weights(data: &[Skeleton], target: Joint, src: &[Joint], ridge: f64) -> (
     let mut count = 0usize;
     for s in data {
         let Some(t) = s.get(target) else { continue };
-        let Some(pts): Option<Vec<_>> = src.iter().map(|j| s.get(*j)).collect() else { continue };
+        let Some(pts): Option<Vec<_>> = src.iter().map(|j| s.get(*j)).collect() else {
+            continue;
+        };
         count += 1;
         let last = pts[n - 1];
         for (bx, ax) in [(t.x - last.x, 0), (t.y - last.y, 1)] {
-            let a: Vec<f64> = pts[..m].iter().map(|p| if ax == 0 { p.x - last.x } else { p.y - last.y }).collect();
+            let a: Vec<f64> = pts[..m]
+                .iter()
+                .map(|p| if ax == 0 { p.x - last.x } else { p.y - last.y })
+                .collect();
             for i in 0..m {
                 atb[i] += a[i] * bx;
                 for k in 0..m {
@@ -364,7 +392,9 @@ fn rms(data: &[Skeleton], target: Joint, src: &[Joint], w: &[f64]) -> f64 {
     let (mut acc, mut n) = (0.0, 0usize);
     for s in data {
         let Some(t) = s.get(target) else { continue };
-        let Some(pts): Option<Vec<_>> = src.iter().map(|j| s.get(*j)).collect() else { continue };
+        let Some(pts): Option<Vec<_>> = src.iter().map(|j| s.get(*j)).collect() else {
+            continue;
+        };
         let x: f64 = pts.iter().zip(w).map(|(p, w)| p.x * w).sum();
         let y: f64 = pts.iter().zip(w).map(|(p, w)| p.y * w).sum();
         acc += (x - t.x).powi(2) + (y - t.y).powi(2);
@@ -387,7 +417,11 @@ pub struct RuleCompleter {
 impl RuleCompleter {
     /// A completer over a table with 10 passes.
     pub fn new(table: RuleTable, name: impl Into<String>) -> Self {
-        RuleCompleter { table, max_passes: 10, name: name.into() }
+        RuleCompleter {
+            table,
+            max_passes: 10,
+            name: name.into(),
+        }
     }
 }
 
@@ -481,9 +515,18 @@ mod tests {
     }
 
     fn apply_single(r: &Rule, s: &Skeleton) -> Keypoint {
-        let c = RuleCompleter::new(RuleTable { rules: vec![r.clone()] }, "one rule");
+        let c = RuleCompleter::new(
+            RuleTable {
+                rules: vec![r.clone()],
+            },
+            "one rule",
+        );
         let out = c.complete(&only(s, &sources(r)));
-        assert!(matches!(out.status(r.target), PointStatus::Completed { .. }), "{:?} did not fire", r);
+        assert!(
+            matches!(out.status(r.target), PointStatus::Completed { .. }),
+            "{:?} did not fire",
+            r
+        );
         *out.get(r.target).unwrap()
     }
 
@@ -497,11 +540,17 @@ mod tests {
                     let q = p.get(*j).unwrap();
                     (a.0 + w * q.x, a.1 + w * q.y)
                 });
-                assert!((got.x - ex).abs() < 1e-9 && (got.y - ey).abs() < 1e-9, "{r:?}");
+                assert!(
+                    (got.x - ex).abs() < 1e-9 && (got.y - ey).abs() < 1e-9,
+                    "{r:?}"
+                );
                 // Convex: inside the sources' bounding box.
                 let xs: Vec<f64> = terms.iter().map(|(j, _)| p.get(*j).unwrap().x).collect();
                 let ys: Vec<f64> = terms.iter().map(|(j, _)| p.get(*j).unwrap().y).collect();
-                let inside = |v: f64, s: &[f64]| v >= s.iter().cloned().fold(f64::INFINITY, f64::min) - 1e-9 && v <= s.iter().cloned().fold(f64::NEG_INFINITY, f64::max) + 1e-9;
+                let inside = |v: f64, s: &[f64]| {
+                    v >= s.iter().cloned().fold(f64::INFINITY, f64::min) - 1e-9
+                        && v <= s.iter().cloned().fold(f64::NEG_INFINITY, f64::max) + 1e-9
+                };
                 assert!(inside(got.x, &xs) && inside(got.y, &ys), "{r:?}");
                 assert!(terms.iter().all(|(_, w)| (0.0..=1.0).contains(w)));
             }
@@ -519,23 +568,39 @@ mod tests {
             let err = (got.x - t.x).hypot(got.y - t.y) / torso;
             // Copy-style last resorts (low fitted quality) are allowed to be rough.
             let bound = if r.quality >= 0.5 { 0.6 } else { 1.6 };
-            assert!(err < bound, "{} err {err:.2} torso lengths: {r:?}", r.target.name());
+            assert!(
+                err < bound,
+                "{} err {err:.2} torso lengths: {r:?}",
+                r.target.name()
+            );
         }
     }
 
     #[test]
     fn mirror_rule_reflects_the_other_side_across_the_mid_line() {
         let p = person();
-        let rule = Rule { target: Joint::RightElbow, kind: RuleKind::Mirror(Joint::LeftElbow), quality: 0.5 };
+        let rule = Rule {
+            target: Joint::RightElbow,
+            kind: RuleKind::Mirror(Joint::LeftElbow),
+            quality: 0.5,
+        };
         let got = apply_single(&rule, &p);
         // The hand-made person is symmetric about x = 100.
-        assert!((got.x - 76.0).abs() < 1e-9 && (got.y - 70.0).abs() < 1e-9, "{got:?}");
+        assert!(
+            (got.x - 76.0).abs() < 1e-9 && (got.y - 70.0).abs() < 1e-9,
+            "{got:?}"
+        );
     }
 
     #[test]
     fn affine_rules_extrapolate_the_head_above_the_shoulders() {
         let p = person();
-        let keep = [Joint::LeftShoulder, Joint::RightShoulder, Joint::LeftHip, Joint::RightHip];
+        let keep = [
+            Joint::LeftShoulder,
+            Joint::RightShoulder,
+            Joint::LeftHip,
+            Joint::RightHip,
+        ];
         let convex = RuleCompleter::new(RuleTable::published(), "c").complete(&only(&p, &keep));
         let affine = RuleCompleter::new(RuleTable::affine(), "a").complete(&only(&p, &keep));
         let nose_y = |s: &Skeleton| s.get(Joint::Nose).unwrap().y;
@@ -547,7 +612,13 @@ mod tests {
     #[test]
     fn passes_chain_completions_and_keep_observed_points() {
         let p = person();
-        let keep = [Joint::LeftShoulder, Joint::RightShoulder, Joint::LeftHip, Joint::RightHip, Joint::LeftElbow];
+        let keep = [
+            Joint::LeftShoulder,
+            Joint::RightShoulder,
+            Joint::LeftHip,
+            Joint::RightHip,
+            Joint::LeftElbow,
+        ];
         for table in [RuleTable::published(), RuleTable::affine()] {
             let out = RuleCompleter::new(table, "t").complete(&only(&p, &keep));
             assert_eq!(out.located_count(), NUM_JOINTS);
@@ -556,8 +627,10 @@ mod tests {
                 assert_eq!(out.get(j), p.get(j));
             }
             // The ankle needs the knee, which needs the hip: a later pass, lower confidence.
-            let (PointStatus::Completed { confidence: knee }, PointStatus::Completed { confidence: ankle }) =
-                (out.status(Joint::LeftKnee), out.status(Joint::LeftAnkle))
+            let (
+                PointStatus::Completed { confidence: knee },
+                PointStatus::Completed { confidence: ankle },
+            ) = (out.status(Joint::LeftKnee), out.status(Joint::LeftAnkle))
             else {
                 panic!("knee and ankle should be completed");
             };
@@ -573,14 +646,24 @@ mod tests {
     #[test]
     fn unreachable_points_stay_missing_not_zero() {
         let p = person();
-        let out = RuleCompleter::new(RuleTable::published(), "c").complete(&only(&p, &[Joint::Nose]));
+        let out =
+            RuleCompleter::new(RuleTable::published(), "c").complete(&only(&p, &[Joint::Nose]));
         assert_eq!(out.located_count(), 1);
-        assert!(Joint::ALL.iter().filter(|j| **j != Joint::Nose).all(|j| out.status(*j) == PointStatus::Missing));
+        assert!(
+            Joint::ALL
+                .iter()
+                .filter(|j| **j != Joint::Nose)
+                .all(|j| out.status(*j) == PointStatus::Missing)
+        );
     }
 
     #[test]
     fn tables_parse_cover_all_joints_and_round_trip_as_text() {
-        for t in [RuleTable::published(), RuleTable::affine(), RuleTable::parse(AFFINE_RULE_SETS).unwrap()] {
+        for t in [
+            RuleTable::published(),
+            RuleTable::affine(),
+            RuleTable::parse(AFFINE_RULE_SETS).unwrap(),
+        ] {
             for j in Joint::ALL {
                 assert!(t.rules.iter().any(|r| r.target == j), "{}", j.name());
             }
@@ -605,7 +688,10 @@ mod tests {
         ];
         for b in bad {
             let err = RuleTable::parse(b).unwrap_err();
-            assert!(matches!(err, PoseError::RuleTable { line: 1, .. }), "{b}: {err}");
+            assert!(
+                matches!(err, PoseError::RuleTable { line: 1, .. }),
+                "{b}: {err}"
+            );
         }
         // A table missing joints is rejected too.
         assert!(RuleTable::parse("nose <- 0.5 left_eye + 0.5 right_eye").is_err());
@@ -621,11 +707,21 @@ mod tests {
             let mut s = person();
             for j in Joint::ALL {
                 let p = *s.get(j).unwrap();
-                s.set_observed(j, Keypoint::new(p.x + 6.0 * rng.normal(), p.y + 6.0 * rng.normal(), 1.0)).unwrap();
+                s.set_observed(
+                    j,
+                    Keypoint::new(p.x + 6.0 * rng.normal(), p.y + 6.0 * rng.normal(), 1.0),
+                )
+                .unwrap();
             }
-            let (sx, sy) = s.midpoint(Joint::LeftShoulder, Joint::RightShoulder).unwrap();
+            let (sx, sy) = s
+                .midpoint(Joint::LeftShoulder, Joint::RightShoulder)
+                .unwrap();
             let (hx, hy) = s.midpoint(Joint::LeftHip, Joint::RightHip).unwrap();
-            s.set_observed(Joint::Nose, Keypoint::new(1.5 * sx - 0.5 * hx, 1.5 * sy - 0.5 * hy, 1.0)).unwrap();
+            s.set_observed(
+                Joint::Nose,
+                Keypoint::new(1.5 * sx - 0.5 * hx, 1.5 * sy - 0.5 * hy, 1.0),
+            )
+            .unwrap();
             train.push(s);
         }
         let sets = RuleTable::parse(AFFINE_RULE_SETS).unwrap();
@@ -638,7 +734,9 @@ mod tests {
                     && matches!(&r.kind, RuleKind::Weighted(t) if t.len() == 4 && t[0].0 == Joint::LeftShoulder && t[2].0 == Joint::LeftHip)
             })
             .unwrap();
-        let RuleKind::Weighted(t) = &rule.kind else { unreachable!() };
+        let RuleKind::Weighted(t) = &rule.kind else {
+            unreachable!()
+        };
         for (got, want) in t.iter().map(|x| x.1).zip([0.75, 0.75, -0.25, -0.25]) {
             assert!((got - want).abs() < 0.02, "{t:?}");
         }

@@ -215,13 +215,22 @@ impl Skeleton {
     /// Sets an observed point; rejects non-finite values. Confidence is clamped to [0, 1].
     pub fn set_observed(&mut self, j: Joint, kp: Keypoint) -> Result<(), PoseError> {
         check_finite(j, &kp)?;
-        self.points[j.index()] = Some(Keypoint { conf: kp.conf.clamp(0.0, 1.0), ..kp });
+        self.points[j.index()] = Some(Keypoint {
+            conf: kp.conf.clamp(0.0, 1.0),
+            ..kp
+        });
         self.status[j.index()] = PointStatus::Observed;
         Ok(())
     }
 
     /// Sets a completed point with a confidence; rejects non-finite values.
-    pub fn set_completed(&mut self, j: Joint, x: f64, y: f64, confidence: f64) -> Result<(), PoseError> {
+    pub fn set_completed(
+        &mut self,
+        j: Joint,
+        x: f64,
+        y: f64,
+        confidence: f64,
+    ) -> Result<(), PoseError> {
         let c = confidence.clamp(0.0, 1.0);
         let kp = Keypoint::new(x, y, c);
         check_finite(j, &kp)?;
@@ -243,7 +252,10 @@ impl Skeleton {
 
     /// Number of observed points.
     pub fn observed_count(&self) -> usize {
-        self.status.iter().filter(|s| matches!(s, PointStatus::Observed)).count()
+        self.status
+            .iter()
+            .filter(|s| matches!(s, PointStatus::Observed))
+            .count()
     }
 
     /// Iterator over (joint, point) of located points.
@@ -272,7 +284,10 @@ impl Skeleton {
         let mut out = Skeleton::empty();
         for j in Joint::ALL {
             let m = j.mirror().index();
-            out.points[m] = self.points[j.index()].map(|p| Keypoint { x: 2.0 * axis_x - p.x, ..p });
+            out.points[m] = self.points[j.index()].map(|p| Keypoint {
+                x: 2.0 * axis_x - p.x,
+                ..p
+            });
             out.status[m] = self.status[j.index()];
         }
         out
@@ -283,7 +298,12 @@ fn check_finite(j: Joint, kp: &Keypoint) -> Result<(), PoseError> {
     if kp.x.is_finite() && kp.y.is_finite() && kp.conf.is_finite() {
         Ok(())
     } else {
-        Err(PoseError::NonFinite { joint: j.name(), x: kp.x, y: kp.y, conf: kp.conf })
+        Err(PoseError::NonFinite {
+            joint: j.name(),
+            x: kp.x,
+            y: kp.y,
+            conf: kp.conf,
+        })
     }
 }
 
@@ -392,7 +412,10 @@ mod tests {
     #[test]
     fn non_finite_points_are_rejected() {
         let mut s = Skeleton::empty();
-        assert!(s.set_observed(Joint::Nose, Keypoint::new(f64::NAN, 1.0, 1.0)).is_err());
+        assert!(
+            s.set_observed(Joint::Nose, Keypoint::new(f64::NAN, 1.0, 1.0))
+                .is_err()
+        );
         assert!(s.get(Joint::Nose).is_none());
         let mut det = [[1.0, 2.0, 0.9]; NUM_JOINTS];
         det[3] = [f64::INFINITY, 2.0, 0.9];
@@ -404,10 +427,14 @@ mod tests {
     #[test]
     fn json_round_trip_keeps_status_and_omits_missing_coordinates() {
         let mut s = Skeleton::empty();
-        s.set_observed(Joint::Nose, Keypoint::new(1.5, 2.5, 0.8)).unwrap();
+        s.set_observed(Joint::Nose, Keypoint::new(1.5, 2.5, 0.8))
+            .unwrap();
         s.set_completed(Joint::LeftKnee, 3.0, 4.0, 0.4).unwrap();
         let js = serde_json::to_string(&s).unwrap();
-        assert!(js.contains(r#"{"joint":"left_eye","status":"missing"}"#), "{js}");
+        assert!(
+            js.contains(r#"{"joint":"left_eye","status":"missing"}"#),
+            "{js}"
+        );
         let back: Skeleton = serde_json::from_str(&js).unwrap();
         assert_eq!(back, s);
     }
@@ -415,7 +442,8 @@ mod tests {
     #[test]
     fn flip_swaps_left_right_and_mirrors_x() {
         let mut s = Skeleton::empty();
-        s.set_observed(Joint::LeftWrist, Keypoint::new(10.0, 5.0, 1.0)).unwrap();
+        s.set_observed(Joint::LeftWrist, Keypoint::new(10.0, 5.0, 1.0))
+            .unwrap();
         let f = s.flipped(0.0);
         assert!(f.get(Joint::LeftWrist).is_none());
         assert_eq!(f.get(Joint::RightWrist).map(|p| p.x), Some(-10.0));

@@ -4,8 +4,12 @@
 use sarmap_pose::{EvalOptions, Regime, evaluate};
 
 fn data() -> Option<String> {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data/coco-keypoints/person_keypoints_val2017_slice.json");
-    if !std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data")).exists() {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../../shared/data/coco-keypoints/person_keypoints_val2017_slice.json"
+    );
+    if !std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data")).exists()
+    {
         println!("SKIPPED: shared data folder absent ({path})");
         return None;
     }
@@ -15,7 +19,11 @@ fn data() -> Option<String> {
 #[test]
 fn subset_evaluation_meets_error_bounds() {
     let Some(json) = data() else { return };
-    let opts = EvalOptions { max_fit_persons: Some(200), max_eval_persons: Some(120), ..EvalOptions::default() };
+    let opts = EvalOptions {
+        max_fit_persons: Some(200),
+        max_eval_persons: Some(120),
+        ..EvalOptions::default()
+    };
     let r = evaluate(&json, &opts).unwrap();
     println!("{r}");
     assert_eq!(r.eval_persons, 120);
@@ -29,8 +37,14 @@ fn subset_evaluation_meets_error_bounds() {
             assert!(s.median <= s.p90 && s.mean.is_finite());
         }
         // Extrapolating weights beat convex ones; the learned priors beat both.
-        assert!(affine.mean < 0.85 * convex.mean, "{regime:?}: {affine:?} vs {convex:?}");
-        assert!(gauss.mean < affine.mean && learned.mean < affine.mean, "{regime:?}");
+        assert!(
+            affine.mean < 0.85 * convex.mean,
+            "{regime:?}: {affine:?} vs {convex:?}"
+        );
+        assert!(
+            gauss.mean < affine.mean && learned.mean < affine.mean,
+            "{regime:?}"
+        );
         assert!(learned.mean < 0.6, "{regime:?}: {learned:?}");
     }
     assert!(r.get(Regime::Head, "mixture+gaussian").unwrap().mean < 0.25);
@@ -46,7 +60,10 @@ fn full_evaluation_learned_prior_beats_plain_gaussian_in_every_regime() {
     for regime in Regime::ALL {
         let gauss = r.get(regime, "gaussian").unwrap();
         let learned = r.get(regime, "mixture+gaussian").unwrap();
-        assert!(learned.mean < gauss.mean, "{regime:?}: {learned:?} vs {gauss:?}");
+        assert!(
+            learned.mean < gauss.mean,
+            "{regime:?}: {learned:?} vs {gauss:?}"
+        );
     }
     // The JSON form carries the same numbers.
     let js = serde_json::to_value(&r).unwrap();

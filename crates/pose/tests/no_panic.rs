@@ -4,8 +4,8 @@
 use proptest::prelude::*;
 use sarmap_pose::body3d::{Posture, synthetic_view};
 use sarmap_pose::{
-    BodySizes, Completer, FitOptions, GaussianCompleter, Joint, NUM_JOINTS, PointStatus, RuleCompleter, RuleTable,
-    ShapeModel, Skeleton, SplitMix64, classify, distance,
+    BodySizes, Completer, FitOptions, GaussianCompleter, Joint, NUM_JOINTS, PointStatus,
+    RuleCompleter, RuleTable, ShapeModel, Skeleton, SplitMix64, classify, distance,
 };
 use std::sync::OnceLock;
 
@@ -14,15 +14,30 @@ fn completers() -> &'static Vec<Box<dyn Completer>> {
     C.get_or_init(|| {
         let mut rng = SplitMix64::new(9);
         let train: Vec<Skeleton> = (0..80)
-            .filter_map(|i| synthetic_view(&mut rng, Posture::ALL[i % 3], (0.0, 40.0)).map(|v| v.skeleton))
+            .filter_map(|i| {
+                synthetic_view(&mut rng, Posture::ALL[i % 3], (0.0, 40.0)).map(|v| v.skeleton)
+            })
             .collect();
         vec![
             Box::new(RuleCompleter::new(RuleTable::published(), "p")),
             Box::new(RuleCompleter::new(RuleTable::affine(), "a")),
-            Box::new(GaussianCompleter::new(ShapeModel::fit(&train, &FitOptions::gaussian()).unwrap(), "g").unwrap()),
             Box::new(
                 GaussianCompleter::new(
-                    ShapeModel::fit(&train, &FitOptions { components: 2, ..FitOptions::mixture() }).unwrap(),
+                    ShapeModel::fit(&train, &FitOptions::gaussian()).unwrap(),
+                    "g",
+                )
+                .unwrap(),
+            ),
+            Box::new(
+                GaussianCompleter::new(
+                    ShapeModel::fit(
+                        &train,
+                        &FitOptions {
+                            components: 2,
+                            ..FitOptions::mixture()
+                        },
+                    )
+                    .unwrap(),
                     "m",
                 )
                 .unwrap(),
