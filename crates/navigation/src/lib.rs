@@ -4,6 +4,7 @@
 //! See `docs/localization.md` for conventions, formulas and measured error curves.
 
 pub mod altitude;
+pub mod altitude_filter;
 pub mod eval;
 pub mod focal;
 pub mod geolocate;
