@@ -473,7 +473,9 @@ impl ShapeModel {
                     D * D
                 )));
             }
-            if !(c.weight.is_finite() && c.weight > 0.0) || c.mean.iter().chain(&c.cov).any(|v| !v.is_finite()) {
+            if !(c.weight.is_finite() && c.weight > 0.0)
+                || c.mean.iter().chain(&c.cov).any(|v| !v.is_finite())
+            {
                 return Err(PoseError::InvalidModel(format!(
                     "component {i}: non-finite values or weight {}",
                     c.weight
