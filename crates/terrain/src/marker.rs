@@ -811,6 +811,43 @@ mod tests {
     }
 
     #[test]
+    fn top_and_band_occlusion_use_width() {
+        let (cam, pose, centre) = straight_ahead(1.5, 0.5);
+        let full = cam.sphere_box(&pose, &centre, 0.0335).unwrap();
+        let h = full.y_max - full.y_min;
+        let noise = ObservationNoise::pixels(0.5, cam.f);
+        let cases = [
+            (Occlusion::Top, full.y_min + 0.3 * h, full.y_max, 3),
+            (
+                Occlusion::TopAndBottom,
+                full.y_min + 0.2 * h,
+                full.y_max - 0.2 * h,
+                2,
+            ),
+        ];
+        for (occ, y_min, y_max, n_edges) in cases {
+            let bbox = PixelBox {
+                y_min,
+                y_max,
+                ..full
+            };
+            let rays = MarkerRays::from_box(&bbox, occ, |p| cam.pixel_to_ray(&p)).unwrap();
+            let present = [rays.left, rays.right, rays.top, rays.bottom]
+                .iter()
+                .filter(|r| r.is_some())
+                .count();
+            assert_eq!(present, n_edges, "{occ:?}");
+            let est =
+                estimate_marker(&rays, &MarkerSpec::tennis_ball(), &pose, &noise, None).unwrap();
+            assert!(
+                (est.ground.z - 0.5).abs() < 0.005,
+                "{occ:?}: z = {}",
+                est.ground.z
+            );
+        }
+    }
+
+    #[test]
     fn tilted_camera_is_handled() {
         let cam = Pinhole::from_hfov(640, 480, 90f64.to_radians());
         let pose = level_camera_pose(Point3::new(1.0, -2.0, 0.3), 0.7, 8f64.to_radians());
