@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# Installs what the tests need, then runs every test: Rust (unit, integration, real Zenoh on
+# loopback, real SQLite files, real ONNX Runtime), Python (example publisher, Rerun recording,
+# evaluation scripts) and the browser tests (Playwright driving Debian's headless Chromium).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash deploy/install-test-deps.sh
+
+# Tests that need an external part fail loudly instead of skipping when it is missing.
+export SARMAP_REQUIRE_EXTERNAL=1
+export SARMAP_PYTHON="$PWD/.venv/bin/python"
+ORT_DYLIB_PATH="$(ls "$PWD"/.venv/lib/python3*/site-packages/onnxruntime/capi/libonnxruntime.so.* 2>/dev/null | head -n1 || true)"
+export ORT_DYLIB_PATH
+export CHROMIUM_PATH="${CHROMIUM_PATH:-$(command -v chromium)}"
+export CARGO_TERM_COLOR=never
+
+echo "==> cargo fmt --check"
+cargo fmt --all -- --check
+echo "==> cargo test"
+cargo test --workspace --locked
+echo "==> cargo build (release-mode binaries are not needed; the debug sarmap binary serves the browser tests)"
+cargo build --locked --bin sarmap
+if compgen -G "tests/python/test_*.py" >/dev/null; then
+  echo "==> pytest"
+  .venv/bin/python -m pytest -q tests/python
+fi
+if [ -f tests/web/package.json ]; then
+  echo "==> browser tests"
+  (cd tests/web && SARMAP_BIN="$PWD/../../target/debug/sarmap" node --test --test-concurrency=1)
+fi
+echo "==> all tests passed"
