@@ -325,6 +325,20 @@ impl PinholeCamera {
         self.project_with_jacobian(p_cam).map(|(px, _)| px)
     }
 
+    /// Like [`PinholeCamera::project`] but says why a point cannot be projected.
+    pub fn try_project(&self, p_cam: &Point3<f64>) -> Result<Point2<f64>, GeometryError> {
+        for v in p_cam.iter() {
+            finite("camera-frame point", *v)?;
+        }
+        if p_cam.z <= 0.0 {
+            return Err(GeometryError::PointBehindCamera { z: p_cam.z });
+        }
+        self.project(p_cam).ok_or(GeometryError::NonFinite {
+            what: "projected pixel",
+            value: f64::NAN,
+        })
+    }
+
     /// Projects and returns d(pixel)/d(p_cam) (2x3), for covariance propagation.
     pub fn project_with_jacobian(
         &self,
@@ -466,6 +480,11 @@ mod tests {
     fn behind_camera_projects_to_none() {
         assert!(cam().project(&Point3::new(0.0, 0.0, -1.0)).is_none());
         assert!(cam().project(&Point3::new(0.0, 0.0, 0.0)).is_none());
+        assert_eq!(
+            cam().try_project(&Point3::new(1.0, 0.0, -2.0)),
+            Err(GeometryError::PointBehindCamera { z: -2.0 })
+        );
+        assert!(cam().try_project(&Point3::new(f64::NAN, 0.0, 2.0)).is_err());
     }
 
     #[test]
