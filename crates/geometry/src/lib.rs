@@ -6,6 +6,20 @@
 //! Pixels: origin at the top-left corner of the top-left pixel, x right, y down (OpenCV/ROS
 //! calibrations are shifted by half a pixel on load, see [`calib`]).
 //! See `docs/geometry.md` for methods and tolerances.
+//!
+//! ```
+//! use nalgebra::{Isometry3, Point2, Translation3, UnitQuaternion};
+//! use sarmap_geometry::{PinholeCamera, ground_point_with_covariance};
+//!
+//! // A 90° HFoV camera 20 m up, looking straight down (optical z = world -z, image x = east).
+//! let cam = PinholeCamera::from_hfov(640, 480, 90f64.to_radians())?;
+//! let down = UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0);
+//! let pose = Isometry3::from_parts(Translation3::new(0.0, 0.0, 20.0), down);
+//! let (p, cov) = ground_point_with_covariance(&cam, &pose, &Point2::new(480.0, 240.0), 1.0, 0.0)?;
+//! assert!((p.x - 10.0).abs() < 1e-9 && p.y.abs() < 1e-9); // half-way to the edge: 10 m east
+//! assert!(cov[(0, 0)] > 0.0);
+//! # Ok::<(), sarmap_geometry::GeometryError>(())
+//! ```
 
 pub mod calib;
 pub mod camera;

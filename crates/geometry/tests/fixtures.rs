@@ -87,6 +87,11 @@ fn homography_matches_opencv_find_homography_method_0() {
             transfer_cost(&h, &src, &dst),
             transfer_cost(&cv, &src, &dst),
         );
+        println!(
+            "{name}: vs OpenCV matrix {rel_cv:e}, map {map_cv:e}; vs truth {:e}; cost ours/OpenCV {:.6}",
+            rel_diff(&h.m, &truth.m),
+            ours / theirs
+        );
         match kind {
             // Exactly representable, noise-free data: the answer is known.
             "exact" => {
