@@ -806,6 +806,14 @@ mod tests {
             Err(GeometryError::LengthMismatch { src: 6, dst: 5 })
         ));
         assert!(Homography::from_matrix(Matrix3::zeros()).is_err());
+        // RANSAC on collinear data finds no valid sample and reports it.
+        assert!(matches!(
+            Homography::ransac(&line, &ok, 1.0, 200, 3),
+            Err(GeometryError::NoConsensus {
+                best_inliers: 0,
+                ..
+            })
+        ));
     }
 
     #[test]
