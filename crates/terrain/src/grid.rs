@@ -336,6 +336,7 @@ impl ElevationGrid {
             },
         );
         let mut kstar = DVector::zeros(n);
+        let mut v = DVector::zeros(n);
         for row in 0..c.rows {
             for col in 0..c.cols {
                 let cell = CellIndex { row, col };
@@ -351,9 +352,11 @@ impl ElevationGrid {
                     kstar[j] = kern(x - d.0, y - d.1);
                 }
                 self.post_z[i] = mean(x, y) + kstar.dot(&alpha);
-                let v = l
-                    .solve_lower_triangular(&kstar)
-                    .ok_or(TerrainError::GpSolve { n })?;
+                // In place on a reused buffer: this loop runs once per cell.
+                v.copy_from(&kstar);
+                if !l.solve_lower_triangular_mut(&mut v) {
+                    return Err(TerrainError::GpSolve { n });
+                }
                 self.post_sigma[i] = (sf2 - v.norm_squared()).max(0.0).sqrt();
             }
         }
