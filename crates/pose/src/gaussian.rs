@@ -515,15 +515,18 @@ impl ShapeModel {
         if mask.count_ones() < 2 || mask.count_ones() as usize == NUM_JOINTS {
             return None;
         }
+        let run = |comp: &Component, with_var: bool| {
+            if self.upright {
+                rotated_align(comp, mask, &x, self.obs_noise, with_var)
+            } else {
+                align_and_condition(comp, mask, &x, self.obs_noise, with_var)
+            }
+        };
+        // Pass 1: evidence and conditional means of every component (no variances).
         let mut results = Vec::with_capacity(self.components.len());
         for comp in &self.components {
-            let r = if self.upright {
-                rotated_align(comp, mask, &x, self.obs_noise)
-            } else {
-                align_and_condition(comp, mask, &x, self.obs_noise)
-            };
-            if let Some(r) = r {
-                results.push(r);
+            if let Some(r) = run(comp, false) {
+                results.push((comp, r));
             }
         }
         if results.is_empty() {
@@ -531,13 +534,37 @@ impl ShapeModel {
         }
         let mx = results
             .iter()
-            .map(|r| r.logev)
+            .map(|r| r.1.logev)
             .fold(f64::NEG_INFINITY, f64::max);
+        // Posterior weight: mixing weight times the tempered evidence.
         let w: Vec<f64> = results
             .iter()
-            .map(|r| (self.temperature * (r.logev - mx)).exp())
+            .map(|(c, r)| c.weight * (self.temperature * (r.logev - mx)).exp())
             .collect();
         let z: f64 = w.iter().sum();
+        if !(z.is_finite() && z > 0.0) {
+            return None;
+        }
+        // Pass 2: conditional variances only where the weight matters (they cost most).
+        let mut kept = Vec::with_capacity(results.len());
+        let mut wk = Vec::with_capacity(results.len());
+        for ((comp, r), wi) in results.into_iter().zip(w) {
+            if wi / z < 1e-3 {
+                continue;
+            }
+            // Same inputs as pass 1, so this succeeds; a failure drops the component.
+            drop(r);
+            if let Some(full) = run(comp, true) {
+                kept.push(full);
+                wk.push(wi);
+            }
+        }
+        let results = kept;
+        let w = wk;
+        let z: f64 = w.iter().sum();
+        if results.is_empty() || !(z > 0.0) {
+            return None;
+        }
         let (_, m) = obs_dims(mask);
         let mut out = Vec::new();
         for (a, pair) in m.chunks(2).enumerate() {
@@ -569,7 +596,13 @@ struct Aligned {
     logev: f64,
 }
 
-fn align_and_condition(c: &Component, mask: u32, x: &[f64; D], noise: f64) -> Option<Aligned> {
+fn align_and_condition(
+    c: &Component,
+    mask: u32,
+    x: &[f64; D],
+    noise: f64,
+    with_var: bool,
+) -> Option<Aligned> {
     let (o, m) = obs_dims(mask);
     let no = o.len();
     let mut l = vec![0.0; no * no];
@@ -643,6 +676,9 @@ fn align_and_condition(c: &Component, mask: u32, x: &[f64; D], noise: f64) -> Op
         }
         let t = if mi % 2 == 0 { tx } else { ty };
         xm.push(alpha * c.mean[mi] + t + s);
+        if !with_var {
+            continue;
+        }
         // Conditional variance of this coordinate (normalised units).
         for (a, &i) in o.iter().enumerate() {
             col[a] = c.cov[i * D + mi];
@@ -710,7 +746,13 @@ fn rotation_of(c: &Component, mask: u32, x: &[f64; D], noise: f64) -> Option<f64
 
 /// Estimates the rotation, de-rotates the visible points about their centroid, completes in the
 /// upright frame and rotates the result back.
-fn rotated_align(c: &Component, mask: u32, x: &[f64; D], noise: f64) -> Option<Aligned> {
+fn rotated_align(
+    c: &Component,
+    mask: u32,
+    x: &[f64; D],
+    noise: f64,
+    with_var: bool,
+) -> Option<Aligned> {
     let (o, m) = obs_dims(mask);
     let n = (o.len() / 2) as f64;
     let cx = o.iter().filter(|i| *i % 2 == 0).map(|&i| x[i]).sum::<f64>() / n;
@@ -732,7 +774,7 @@ fn rotated_align(c: &Component, mask: u32, x: &[f64; D], noise: f64) -> Option<A
         xr = *x;
         rot(&mut xr, &o, -phi);
     }
-    let mut r = align_and_condition(c, mask, &xr, noise)?;
+    let mut r = align_and_condition(c, mask, &xr, noise, with_var)?;
     let mut full = [0.0; D];
     for (a, &mi) in m.iter().enumerate() {
         full[mi] = r.xm[a];
