@@ -1,0 +1,245 @@
+//! Per-detection localization: homography, ray casting, pinhole distance, their fusion.
+
+use nalgebra::{
+    Isometry3, Matrix2, Matrix3, Point2, Point3, Translation3, Unit, UnitQuaternion, Vector2,
+    Vector3,
+};
+use sarmap_geometry::{
+    Homography, Intrinsics, PinholeCamera, ground_point_with_covariance, intersect_ground,
+};
+use serde::{Deserialize, Serialize};
+
+/// Which localization method produced a position.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// Calibrated image→ground homography of the reference point.
+    Homography,
+    /// Homography fused with the pinhole distance along the bearing (ground robots).
+    HomographyPinhole,
+    /// Ray cast through the camera model and the robot pose onto the terrain.
+    RayCast,
+    /// Ray cast fused with the pinhole distance along the bearing (ground robots).
+    RayCastPinhole,
+}
+
+impl Method {
+    /// Label used in counters and docs.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Method::Homography => "homography",
+            Method::HomographyPinhole => "homography_pinhole",
+            Method::RayCast => "ray_cast",
+            Method::RayCastPinhole => "ray_cast_pinhole",
+        }
+    }
+}
+
+/// A 2D Gaussian position estimate on the ground.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Estimate2 {
+    /// Position (m).
+    pub p: Vector2<f64>,
+    /// Covariance (m²).
+    pub cov: Matrix2<f64>,
+}
+
+/// Inverse-covariance (information) fusion of two independent estimates; None if singular.
+pub fn fuse(a: &Estimate2, b: &Estimate2) -> Option<Estimate2> {
+    let ia = a.cov.try_inverse()?;
+    let ib = b.cov.try_inverse()?;
+    let cov = (ia + ib).try_inverse()?;
+    let p = cov * (ia * a.p + ib * b.p);
+    let cov = 0.5 * (cov + cov.transpose());
+    (p.iter().all(|v| v.is_finite()) && cov.iter().all(|v| v.is_finite()))
+        .then_some(Estimate2 { p, cov })
+}
+
+/// Isometry from a protocol translation and Hamilton `[x, y, z, w]` quaternion; None if the
+/// quaternion is degenerate.
+pub fn isometry(t: [f64; 3], q: [f64; 4]) -> Option<Isometry3<f64>> {
+    let quat = nalgebra::Quaternion::new(q[3], q[0], q[1], q[2]);
+    let n = quat.norm();
+    if !(n.is_finite() && n > 1e-9) || t.iter().any(|v| !v.is_finite()) {
+        return None;
+    }
+    Some(Isometry3::from_parts(
+        Translation3::new(t[0], t[1], t[2]),
+        UnitQuaternion::from_quaternion(quat),
+    ))
+}
+
+/// Camera pose (camera → world) recovered from a pixel→ground homography and the intrinsics.
+///
+/// `H⁻¹ ∝ K [r1 r2 t]` for the plane `z = ground_z`: the scale is fixed by `|r1| = |r2| = 1`,
+/// the rotation re-orthonormalised, and the sign chosen so the plane lies in front of the camera.
+/// The homography maps raw pixels, the intrinsics ideal ones: exact only without distortion, a
+/// close approximation for mild distortion (used only for the camera centre and bearing).
+pub fn camera_from_homography(
+    h: &Homography,
+    k: &Intrinsics,
+    ground_z: f64,
+) -> Option<Isometry3<f64>> {
+    let g = h.m.try_inverse()?;
+    let kinv = k.matrix().try_inverse()?;
+    let m = kinv * g;
+    let (c1, c2, c3) = (
+        m.column(0).into_owned(),
+        m.column(1).into_owned(),
+        m.column(2).into_owned(),
+    );
+    let lambda = 2.0 / (c1.norm() + c2.norm());
+    if !lambda.is_finite() {
+        return None;
+    }
+    for sign in [1.0, -1.0] {
+        let s = sign * lambda;
+        let r1 = c1 * s;
+        let r2 = c2 * s;
+        let t = c3 * s;
+        // The plane origin must be in front of the camera.
+        if t.z <= 0.0 {
+            continue;
+        }
+        let r3 = r1.cross(&r2);
+        let r = Matrix3::from_columns(&[r1, r2, r3]);
+        let svd = r.svd(true, true);
+        let (u, vt) = (svd.u?, svd.v_t?);
+        let rot = u * vt;
+        if rot.determinant() < 0.0 {
+            continue;
+        }
+        // world(plane) -> camera: X_c = R X_w + t with X_w = (x, y, 0) in plane coordinates.
+        let rot = nalgebra::Rotation3::from_matrix_unchecked(rot);
+        let w2c = Isometry3::from_parts(
+            Translation3::from(t),
+            UnitQuaternion::from_rotation_matrix(&rot),
+        );
+        let mut c2w = w2c.inverse();
+        c2w.translation.vector.z += ground_z;
+        return Some(c2w);
+    }
+    None
+}
+
+/// Pulls a floor-homography position of a point raised `r` above the floor back toward the
+/// camera: the pixel's ray hits the floor beyond the object by `r · d / h` (d horizontal
+/// distance camera→floor hit, h camera height above the floor). Returns the corrected point
+/// and the scale factor `(h - r) / h` applied to the offset (and to the covariance's square root).
+pub fn correct_raised(
+    floor: &Vector2<f64>,
+    camera_centre: &Point3<f64>,
+    floor_z: f64,
+    r: f64,
+) -> Option<(Vector2<f64>, f64)> {
+    let h = camera_centre.z - floor_z;
+    if !(h.is_finite() && h > r.max(0.0) + 1e-3) {
+        return None;
+    }
+    let c = Vector2::new(camera_centre.x, camera_centre.y);
+    let k = (h - r) / h;
+    Some((c + (floor - c) * k, k))
+}
+
+/// Homography localization of a (raw) pixel with isotropic pixel noise.
+pub fn by_homography(h: &Homography, px: &Point2<f64>, sigma_px: f64) -> Option<Estimate2> {
+    let cov_px = Matrix2::identity() * (sigma_px * sigma_px);
+    let q = h.apply_in_front(px).ok()?;
+    let (_, cov) = h.apply_with_covariance(px, &cov_px).ok()?;
+    Some(Estimate2 { p: q.coords, cov })
+}
+
+/// Perturbs a pose by a 6-vector (x, y, z, roll, pitch, yaw) applied in the world frame.
+fn perturb(pose: &Isometry3<f64>, d: &[f64; 6]) -> Isometry3<f64> {
+    let rot = UnitQuaternion::from_euler_angles(d[3], d[4], d[5]);
+    let mut p = *pose;
+    p.translation.vector += Vector3::new(d[0], d[1], d[2]);
+    // Attitude error about the body origin: rotate the camera around the body position.
+    p.rotation = rot * p.rotation;
+    p
+}
+
+/// Ray-cast localization onto the plane `z = plane_z`, with first-order covariance from pixel
+/// noise, the body pose covariance (6×6, x y z roll pitch yaw, world axes) and the plane height
+/// sigma.
+#[allow(clippy::too_many_arguments)]
+pub fn by_ray_cast(
+    cam: &PinholeCamera,
+    body_to_world: &Isometry3<f64>,
+    cam_to_body: &Isometry3<f64>,
+    pose_cov: Option<&[f64; 36]>,
+    px: &Point2<f64>,
+    sigma_px: f64,
+    plane_z: f64,
+    plane_sigma: f64,
+) -> Option<Estimate2> {
+    let cam_to_world = body_to_world * cam_to_body;
+    let (p, mut cov) =
+        ground_point_with_covariance(cam, &cam_to_world, px, sigma_px, plane_z).ok()?;
+    let ray = cam.pixel_to_ray(px).ok()?;
+    let hit = |body: &Isometry3<f64>, z: f64| -> Option<Vector2<f64>> {
+        intersect_ground(&(body * cam_to_body), &ray, z)
+            .ok()
+            .map(|q| Vector2::new(q.x, q.y))
+    };
+    if let Some(c6) = pose_cov {
+        let steps = [0.01, 0.01, 0.01, 1e-3, 1e-3, 1e-3];
+        let mut j = nalgebra::Matrix2x6::<f64>::zeros();
+        for (i, s) in steps.iter().enumerate() {
+            let mut dp = [0.0; 6];
+            dp[i] = *s;
+            let a = hit(&perturb(body_to_world, &dp), plane_z)?;
+            dp[i] = -*s;
+            let b = hit(&perturb(body_to_world, &dp), plane_z)?;
+            j.set_column(i, &((a - b) / (2.0 * s)));
+        }
+        let c = nalgebra::Matrix6::from_row_slice(c6);
+        cov += j * c * j.transpose();
+    }
+    if plane_sigma > 0.0 {
+        let s = 0.01;
+        let a = hit(body_to_world, plane_z + s)?;
+        let b = hit(body_to_world, plane_z - s)?;
+        let jz = (a - b) / (2.0 * s);
+        cov += jz * jz.transpose() * (plane_sigma * plane_sigma);
+    }
+    Some(Estimate2 {
+        p: p.coords,
+        cov: 0.5 * (cov + cov.transpose()),
+    })
+}
+
+/// Pinhole-distance localization: the object at optical-axis depth `depth` along the pixel's
+/// bearing; along-bearing sigma from the depth sigma, across-bearing from the pixel sigma.
+pub fn by_pinhole(
+    cam: &PinholeCamera,
+    cam_to_world: &Isometry3<f64>,
+    px: &Point2<f64>,
+    depth: f64,
+    depth_sigma: f64,
+    sigma_px: f64,
+) -> Option<Estimate2> {
+    let ray: Unit<Vector3<f64>> = cam.pixel_to_ray(px).ok()?;
+    if !(depth.is_finite() && depth > 0.0 && ray.z > 1e-6) {
+        return None;
+    }
+    let range = depth / ray.z;
+    let dir = cam_to_world.rotation * ray.into_inner();
+    let c = cam_to_world.translation.vector;
+    let p = c + dir * range;
+    let horiz = Vector2::new(dir.x, dir.y);
+    let hn = horiz.norm();
+    if hn < 1e-6 {
+        return None;
+    }
+    let u = horiz / hn;
+    let v = Vector2::new(-u.y, u.x);
+    let sigma_along = depth_sigma / ray.z * hn;
+    let sigma_across = range * hn * sigma_px / cam.focal_px();
+    let cov = u * u.transpose() * (sigma_along * sigma_along)
+        + v * v.transpose() * (sigma_across * sigma_across);
+    Some(Estimate2 {
+        p: Vector2::new(p.x, p.y),
+        cov,
+    })
+}
