@@ -522,10 +522,12 @@ impl ShapeModel {
                 align_and_condition(comp, mask, &x, self.obs_noise, with_var)
             }
         };
-        // Pass 1: evidence and conditional means of every component (no variances).
+        // Pass 1: evidence and conditional means of every component (variances only when there
+        // is a single component, which needs them anyway).
+        let single = self.components.len() == 1;
         let mut results = Vec::with_capacity(self.components.len());
         for comp in &self.components {
-            if let Some(r) = run(comp, false) {
+            if let Some(r) = run(comp, single) {
                 results.push((comp, r));
             }
         }
@@ -552,6 +554,11 @@ impl ShapeModel {
             if wi / z < 1e-3 {
                 continue;
             }
+            if single {
+                kept.push(r);
+                wk.push(wi);
+                continue;
+            }
             // Same inputs as pass 1, so this succeeds; a failure drops the component.
             drop(r);
             if let Some(full) = run(comp, true) {
@@ -562,7 +569,7 @@ impl ShapeModel {
         let results = kept;
         let w = wk;
         let z: f64 = w.iter().sum();
-        if results.is_empty() || !(z > 0.0) {
+        if results.is_empty() || z.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
             return None;
         }
         let (_, m) = obs_dims(mask);
