@@ -243,3 +243,139 @@ pub fn by_pinhole(
         cov,
     })
 }
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use nalgebra::Rotation3;
+
+    fn oblique_camera() -> (PinholeCamera, Isometry3<f64>) {
+        let cam = PinholeCamera::ideal(640, 480, 400.0, 410.0, 322.0, 241.0).unwrap();
+        // Looking north, tilted 30° down, 1.2 m above a floor at z = 0.4.
+        let look = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[
+            Vector3::x(),
+            -Vector3::z(),
+            Vector3::y(),
+        ]));
+        let tilt = Rotation3::from_axis_angle(&Vector3::x_axis(), -30f64.to_radians());
+        let pose = Isometry3::from_parts(
+            Translation3::new(0.5, -2.0, 1.6),
+            UnitQuaternion::from_rotation_matrix(&(tilt * look)),
+        );
+        (cam, pose)
+    }
+
+    #[test]
+    fn camera_pose_recovered_from_homography() {
+        let (cam, pose) = oblique_camera();
+        let h = Homography::from_camera_pose(&cam.intrinsics, &pose, 0.4).unwrap();
+        let got = camera_from_homography(&h, &cam.intrinsics, 0.4).unwrap();
+        assert!(
+            (got.translation.vector - pose.translation.vector).norm() < 1e-6,
+            "{got:?}"
+        );
+        assert!(got.rotation.angle_to(&pose.rotation) < 1e-6);
+    }
+
+    #[test]
+    fn raised_point_lands_on_its_ground_position() {
+        let (cam, pose) = oblique_camera();
+        let h = Homography::from_camera_pose(&cam.intrinsics, &pose, 0.4).unwrap();
+        // A point 0.1 m above the floor at (1, 2): its pixel maps beyond it on the floor.
+        let p = Point3::new(1.0, 2.0, 0.5);
+        let px = cam.project(&(pose.inverse() * p)).unwrap();
+        let floor = h.apply(&px).unwrap().coords;
+        assert!((floor - Vector2::new(1.0, 2.0)).norm() > 0.05);
+        let c = Point3::from(pose.translation.vector);
+        let (fixed, k) = correct_raised(&floor, &c, 0.4, 0.1).unwrap();
+        assert!((fixed - Vector2::new(1.0, 2.0)).norm() < 1e-9, "{fixed}");
+        assert!((k - (1.2 - 0.1) / 1.2).abs() < 1e-12);
+        assert!(
+            correct_raised(&floor, &c, 0.4, 1.5).is_none(),
+            "point above the camera"
+        );
+    }
+
+    #[test]
+    fn fusion_weights_by_information() {
+        let a = Estimate2 {
+            p: Vector2::new(0.0, 0.0),
+            cov: Matrix2::new(1.0, 0.0, 0.0, 0.01),
+        };
+        let b = Estimate2 {
+            p: Vector2::new(1.0, 1.0),
+            cov: Matrix2::new(0.01, 0.0, 0.0, 1.0),
+        };
+        let f = fuse(&a, &b).unwrap();
+        assert!(
+            (f.p.x - 1.0 / 1.01).abs() < 1e-9 && (f.p.y - 0.01 / 1.01).abs() < 1e-9,
+            "{}",
+            f.p
+        );
+        assert!(f.cov[(0, 0)] < 0.01 && f.cov[(1, 1)] < 0.01);
+        assert!(
+            fuse(
+                &a,
+                &Estimate2 {
+                    p: b.p,
+                    cov: Matrix2::zeros()
+                }
+            )
+            .is_none()
+        );
+    }
+
+    #[test]
+    fn pinhole_point_at_depth_and_covariance_along_bearing() {
+        let (cam, pose) = oblique_camera();
+        let p = Point3::new(1.0, 3.0, 0.4);
+        let pc = pose.inverse() * p;
+        let px = cam.project(&pc).unwrap();
+        let e = by_pinhole(&cam, &pose, &px, pc.z, 0.1 * pc.z, 1.0).unwrap();
+        assert!((e.p - Vector2::new(1.0, 3.0)).norm() < 1e-9);
+        // Largest variance along the horizontal bearing from the camera.
+        let bearing = (Vector2::new(1.0, 3.0) - Vector2::new(0.5, -2.0)).normalize();
+        let eig = e.cov.symmetric_eigen();
+        let i = if eig.eigenvalues[0] > eig.eigenvalues[1] {
+            0
+        } else {
+            1
+        };
+        assert!(eig.eigenvectors.column(i).dot(&bearing).abs() > 0.999);
+    }
+
+    #[test]
+    fn ray_cast_covariance_grows_with_pose_uncertainty() {
+        let (cam, pose) = oblique_camera();
+        let px = Point2::new(300.0, 400.0);
+        let exact = by_ray_cast(
+            &cam,
+            &pose,
+            &Isometry3::identity(),
+            None,
+            &px,
+            1.0,
+            0.4,
+            0.0,
+        )
+        .unwrap();
+        let mut c6 = [0.0; 36];
+        for i in 0..6 {
+            c6[i * 7] = if i < 3 { 0.01 } else { 1e-4 };
+        }
+        let noisy = by_ray_cast(
+            &cam,
+            &pose,
+            &Isometry3::identity(),
+            Some(&c6),
+            &px,
+            1.0,
+            0.4,
+            0.05,
+        )
+        .unwrap();
+        assert!((exact.p - noisy.p).norm() < 1e-12);
+        assert!(noisy.cov.trace() > 2.0 * exact.cov.trace());
+    }
+}

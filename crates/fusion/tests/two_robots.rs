@@ -1,0 +1,411 @@
+//! Two-robot stream tests: accuracy per robot and fused, blind spell, many victims, bad input, determinism.
+#![allow(clippy::unwrap_used)]
+
+mod common;
+
+use common::*;
+use sarmap_fusion::{
+    CrewAction, CrewActionKind, Fusion, FusionConfig, FusionEvent, Method, RaisedPoint,
+};
+use sarmap_protocol::{
+    BBox, Detection, DetectionFrame, Message, PROTOCOL_VERSION, Priority, VictimStatus,
+};
+
+fn single_victim(f: &Fusion) -> u64 {
+    let v = f.victims();
+    assert_eq!(v.len(), 1, "expected one victim, got {v:?}");
+    v[0].id
+}
+
+#[test]
+fn each_robot_alone_and_fused() {
+    let mut results = Vec::new();
+    for (drone, ground) in [(true, false), (false, true), (true, true)] {
+        let s = Scenario {
+            use_drone: drone,
+            use_ground: ground,
+            ..Scenario::default()
+        };
+        let mut f = Fusion::new(FusionConfig {
+            localization_log: 100_000,
+            ..config()
+        })
+        .unwrap();
+        run(&mut f, &stream(&s));
+        let id = single_victim(&f);
+        let err = track_error(&f, id, &s, 0);
+        let v = f.victim(id).unwrap();
+        let mut seen = v.seen_by.clone();
+        seen.sort();
+        let mut expect = Vec::new();
+        if drone {
+            expect.push("drone".to_owned());
+            let (e, n) = localization_error(&f, &s, "drone");
+            println!("drone localization: mean {e:.4} m over {n}");
+            assert!(n > 500);
+            assert!(e < 0.03, "drone localization error {e}");
+        }
+        if ground {
+            expect.push("ugv".to_owned());
+            let (e, n) = localization_error(&f, &s, "ugv");
+            println!("ugv localization: mean {e:.4} m over {n}");
+            assert!(n > 250);
+            assert!(e < 0.25, "ugv localization error {e}");
+            let methods: Vec<Method> = f
+                .last_localizations()
+                .filter(|l| l.robot == "ugv")
+                .map(|l| l.method)
+                .collect();
+            assert!(
+                methods.iter().all(|m| *m == Method::HomographyPinhole),
+                "ground robot fuses pinhole distance"
+            );
+        }
+        assert_eq!(seen, expect);
+        println!("drone={drone} ground={ground}: track error {err:.4} m");
+        results.push(err);
+    }
+    // The drone alone is millimetre-accurate here; the ground robot's ~9 cm measurements may
+    // only cost a little (their covariance is ~80x larger), never a lot.
+    let best = results[0].min(results[1]);
+    assert!(
+        results[2] <= best * 1.2,
+        "fused {} vs best single {best}",
+        results[2]
+    );
+}
+
+#[test]
+fn pinhole_fusion_improves_ground_robot() {
+    let s = Scenario {
+        use_drone: false,
+        ..Scenario::default()
+    };
+    let msgs = stream(&s);
+    let mut fused = Fusion::new(FusionConfig {
+        localization_log: 100_000,
+        ..config()
+    })
+    .unwrap();
+    run(&mut fused, &msgs);
+    // Same robot declared a drone: homography only.
+    let mut cfg = config();
+    cfg.robots[1].kind = sarmap_fusion::RobotKind::Drone;
+    cfg.localization_log = 100_000;
+    let mut plain = Fusion::new(cfg).unwrap();
+    run(&mut plain, &msgs);
+    let (ef, _) = localization_error(&fused, &s, "ugv");
+    let (ep, _) = localization_error(&plain, &s, "ugv");
+    println!("ugv homography only {ep:.4} m, with pinhole distance {ef:.4} m");
+    assert!(
+        ef < ep,
+        "pinhole fusion {ef} should beat homography alone {ep}"
+    );
+}
+
+#[test]
+fn blind_spell_keeps_the_victim() {
+    let s = Scenario {
+        drone_blind: Some((6.0, 11.0)),
+        ..Scenario::default()
+    };
+    let mut f = Fusion::new(config()).unwrap();
+    let events = run(&mut f, &stream(&s));
+    let id = single_victim(&f);
+    let born = events
+        .iter()
+        .filter(|e| matches!(e, FusionEvent::VictimBorn { .. }))
+        .count();
+    assert_eq!(
+        born,
+        1,
+        "one victim born, events: {:?}",
+        &events[..events.len().min(5)]
+    );
+    let h = f.victim_history(id).unwrap();
+    // During the blind spell only the ground robot updates the track: it must still follow.
+    let blind: Vec<f64> = h
+        .iter()
+        .filter(|(t, _)| *t > T0 + 7_000_000_000 && *t < T0 + 11_000_000_000)
+        .map(|(t, p)| {
+            let q = ball_at([0.0, 0.0], 0.0, (*t - T0) as f64 * 1e-9);
+            (q.x - p[0]).hypot(q.y - p[1])
+        })
+        .collect();
+    assert!(
+        blind.len() > 40,
+        "ground robot kept updating: {}",
+        blind.len()
+    );
+    let mean = blind.iter().sum::<f64>() / blind.len() as f64;
+    println!("blind spell: mean error {mean:.4} m");
+    assert!(mean < 0.25);
+}
+
+#[test]
+fn three_victims_keep_three_ids() {
+    let s = Scenario {
+        balls: vec![([-1.5, 1.0], 0.0), ([1.5, 1.0], 2.0), ([0.0, 2.5], 4.0)],
+        noise_px: 1.0,
+        duration_s: 12.0,
+        ..Scenario::default()
+    };
+    let mut f = Fusion::new(config()).unwrap();
+    let events = run(&mut f, &stream(&s));
+    let born: Vec<u64> = events
+        .iter()
+        .filter_map(|e| {
+            if let FusionEvent::VictimBorn { id, .. } = e {
+                Some(*id)
+            } else {
+                None
+            }
+        })
+        .collect();
+    assert_eq!(born.len(), 3, "born {born:?}");
+    let v = f.victims();
+    assert_eq!(v.len(), 3);
+    // Each victim stays on its own circle (no identity swaps).
+    for victim in &v {
+        let h = f.victim_history(victim.id).unwrap();
+        let (_, p0) = h[0];
+        let ball = s
+            .balls
+            .iter()
+            .enumerate()
+            .min_by(|a, b| {
+                let d = |c: &[f64; 2]| ((p0[0] - c[0]).hypot(p0[1] - c[1]) - 1.0).abs();
+                d(&a.1.0).total_cmp(&d(&b.1.0))
+            })
+            .unwrap()
+            .0;
+        let err = track_error(&f, victim.id, &s, ball);
+        println!("victim {} on ball {ball}: mean error {err:.4} m", victim.id);
+        assert!(err < 0.3, "victim {} error {err}", victim.id);
+    }
+}
+
+#[test]
+fn raised_point_correction_removes_bias() {
+    let s = Scenario {
+        use_ground: false,
+        ..Scenario::default()
+    };
+    let msgs = stream(&s);
+    let mut errs = Vec::new();
+    for mode in [RaisedPoint::CentreCorrected, RaisedPoint::CentreUncorrected] {
+        let mut f = Fusion::new(FusionConfig {
+            raised_point: mode,
+            localization_log: 100_000,
+            ..config()
+        })
+        .unwrap();
+        run(&mut f, &msgs);
+        let (e, _) = localization_error(&f, &s, "drone");
+        println!("{mode:?}: mean error {e:.4} m");
+        errs.push(e);
+    }
+    assert!(
+        errs[0] < errs[1] * 0.5,
+        "corrected {} vs uncorrected {}",
+        errs[0],
+        errs[1]
+    );
+}
+
+fn bad_messages() -> Vec<(Message, i64, &'static str)> {
+    let frame = |robot: &str, frame: u64, stamp: i64, b: BBox| {
+        Message::Detections(DetectionFrame {
+            v: PROTOCOL_VERSION,
+            robot: robot.into(),
+            camera: "cam0".into(),
+            stamp_ns: stamp,
+            frame,
+            image_width: 1920,
+            image_height: 1080,
+            detections: vec![Detection {
+                class: "sports ball".into(),
+                class_id: None,
+                score: 0.9,
+                bbox: b,
+                obb: None,
+                keypoints: None,
+            }],
+        })
+    };
+    let good = BBox {
+        x_min: 900.0,
+        y_min: 500.0,
+        x_max: 970.0,
+        y_max: 570.0,
+    };
+    let nan = BBox {
+        x_min: f64::NAN,
+        ..good
+    };
+    let t = T0 + 5_000_000_000;
+    let small = BBox {
+        x_min: 100.0,
+        y_min: 100.0,
+        x_max: 170.0,
+        y_max: 170.0,
+    };
+    let mut wrong_size = frame("drone", 90_001, t, small);
+    if let Message::Detections(f) = &mut wrong_size {
+        f.image_width = 640;
+        f.image_height = 480;
+    }
+    let mut nocam = frame("drone", 90_002, t, good);
+    if let Message::Detections(f) = &mut nocam {
+        f.camera = "cam9".into();
+    }
+    vec![
+        (frame("intruder", 1, t, good), t, "unknown_robot"),
+        (frame("drone", 90_000, t, nan), t, "not_finite"),
+        (frame("drone", 10, t, good), t, "duplicate_frame"),
+        (frame("drone", 90_003, T0, good), t, "late_frame"),
+        (wrong_size, t, "image_size_mismatch"),
+        (nocam, t, "no_camera_model"),
+        (
+            frame("drone", 90_004, t + 60_000_000_000, good),
+            t,
+            "future_stamp",
+        ),
+    ]
+}
+
+#[test]
+fn bad_messages_are_counted_and_change_nothing() {
+    let s = Scenario {
+        duration_s: 10.0,
+        ..Scenario::default()
+    };
+    let msgs = stream(&s);
+    let mut clean = Fusion::new(config()).unwrap();
+    run(&mut clean, &msgs);
+
+    let mut dirty = Fusion::new(config()).unwrap();
+    let bad = bad_messages();
+    let at = T0 + 5_000_000_000;
+    for (m, recv) in &msgs {
+        if m.stamp_ns() == at && matches!(m, Message::Detections(d) if d.robot == "drone") {
+            let _ = dirty.ingest(m, *recv);
+            for (b, brecv, reason) in &bad {
+                let r = dirty.ingest(b, *brecv).unwrap_err();
+                assert_eq!(r.reason, *reason, "{r}");
+            }
+        } else {
+            let _ = dirty.ingest(m, *recv);
+        }
+        dirty.advance(m.stamp_ns());
+    }
+    dirty.flush();
+    let c = dirty.counters();
+    for (_, _, reason) in &bad {
+        let robot = if *reason == "unknown_robot" {
+            "intruder"
+        } else {
+            "drone"
+        };
+        assert_eq!(c.rejected_for(robot, reason), 1, "{reason}: {c:?}");
+    }
+    assert_eq!(clean.victims(), dirty.victims());
+    assert_eq!(clean.counters().localized, dirty.counters().localized);
+}
+
+#[test]
+fn pose_extrapolation_is_refused() {
+    // Drone without homography: ray casting needs its pose; poses stop after 2 s.
+    let s = Scenario {
+        use_ground: false,
+        duration_s: 4.0,
+        ..Scenario::default()
+    };
+    let mut f = Fusion::new(config()).unwrap();
+    for (m, recv) in stream(&s) {
+        let m = match m {
+            Message::Camera(mut c) => {
+                c.ground_homography = None;
+                Message::Camera(c)
+            }
+            Message::Pose(p) if p.stamp_ns > T0 + 2_000_000_000 => continue,
+            other => other,
+        };
+        let _ = f.ingest(&m, recv);
+    }
+    let ray = f.counters().localized.get("ray_cast").copied().unwrap_or(0);
+    let refused = f
+        .counters()
+        .localization_failures
+        .get("no_pose")
+        .copied()
+        .unwrap_or(0);
+    // 0..2.5 s localized (2 s of poses + 0.5 s hold), the rest refused.
+    assert!((70..=80).contains(&ray), "ray_cast {ray}");
+    assert!((40..=50).contains(&refused), "refused {refused}");
+    let (e, _) = localization_error(&f, &s, "drone");
+    assert!(e < 0.03, "ray cast error {e}");
+}
+
+#[test]
+fn determinism_same_input_same_output() {
+    let s = Scenario {
+        balls: vec![([0.0, 0.0], 0.0), ([1.5, 1.5], 1.0)],
+        duration_s: 8.0,
+        ..Scenario::default()
+    };
+    let msgs = stream(&s);
+    let mut a = Fusion::new(config()).unwrap();
+    let mut b = Fusion::new(config()).unwrap();
+    let ea = run(&mut a, &msgs);
+    let eb = run(&mut b, &msgs);
+    assert_eq!(ea, eb);
+    assert!(!a.victims().is_empty());
+    assert_eq!(a.victims(), b.victims());
+    for v in a.victims() {
+        assert_eq!(a.victim_history(v.id), b.victim_history(v.id));
+    }
+}
+
+#[test]
+fn crew_actions_merge_into_victims() {
+    let s = Scenario {
+        duration_s: 3.0,
+        ..Scenario::default()
+    };
+    let mut f = Fusion::new(config()).unwrap();
+    run(&mut f, &stream(&s));
+    let id = single_victim(&f);
+    let act = |kind| CrewAction {
+        victim: id,
+        stamp_ns: T0,
+        author: "medic-1".into(),
+        kind,
+    };
+    f.apply_crew_action(&act(CrewActionKind::Confirm)).unwrap();
+    f.apply_crew_action(&act(CrewActionKind::SetPriority(Priority::Urgent)))
+        .unwrap();
+    f.apply_crew_action(&act(CrewActionKind::Note("conscious, leg trapped".into())))
+        .unwrap();
+    let v = f.victim(id).unwrap();
+    assert_eq!(v.status, VictimStatus::Confirmed);
+    assert_eq!(v.priority, Some(Priority::Urgent));
+    assert_eq!(v.note.as_deref(), Some("conscious, leg trapped"));
+    assert!(
+        f.apply_crew_action(&CrewAction {
+            victim: 999,
+            ..act(CrewActionKind::Rescued)
+        })
+        .is_err()
+    );
+    assert!(
+        f.apply_crew_action(&CrewAction {
+            author: " ".into(),
+            ..act(CrewActionKind::Rescued)
+        })
+        .is_err()
+    );
+    f.apply_crew_action(&act(CrewActionKind::FalseAlarm))
+        .unwrap();
+    assert_eq!(f.victim(id).unwrap().status, VictimStatus::FalseAlarm);
+}
