@@ -409,3 +409,60 @@ fn crew_actions_merge_into_victims() {
         .unwrap();
     assert_eq!(f.victim(id).unwrap().status, VictimStatus::FalseAlarm);
 }
+
+#[test]
+fn ball_reference_point_choice_per_robot() {
+    // The experiment behind the default (docs/fusion.md): box centre with the raised-point
+    // correction against the uncorrected centre and the box bottom, per robot.
+    for (drone, robot) in [(true, "drone"), (false, "ugv")] {
+        let s = Scenario {
+            use_drone: drone,
+            use_ground: !drone,
+            noise_px: 1.5,
+            ..Scenario::default()
+        };
+        let msgs = stream(&s);
+        let mut errs = Vec::new();
+        for mode in [
+            RaisedPoint::CentreCorrected,
+            RaisedPoint::CentreUncorrected,
+            RaisedPoint::Bottom,
+        ] {
+            let mut cfg = FusionConfig {
+                raised_point: mode,
+                localization_log: 100_000,
+                ..config()
+            };
+            // Homography alone, so the reference point is what is measured.
+            cfg.robots[1].kind = sarmap_fusion::RobotKind::Drone;
+            let mut f = Fusion::new(cfg).unwrap();
+            run(&mut f, &msgs);
+            let (e, _) = localization_error(&f, &s, robot);
+            println!("{robot} {mode:?}: mean error {e:.4} m");
+            errs.push(e);
+        }
+        assert!(
+            errs[0] < errs[1],
+            "{robot}: corrected {} vs uncorrected {}",
+            errs[0],
+            errs[1]
+        );
+        if drone {
+            // From above, the box bottom is not the contact point at all.
+            assert!(
+                errs[0] * 5.0 < errs[2],
+                "{robot}: corrected {} vs bottom {}",
+                errs[0],
+                errs[2]
+            );
+        } else {
+            // From the side both are the same point to within the noise.
+            assert!(
+                errs[0] < errs[2] * 1.1,
+                "{robot}: corrected {} vs bottom {}",
+                errs[0],
+                errs[2]
+            );
+        }
+    }
+}
