@@ -1059,6 +1059,34 @@ mod tests {
     }
 
     #[test]
+    fn upright_model_is_rotation_equivariant() {
+        let opts = FitOptions {
+            upright: true,
+            ..FitOptions::gaussian()
+        };
+        let g =
+            GaussianCompleter::new(ShapeModel::fit(&views(120, 7), &opts).unwrap(), "u").unwrap();
+        let mut s = views(1, 8).remove(0);
+        s.set_missing(Joint::LeftKnee);
+        // The same person turned by 90 degrees (as if lying): x' = -y, y' = x.
+        let mut turned = Skeleton::empty();
+        for (j, p) in s.located() {
+            turned
+                .set_observed(j, crate::Keypoint::new(-p.y, p.x, 1.0))
+                .unwrap();
+        }
+        let (a, b) = (g.complete(&s), g.complete(&turned));
+        let (pa, pb) = (
+            a.get(Joint::LeftKnee).unwrap(),
+            b.get(Joint::LeftKnee).unwrap(),
+        );
+        assert!(
+            (-pa.y - pb.x).abs() < 1e-3 && (pa.x - pb.y).abs() < 1e-3,
+            "{pa:?} {pb:?}"
+        );
+    }
+
+    #[test]
     fn one_point_gives_nothing_to_align() {
         let g = GaussianCompleter::new(
             ShapeModel::fit(&views(60, 6), &FitOptions::gaussian()).unwrap(),
