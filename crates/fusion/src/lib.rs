@@ -37,8 +37,16 @@ pub use localize::{Estimate2, Method};
 /// Epoch of the tracker's f64 seconds (2020-01-01T00:00:00Z), so 2020s stamps keep ~30 ns resolution.
 pub const TIME_EPOCH_NS: i64 = 1_577_836_800_000_000_000;
 
-/// Height of a lying person's body centre above the ground, m.
+/// Height of a lying person's body centre (hip joints) above the ground, m.
 const LYING_CENTRE_HEIGHT_M: f64 = 0.1;
+
+/// Ankle joint (the COCO keypoint) height above the sole as a fraction of stature (lateral
+/// malleolus, Drillis & Contini; the pose crate's body model uses the same 0.039): a ray through
+/// the ankle keypoint cast onto the floor lands beyond the feet by this height times d/h.
+const ANKLE_HEIGHT_FRACTION: f64 = 0.039;
+
+/// Hip joint height of a standing person as a fraction of stature (the pose crate's body model).
+const HIP_HEIGHT_FRACTION: f64 = 0.53;
 
 fn to_s(ns: i64) -> f64 {
     (ns - TIME_EPOCH_NS) as f64 * 1e-9
@@ -426,6 +434,8 @@ fn pose_class(c: sarmap_pose::PoseClass) -> sarmap_protocol::PoseClass {
 struct Reference {
     px: Point2<f64>,
     raised_m: f64,
+    /// One-sigma uncertainty of `raised_m`, m.
+    raised_sigma_m: f64,
     label: &'static str,
 }
 
@@ -997,27 +1007,32 @@ impl Fusion {
             ReferenceHeight::Feet => Reference {
                 px: Point2::new(bx, by),
                 raised_m: 0.0,
+                raised_sigma_m: 0.0,
                 label: "bottom",
             },
             ReferenceHeight::Centre => Reference {
                 px: Point2::new(cx, cy),
                 raised_m: 0.0,
+                raised_sigma_m: 0.0,
                 label: "centre",
             },
             ReferenceHeight::CentreAboveGround(r) => match self.cfg.raised_point {
                 RaisedPoint::CentreCorrected => Reference {
                     px: Point2::new(cx, cy),
                     raised_m: r,
+                    raised_sigma_m: 0.0,
                     label: "centre_raised",
                 },
                 RaisedPoint::CentreUncorrected => Reference {
                     px: Point2::new(cx, cy),
                     raised_m: 0.0,
+                    raised_sigma_m: 0.0,
                     label: "centre",
                 },
                 RaisedPoint::Bottom => Reference {
                     px: Point2::new(bx, by),
                     raised_m: 0.0,
+                    raised_sigma_m: 0.0,
                     label: "bottom",
                 },
             },
@@ -1032,27 +1047,57 @@ impl Fusion {
                         return Reference {
                             px: Point2::new(x, y),
                             raised_m: LYING_CENTRE_HEIGHT_M,
+                            raised_sigma_m: 0.03,
                             label: "hips",
                         };
                     }
                     return Reference {
                         px: Point2::new(cx, cy),
                         raised_m: LYING_CENTRE_HEIGHT_M,
+                        raised_sigma_m: 0.03,
                         label: "centre_raised",
                     };
                 }
-                if let Some((x, y)) =
-                    person.and_then(|p| p.skeleton.midpoint(Joint::LeftAnkle, Joint::RightAnkle))
-                {
-                    return Reference {
-                        px: Point2::new(x, y),
-                        raised_m: 0.0,
-                        label: "ankles",
+                let height = self.cfg.body_sizes.height_m;
+                if let Some(p) = person {
+                    let obs = |j: Joint| {
+                        p.skeleton
+                            .is_observed(j)
+                            .then(|| p.skeleton.get(j))
+                            .flatten()
+                            .map(|k| (k.x, k.y))
                     };
+                    let ankles = match (obs(Joint::LeftAnkle), obs(Joint::RightAnkle)) {
+                        (Some(a), Some(b)) => Some(((a.0 + b.0) / 2.0, (a.1 + b.1) / 2.0)),
+                        (a, b) => a.or(b),
+                    };
+                    if let Some((x, y)) = ankles {
+                        return Reference {
+                            px: Point2::new(x, y),
+                            raised_m: ANKLE_HEIGHT_FRACTION * height,
+                            raised_sigma_m: 0.01,
+                            label: "ankles",
+                        };
+                    }
+                    // Legs hidden: completed ankles (and the box bottom) are guesses; the hip
+                    // joints sit at a known fraction of stature above the feet.
+                    if let (Some(a), Some(b)) = (obs(Joint::LeftHip), obs(Joint::RightHip))
+                        && p.estimate.class == sarmap_pose::PoseClass::Standing
+                    {
+                        return Reference {
+                            px: Point2::new((a.0 + b.0) / 2.0, (a.1 + b.1) / 2.0),
+                            raised_m: HIP_HEIGHT_FRACTION * height,
+                            raised_sigma_m: HIP_HEIGHT_FRACTION
+                                * height
+                                * self.cfg.body_sizes.height_rel_sigma,
+                            label: "hips_raised",
+                        };
+                    }
                 }
                 Reference {
                     px: Point2::new(bx, by),
                     raised_m: 0.0,
+                    raised_sigma_m: 0.0,
                     label: "bottom",
                 }
             }
@@ -1072,23 +1117,35 @@ impl Fusion {
         let (cx, cy) = b.center();
         if class.reference_height == ReferenceHeight::Person {
             let p = person?;
+            use sarmap_pose::Joint;
+            // Completed legs are guesses (a body cut by rubble completes to short legs): with no
+            // ankle observed, measure on observed points only, and fall back to the torso
+            // measures the pose crate uses for sitting persons (shoulder width / upper arm).
+            let legs_seen = p.skeleton.is_observed(Joint::LeftAnkle)
+                || p.skeleton.is_observed(Joint::RightAnkle);
             // The pose crate wants ideal pixels.
-            let mut ideal = p.skeleton.clone();
-            for j in sarmap_pose::Joint::ALL {
+            let mut ideal = Skeleton::empty();
+            for j in Joint::ALL {
                 if let Some(k) = p.skeleton.get(j) {
                     let u = cam.undistort_pixel(&Point2::new(k.x, k.y)).ok()?;
                     let kp = sarmap_pose::Keypoint::new(u.x, u.y, k.conf);
-                    let r = if p.skeleton.is_observed(j) {
-                        ideal.set_observed(j, kp)
-                    } else {
-                        ideal.set_completed(j, u.x, u.y, k.conf)
-                    };
-                    r.ok()?;
+                    if p.skeleton.is_observed(j) {
+                        ideal.set_observed(j, kp).ok()?;
+                    } else if legs_seen {
+                        ideal.set_completed(j, u.x, u.y, k.conf).ok()?;
+                    }
                 }
             }
+            let sizes = &self.cfg.body_sizes;
             let est =
-                sarmap_pose::distance(&ideal, &p.estimate, cam.focal_px(), &self.cfg.body_sizes)
-                    .ok()?;
+                sarmap_pose::distance(&ideal, &p.estimate, cam.focal_px(), sizes).or_else(|_| {
+                    let torso = sarmap_pose::PoseEstimate {
+                        class: sarmap_pose::PoseClass::Sitting,
+                        ..p.estimate
+                    };
+                    sarmap_pose::distance(&ideal, &torso, cam.focal_px(), sizes)
+                });
+            let est = est.ok()?;
             let centre = p
                 .skeleton
                 .midpoint(sarmap_pose::Joint::LeftHip, sarmap_pose::Joint::RightHip)
@@ -1153,8 +1210,11 @@ impl Fusion {
                     )
                 }) {
                     Some((p, k)) => {
+                        // dp/dr = -(p_floor - C) / h: the height's own uncertainty acts along the bearing.
+                        let off = (e.p - p) / reference.raised_m;
                         e.p = p;
                         e.cov *= k * k;
+                        e.cov += off * off.transpose() * reference.raised_sigma_m.powi(2);
                     }
                     None => self.fail("raised_point_correction"),
                 }
@@ -1165,7 +1225,7 @@ impl Fusion {
             let prior = self.grid.config().prior_z;
             // Intersect the flat prior, then re-intersect at the mapped height under that hit.
             let mut z = prior;
-            let mut zsig = 0.0;
+            let mut zsig: f64 = 0.0;
             let mut e = None;
             for _ in 0..2 {
                 e = localize::by_ray_cast(
@@ -1176,7 +1236,7 @@ impl Fusion {
                     &reference.px,
                     sigma_px,
                     z + reference.raised_m,
-                    zsig,
+                    zsig.hypot(reference.raised_sigma_m),
                 );
                 let Some(ee) = &e else { break };
                 match self.grid.height_at(ee.p.x, ee.p.y) {
