@@ -1,0 +1,64 @@
+#![allow(clippy::unwrap_used)]
+//! The real pipeline on short simulated CyberZoo runs, and recordings replayed through it.
+
+use sarmap_eval::{evaluate_run, fusion_config_for, ingest_recording, run_fusion};
+use sarmap_protocol::Encoding;
+use sarmap_sim::Scenario;
+
+fn short(name: &str, secs: f64) -> Scenario {
+    let mut s = Scenario::builtin(name).unwrap();
+    s.duration_s = secs;
+    s
+}
+
+#[test]
+fn fused_error_is_bounded_on_a_short_cyberzoo_run() {
+    let s = short("cyberzoo-1.0", 12.0);
+    let run = s.generate(11).unwrap();
+    let res = evaluate_run(&s, &run).unwrap();
+    for (v, _) in &res {
+        eprintln!("{v:?}");
+    }
+    let get = |n: &str| res.iter().find(|(v, _)| v.variant == n).unwrap().0.clone();
+    let (g, d, f) = (get("ground"), get("drone"), get("fused"));
+    let fr = f.rmse_over_r.unwrap();
+    assert!(f.n > 100, "fused track too short: {}", f.n);
+    assert!(fr < 0.15, "fused RMSE/r {fr}");
+    assert!(
+        f.area_covered.unwrap() > 0.85,
+        "fused area {:?}",
+        f.area_covered
+    );
+    let best = g
+        .rmse_over_r
+        .unwrap_or(f64::INFINITY)
+        .min(d.rmse_over_r.unwrap_or(f64::INFINITY));
+    assert!(
+        fr <= best * 1.25,
+        "fused {fr} much worse than the better single robot {best}"
+    );
+}
+
+#[test]
+fn a_recording_of_a_run_replayed_through_fusion_gives_the_same_map() {
+    let s = short("cyberzoo-1.25-cluttered", 6.0);
+    let run = s.generate(4).unwrap();
+    let direct = run_fusion(&run.messages, fusion_config_for(&s)).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("run.mcap");
+    for enc in [Encoding::Json, Encoding::Cbor] {
+        sarmap_record::write_messages(
+            &path,
+            &run.mission,
+            run.messages.iter().map(|(t, m)| (*t, m)),
+            enc,
+        )
+        .unwrap();
+        let recs = sarmap_record::read(&path).unwrap();
+        let replayed = ingest_recording(&recs, fusion_config_for(&s)).unwrap();
+        assert!(!direct.victims.is_empty());
+        assert_eq!(replayed.victims, direct.victims, "{enc:?}");
+        assert_eq!(replayed.histories, direct.histories);
+        assert_eq!(replayed.rejected, direct.rejected);
+    }
+}
