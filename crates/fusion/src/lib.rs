@@ -45,6 +45,9 @@ const LYING_CENTRE_HEIGHT_M: f64 = 0.1;
 /// the ankle keypoint cast onto the floor lands beyond the feet by this height times d/h.
 const ANKLE_HEIGHT_FRACTION: f64 = 0.039;
 
+/// Longest ray marched over the terrain map, m.
+const MAX_RAY_RANGE_M: f64 = 80.0;
+
 /// Hip joint height of a standing person as a fraction of stature (the pose crate's body model).
 const HIP_HEIGHT_FRACTION: f64 = 0.53;
 
@@ -1223,30 +1226,37 @@ impl Fusion {
         } else if let Some((pose, cov)) = body {
             method = Method::RayCast;
             let prior = self.grid.config().prior_z;
-            // Intersect the flat prior, then re-intersect at the mapped height under that hit.
+            // March the ray over the terrain map (where it has data; the flat prior elsewhere).
+            // A point r above the ground meets terrain + r: march from an origin lowered by r.
             let mut z = prior;
             let mut zsig: f64 = 0.0;
-            let mut e = None;
-            for _ in 0..2 {
-                e = localize::by_ray_cast(
-                    &cam.model,
-                    pose,
-                    &cam.cam_to_body,
-                    cov.as_ref(),
-                    &reference.px,
-                    sigma_px,
-                    z + reference.raised_m,
-                    zsig.hypot(reference.raised_sigma_m),
-                );
-                let Some(ee) = &e else { break };
-                match self.grid.height_at(ee.p.x, ee.p.y) {
-                    Some((hz, hs)) if (hz - z).abs() > 1e-3 => {
-                        z = hz;
-                        zsig = hs;
+            if self.counters.terrain_samples > 0 {
+                let c2w = pose * cam.cam_to_body;
+                if let Ok(ray) = cam.model.pixel_to_ray(&reference.px) {
+                    let dir = nalgebra::Unit::new_normalize(c2w.rotation * ray.into_inner());
+                    let origin = Point3::from(
+                        c2w.translation.vector - nalgebra::Vector3::z() * reference.raised_m,
+                    );
+                    if let Ok(Some((_, hs))) =
+                        self.grid.intersect_ray(&origin, &dir, MAX_RAY_RANGE_M)
+                    {
+                        z = hs.z;
+                        if hs.source == sarmap_terrain::HeightSource::Map {
+                            zsig = hs.sigma;
+                        }
                     }
-                    _ => break,
                 }
             }
+            let e = localize::by_ray_cast(
+                &cam.model,
+                pose,
+                &cam.cam_to_body,
+                cov.as_ref(),
+                &reference.px,
+                sigma_px,
+                z + reference.raised_m,
+                zsig.hypot(reference.raised_sigma_m),
+            );
             let Some(e) = e else {
                 self.fail("ray_cast");
                 return None;
