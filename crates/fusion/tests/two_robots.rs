@@ -466,3 +466,41 @@ fn ball_reference_point_choice_per_robot() {
         }
     }
 }
+
+#[test]
+fn delayed_robot_within_the_reorder_window_is_fused_in_capture_order() {
+    // The ground robot's messages arrive 60 ms late (its link is slower); the tracker's 0.1 s
+    // reordering window must put them back in capture-time order without losing any.
+    let s = Scenario {
+        duration_s: 6.0,
+        ..Scenario::default()
+    };
+    let mut msgs: Vec<(Message, i64)> = stream(&s)
+        .into_iter()
+        .map(|(m, recv)| {
+            let late = if m.robot() == "ugv" { 60_000_000 } else { 0 };
+            (m, recv + late)
+        })
+        .collect();
+    msgs.sort_by_key(|(_, recv)| *recv);
+    let mut f = Fusion::new(config()).unwrap();
+    let mut newest = i64::MIN;
+    for (m, recv) in &msgs {
+        f.ingest(m, *recv).unwrap();
+        newest = newest.max(m.stamp_ns());
+        f.advance(newest);
+    }
+    f.flush();
+    let skipped = &f.counters().detections_skipped;
+    assert!(skipped.get("tracker_late").is_none(), "{skipped:?}");
+    let id = single_victim(&f);
+    assert_eq!(
+        f.victim(id).unwrap().seen_by,
+        vec!["drone".to_owned(), "ugv".to_owned()]
+    );
+    let h = f.victim_history(id).unwrap();
+    assert!(
+        h.windows(2).all(|w| w[0].0 <= w[1].0),
+        "history in capture order"
+    );
+}
