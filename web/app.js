@@ -1,0 +1,450 @@
+// sarmap crew UI: plain ES module, SVG map, no external assets (works with no internet).
+// World frame: local ENU metres (x east, y north). The SVG is drawn in screen pixels through a
+// view transform (scale px/m, centre), recomputed on pan/zoom.
+
+const API = '/api/v1';
+const SVGNS = 'http://www.w3.org/2000/svg';
+const STATUS_COLOR = { detected: '#e8590c', confirmed: '#c92a2a', rescued: '#2b8a3e', false_alarm: '#868e96' };
+const STATUS_WORD = { detected: 'Detected', confirmed: 'Confirmed', rescued: 'Rescued', false_alarm: 'False alarm' };
+const POSE_GLYPH = { standing: 'S', sitting: 'C', lying: 'L', unknown: '?' };
+const TRAIL_MAX = 300;        // points kept per victim trail (bounded memory on long missions)
+const TIMELINE_MAX = 2000;    // live snapshots kept for scrubbing without a server timeline
+// COCO-17 limbs for the skeleton view.
+const LIMBS = [[5,7],[7,9],[6,8],[8,10],[5,6],[5,11],[6,12],[11,12],[11,13],[13,15],[12,14],[14,16],[0,1],[0,2],[1,3],[2,4]];
+
+const st = {
+  mission: null, origin: null,
+  victims: [], robots: [], terrain: null, stamp: 0,
+  trails: new Map(),             // id -> [[t, x, y]]
+  selected: null, detail: null,
+  view: { cx: 0, cy: 0, s: 20 }, fitted: false, showTerrain: true,
+  live: true, timeline: [],      // [{stamp, victims, robots}]
+  scrubbed: null, serverTimeline: null,
+  ws: null, connected: false, retry: 0,
+};
+window.__sarmap = { state: st, worldToScreen, screenToWorld };
+
+const $ = (id) => document.getElementById(id);
+const svg = $('map');
+const esc = (s) => String(s ?? '').replace(/[&<>"']/g, (c) => ({ '&': '&amp;', '<': '&lt;', '>': '&gt;', '"': '&quot;', "'": '&#39;' }[c]));
+
+function worldToScreen(x, y) {
+  const r = svg.getBoundingClientRect();
+  return [r.width / 2 + (x - st.view.cx) * st.view.s, r.height / 2 - (y - st.view.cy) * st.view.s];
+}
+function screenToWorld(px, py) {
+  const r = svg.getBoundingClientRect();
+  return [st.view.cx + (px - r.width / 2) / st.view.s, st.view.cy - (py - r.height / 2) / st.view.s];
+}
+// Display-only lat/lon from the origin (local tangent plane; < 1 cm error within 1 km).
+function lonlat(x, y) {
+  if (!st.origin) return null;
+  const R = 6378137, lat0 = st.origin.lat_deg * Math.PI / 180;
+  return [st.origin.lat_deg + (y / R) * 180 / Math.PI, st.origin.lon_deg + (x / (R * Math.cos(lat0))) * 180 / Math.PI];
+}
+const fmtTime = (ns) => ns ? new Date(ns / 1e6).toISOString().substring(11, 19) + 'Z' : '—';
+function ago(ns) {
+  if (!ns) return '—';
+  const s = Math.max(0, (Date.now() * 1e6 - ns) / 1e9);
+  return s < 90 ? `${s.toFixed(0)} s ago` : s < 5400 ? `${(s / 60).toFixed(0)} min ago` : `${(s / 3600).toFixed(1)} h ago`;
+}
+function el(tag, attrs, parent) {
+  const e = document.createElementNS(SVGNS, tag);
+  for (const [k, v] of Object.entries(attrs)) e.setAttribute(k, v);
+  if (parent) parent.appendChild(e);
+  return e;
+}
+// 1-sigma ellipse of a row-major 2x2 covariance: semi-axes and angle (rad, ccw from east).
+function ellipse(c) {
+  const a = c[0], b = 0.5 * (c[1] + c[2]), d = c[3];
+  const m = 0.5 * (a + d), r = Math.sqrt(0.25 * (a - d) ** 2 + b * b);
+  return [Math.sqrt(Math.max(m + r, 0)), Math.sqrt(Math.max(m - r, 0)), 0.5 * Math.atan2(2 * b, a - d)];
+}
+
+// ---------- data ----------
+function shownVictims() { return st.scrubbed ? st.scrubbed.victims : st.victims; }
+function shownRobots() { return st.scrubbed ? st.scrubbed.robots : st.robots; }
+
+function onVictims(snap) {
+  st.victims = snap.victims || [];
+  st.stamp = Math.max(st.stamp, snap.stamp_ns || 0);
+  for (const v of st.victims) {
+    const t = st.trails.get(v.id) || [];
+    const last = t[t.length - 1];
+    if (!last || last[0] !== v.last_seen_ns) t.push([v.last_seen_ns, v.position_enu[0], v.position_enu[1]]);
+    if (t.length > TRAIL_MAX) t.splice(0, t.length - TRAIL_MAX);
+    st.trails.set(v.id, t);
+  }
+  pushTimeline();
+  if (!st.fitted && st.victims.length) { fit(); st.fitted = true; }
+  if (st.selected != null && st.detail && !st.scrubbed) {
+    const v = st.victims.find((x) => x.id === st.selected);
+    if (v) st.detail.victim = v;
+  }
+  render();
+}
+function onRobots(snap) { st.robots = snap.robots || []; pushTimeline(); renderMap(); }
+function onTerrain(t) { st.terrain = t; terrainImage = null; renderMap(); }
+function pushTimeline() {
+  const stamp = st.stamp || Date.now() * 1e6;
+  const last = st.timeline[st.timeline.length - 1];
+  const entry = { stamp, victims: st.victims, robots: st.robots };
+  if (last && last.stamp === stamp) st.timeline[st.timeline.length - 1] = entry; else st.timeline.push(entry);
+  if (st.timeline.length > TIMELINE_MAX) st.timeline.splice(0, st.timeline.length - TIMELINE_MAX);
+}
+
+async function getJSON(path) {
+  const r = await fetch(API + path, { cache: 'no-store' });
+  if (!r.ok) throw new Error(`${path}: HTTP ${r.status}`);
+  return r.json();
+}
+
+function connect() {
+  const proto = location.protocol === 'https:' ? 'wss:' : 'ws:';
+  const ws = new WebSocket(`${proto}//${location.host}${API}/live`);
+  st.ws = ws;
+  ws.onopen = () => { st.connected = true; st.retry = 0; renderConn(); loadMission(); };
+  ws.onmessage = (ev) => {
+    let m; try { m = JSON.parse(ev.data); } catch { return; }
+    if (m.type === 'victims') onVictims(m.data);
+    else if (m.type === 'robots') onRobots(m.data);
+    else if (m.type === 'terrain') onTerrain(m.data);
+  };
+  ws.onclose = () => {
+    st.connected = false; renderConn();
+    // Back off up to 5 s: the base station may be restarting; crews should not have to reload.
+    const delay = Math.min(5000, 300 * 2 ** st.retry++);
+    setTimeout(connect, delay);
+  };
+  ws.onerror = () => ws.close();
+}
+
+async function loadMission() {
+  try {
+    const m = await getJSON('/mission');
+    st.mission = m.mission; st.origin = m.origin || null;
+    $('mission').textContent = m.mission + (st.origin ? ` · ${st.origin.lat_deg.toFixed(5)}, ${st.origin.lon_deg.toFixed(5)}` : ' · local frame');
+  } catch { /* shown as disconnected by the socket */ }
+  if (st.selected != null) loadDetail(st.selected);
+}
+
+async function loadDetail(id) {
+  try {
+    const d = await getJSON(`/victims/${id}`);
+    if (st.selected === id) { st.detail = d; renderDetail(); renderMap(); }
+  } catch (e) { if (st.selected === id) { st.detail = null; renderDetail(e.message); } }
+}
+
+async function act(id, body) {
+  const msg = $('actmsg');
+  if (msg) msg.textContent = 'sending…';
+  try {
+    const r = await fetch(`${API}/victims/${id}/actions`, {
+      method: 'POST', headers: { 'content-type': 'application/json' }, body: JSON.stringify({ author: 'crew-ui', ...body }),
+    });
+    if (!r.ok) throw new Error((await r.json().catch(() => ({}))).error || `HTTP ${r.status}`);
+    const v = await r.json();
+    const i = st.victims.findIndex((x) => x.id === v.id);
+    if (i >= 0) st.victims[i] = v;
+    if (st.detail && st.detail.victim.id === v.id) st.detail.victim = v;
+    render();
+    const m2 = $('actmsg'); if (m2) m2.textContent = 'recorded';
+  } catch (e) { const m2 = $('actmsg'); if (m2) m2.textContent = `not recorded: ${e.message}`; }
+}
+
+// ---------- map ----------
+let terrainImage = null;
+function terrainDataUrl(t) {
+  const c = document.createElement('canvas');
+  c.width = t.cols; c.height = t.rows;
+  const g = c.getContext('2d'), img = g.createImageData(t.cols, t.rows);
+  const vals = t.elevation_m.filter((v) => v != null);
+  if (!vals.length) return null;
+  const lo = Math.min(...vals), hi = Math.max(...vals), span = Math.max(hi - lo, 1e-6);
+  for (let r = 0; r < t.rows; r++) for (let col = 0; col < t.cols; col++) {
+    const v = t.elevation_m[r * t.cols + col];
+    const o = ((t.rows - 1 - r) * t.cols + col) * 4; // row 0 is south: flip for the image
+    if (v == null) { img.data[o + 3] = 0; continue; }
+    const k = (v - lo) / span; // green (low) to brown (high)
+    img.data[o] = 120 + 100 * k; img.data[o + 1] = 170 - 60 * k; img.data[o + 2] = 90 - 40 * k; img.data[o + 3] = 150;
+  }
+  g.putImageData(img, 0, 0);
+  return { url: c.toDataURL(), lo, hi };
+}
+
+function niceStep(pxPerM) {
+  const target = 80 / pxPerM;
+  const p = 10 ** Math.floor(Math.log10(target));
+  for (const k of [1, 2, 5, 10]) if (k * p >= target) return k * p;
+  return 10 * p;
+}
+
+function renderMap() {
+  const r = svg.getBoundingClientRect();
+  if (!r.width) return;
+  svg.replaceChildren();
+  const W = r.width, H = r.height, s = st.view.s;
+  const [x0, y1] = screenToWorld(0, 0), [x1, y0] = screenToWorld(W, H);
+  // terrain
+  if (st.showTerrain && st.terrain && st.terrain.cols > 0) {
+    if (!terrainImage) terrainImage = terrainDataUrl(st.terrain);
+    if (terrainImage) {
+      const t = st.terrain;
+      const [sx, sy] = worldToScreen(t.origin_enu[0], t.origin_enu[1] + t.rows * t.cell_m);
+      el('image', { href: terrainImage.url, x: sx, y: sy, width: t.cols * t.cell_m * s, height: t.rows * t.cell_m * s, preserveAspectRatio: 'none', style: 'image-rendering: pixelated', class: 'terrain' }, svg);
+    }
+  }
+  // grid
+  const step = niceStep(s), g = el('g', { stroke: '#adb5bd', 'stroke-width': 1 }, svg);
+  for (let x = Math.ceil(x0 / step) * step; x <= x1; x += step) {
+    const [px] = worldToScreen(x, 0);
+    el('line', { x1: px, y1: 0, x2: px, y2: H, 'stroke-width': Math.abs(x) < 1e-9 ? 2.5 : 1, stroke: Math.abs(x) < 1e-9 ? '#495057' : '#ced4da' }, g);
+    const t = el('text', { x: px + 3, y: H - 30, fill: '#495057', 'font-size': 13 }, svg); t.textContent = `${+x.toFixed(3)} m`;
+  }
+  for (let y = Math.ceil(y0 / step) * step; y <= y1; y += step) {
+    const [, py] = worldToScreen(0, y);
+    el('line', { x1: 0, y1: py, x2: W, y2: py, 'stroke-width': Math.abs(y) < 1e-9 ? 2.5 : 1, stroke: Math.abs(y) < 1e-9 ? '#495057' : '#ced4da' }, g);
+    const t = el('text', { x: 70, y: py - 3, fill: '#495057', 'font-size': 13 }, svg); t.textContent = `${+y.toFixed(3)} m`;
+  }
+  // north arrow
+  const na = el('g', { transform: `translate(${W - 34},${40})` }, svg);
+  el('path', { d: 'M0,-22 L9,6 L0,0 L-9,6 Z', fill: '#212529' }, na);
+  const nt = el('text', { x: 0, y: 22, 'text-anchor': 'middle', 'font-weight': 700, 'font-size': 15 }, na); nt.textContent = 'N';
+  // trails
+  const victims = shownVictims();
+  for (const v of victims) {
+    let pts = (st.trails.get(v.id) || []).map((p) => [p[1], p[2]]);
+    if (st.selected === v.id && st.detail && st.detail.history && st.detail.history.length) pts = st.detail.history.map((h) => h.position_enu);
+    if (pts.length < 2) continue;
+    const d = pts.map((p, i) => { const [a, b] = worldToScreen(p[0], p[1]); return `${i ? 'L' : 'M'}${a.toFixed(1)},${b.toFixed(1)}`; }).join('');
+    el('path', { d, fill: 'none', stroke: STATUS_COLOR[v.status] || '#000', 'stroke-width': st.selected === v.id ? 3 : 2, 'stroke-opacity': 0.55, 'stroke-dasharray': '4 3', class: 'trail' }, svg);
+  }
+  // robots: heading and an approximate camera footprint (sector ahead; the server does not
+  // publish the projected footprint, so this is the camera's bearing, not its exact coverage)
+  for (const rb of shownRobots()) {
+    if (!rb.position_enu) continue;
+    const [px, py] = worldToScreen(rb.position_enu[0], rb.position_enu[1]);
+    const hd = rb.heading_deg ?? 0; // clockwise from north = screen rotation
+    const gr = el('g', { transform: `translate(${px},${py}) rotate(${hd})`, class: 'robot', 'data-robot': rb.robot }, svg);
+    const range = Math.max(3, Math.min(12, (rb.position_enu[2] || 1) * 1.5)) * s;
+    const half = 30 * Math.PI / 180;
+    el('path', { d: `M0,0 L${-range * Math.sin(half)},${-range * Math.cos(half)} A${range},${range} 0 0 1 ${range * Math.sin(half)},${-range * Math.cos(half)} Z`, fill: '#1c7ed6', 'fill-opacity': 0.12, stroke: '#1c7ed6', 'stroke-opacity': 0.5 }, gr);
+    el('path', { d: 'M0,-16 L11,12 L0,6 L-11,12 Z', fill: '#1c7ed6', stroke: '#fff', 'stroke-width': 2 }, gr);
+    const lt = el('text', { x: px + 16, y: py + 5, 'font-size': 15, 'font-weight': 700, fill: '#1864ab', stroke: '#fff', 'stroke-width': 4, 'paint-order': 'stroke' }, svg);
+    lt.textContent = rb.robot;
+  }
+  // victims: 2-sigma ellipse (86 % in 2-D) and a marker with a pose glyph
+  for (const v of victims) {
+    const [px, py] = worldToScreen(v.position_enu[0], v.position_enu[1]);
+    const [a, b, ang] = ellipse(v.covariance_xy);
+    const col = STATUS_COLOR[v.status] || '#000';
+    el('ellipse', { cx: px, cy: py, rx: Math.max(2 * a * s, 1), ry: Math.max(2 * b * s, 1), transform: `rotate(${-ang * 180 / Math.PI} ${px} ${py})`, fill: col, 'fill-opacity': 0.12, stroke: col, 'stroke-width': 1.5, class: 'ellipse' }, svg);
+    const gv = el('g', { class: 'victim', 'data-id': v.id, 'data-x': v.position_enu[0], 'data-y': v.position_enu[1], 'data-status': v.status, style: 'cursor:pointer' }, svg);
+    const sel = st.selected === v.id;
+    if (sel) el('circle', { cx: px, cy: py, r: 24, fill: 'none', stroke: '#000', 'stroke-width': 4 }, gv);
+    el('circle', { cx: px, cy: py, r: 16, fill: col, stroke: '#000', 'stroke-width': 2.5, class: 'marker' }, gv);
+    const glyph = el('text', { x: px, y: py + 5.5, 'text-anchor': 'middle', 'font-size': 15, 'font-weight': 800, fill: '#fff' }, gv);
+    glyph.textContent = v.pose ? POSE_GLYPH[v.pose.class] || '?' : (v.class === 'person' ? 'P' : '•');
+    const lab = el('text', { x: px + 20, y: py - 12, 'font-size': 16, 'font-weight': 800, stroke: '#fff', 'stroke-width': 4, 'paint-order': 'stroke' }, gv);
+    lab.textContent = `V${v.id}` + (v.priority ? ` ${v.priority.toUpperCase()}` : '');
+    gv.addEventListener('click', (e) => { e.stopPropagation(); select(v.id, false); });
+  }
+  // scale bar
+  const sb = el('g', { transform: `translate(70,${H - 60})` }, svg);
+  el('rect', { x: 0, y: 0, width: step * s, height: 6, fill: '#212529' }, sb);
+  const sbt = el('text', { x: 0, y: -4, 'font-size': 14, 'font-weight': 700 }, sb); sbt.textContent = `${+step.toFixed(3)} m`;
+}
+
+function fit() {
+  const pts = [...shownVictims().map((v) => v.position_enu), ...shownRobots().filter((r) => r.position_enu).map((r) => r.position_enu)];
+  if (!pts.length) return;
+  const xs = pts.map((p) => p[0]), ys = pts.map((p) => p[1]);
+  const r = svg.getBoundingClientRect();
+  const w = Math.max(Math.max(...xs) - Math.min(...xs), 4), h = Math.max(Math.max(...ys) - Math.min(...ys), 4);
+  st.view.cx = (Math.max(...xs) + Math.min(...xs)) / 2; st.view.cy = (Math.max(...ys) + Math.min(...ys)) / 2;
+  st.view.s = Math.max(2, Math.min(200, 0.8 * Math.min(r.width / w, r.height / h)));
+  renderMap();
+}
+
+function zoom(f, px, py) {
+  const r = svg.getBoundingClientRect();
+  px ??= r.width / 2; py ??= r.height / 2;
+  const [wx, wy] = screenToWorld(px, py);
+  st.view.s = Math.max(0.5, Math.min(500, st.view.s * f));
+  // keep the point under the finger fixed
+  st.view.cx = wx - (px - r.width / 2) / st.view.s; st.view.cy = wy + (py - r.height / 2) / st.view.s;
+  renderMap();
+}
+
+// pan / pinch with pointer events (mouse, touch, pen)
+const pointers = new Map();
+let pinchDist = 0;
+svg.addEventListener('pointerdown', (e) => { svg.setPointerCapture(e.pointerId); pointers.set(e.pointerId, [e.offsetX, e.offsetY]); });
+svg.addEventListener('pointermove', (e) => {
+  const w = screenToWorld(e.offsetX, e.offsetY), ll = lonlat(w[0], w[1]);
+  $('cursor').textContent = `E ${w[0].toFixed(1)} m  N ${w[1].toFixed(1)} m` + (ll ? `  ·  ${ll[0].toFixed(6)}°, ${ll[1].toFixed(6)}°` : '');
+  const p = pointers.get(e.pointerId);
+  if (!p) return;
+  if (pointers.size === 1) {
+    st.view.cx -= (e.offsetX - p[0]) / st.view.s; st.view.cy += (e.offsetY - p[1]) / st.view.s;
+    pointers.set(e.pointerId, [e.offsetX, e.offsetY]); renderMap();
+  } else if (pointers.size === 2) {
+    pointers.set(e.pointerId, [e.offsetX, e.offsetY]);
+    const [a, b] = [...pointers.values()];
+    const d = Math.hypot(a[0] - b[0], a[1] - b[1]);
+    if (pinchDist) zoom(d / pinchDist, (a[0] + b[0]) / 2, (a[1] + b[1]) / 2);
+    pinchDist = d;
+  }
+});
+const up = (e) => { pointers.delete(e.pointerId); if (pointers.size < 2) pinchDist = 0; };
+svg.addEventListener('pointerup', up); svg.addEventListener('pointercancel', up);
+svg.addEventListener('wheel', (e) => { e.preventDefault(); zoom(e.deltaY < 0 ? 1.2 : 1 / 1.2, e.offsetX, e.offsetY); }, { passive: false });
+$('zin').onclick = () => zoom(1.5); $('zout').onclick = () => zoom(1 / 1.5); $('fit').onclick = fit;
+$('terrainbtn').onclick = (e) => { st.showTerrain = !st.showTerrain; e.target.setAttribute('aria-pressed', st.showTerrain); renderMap(); };
+new ResizeObserver(() => renderMap()).observe(svg);
+
+// ---------- list and detail ----------
+function select(id, centre = true) {
+  st.selected = id;
+  const v = shownVictims().find((x) => x.id === id);
+  if (v && centre) { st.view.cx = v.position_enu[0]; st.view.cy = v.position_enu[1]; }
+  st.detail = v ? { victim: v, history: [] } : null;
+  render();
+  loadDetail(id);
+}
+
+function renderList() {
+  const ul = $('list');
+  const order = { urgent: 0, priority: 1, routine: 2 };
+  const vs = [...shownVictims()].sort((a, b) =>
+    (a.status === 'false_alarm' || a.status === 'rescued') - (b.status === 'false_alarm' || b.status === 'rescued') ||
+    (order[a.priority] ?? 3) - (order[b.priority] ?? 3) || a.id - b.id);
+  ul.replaceChildren(...vs.map((v) => {
+    const li = document.createElement('li');
+    li.dataset.victimId = v.id; li.dataset.status = v.status;
+    li.style.borderLeftColor = STATUS_COLOR[v.status];
+    if (st.selected === v.id) li.classList.add('sel');
+    const pose = v.pose ? `${v.pose.class} ${(v.pose.confidence * 100).toFixed(0)}%` : v.class;
+    li.innerHTML = `<span class="vid">V${v.id}</span><span class="st" style="color:${STATUS_COLOR[v.status]}">${STATUS_WORD[v.status]}</span>` +
+      `<span>${v.priority ? `<span class="badge ${v.priority}">${v.priority.toUpperCase()}</span>` : ''}</span>` +
+      `<span class="meta">${esc(pose)} · E ${v.position_enu[0].toFixed(1)} N ${v.position_enu[1].toFixed(1)} m · ±${(2 * ellipse(v.covariance_xy)[0]).toFixed(1)} m · ${ago(v.last_seen_ns)} · ${esc(v.seen_by.join(', '))} · score ${v.score.toFixed(2)}</span>`;
+    li.onclick = () => select(v.id);
+    return li;
+  }));
+  const c = { detected: 0, confirmed: 0, rescued: 0, false_alarm: 0 };
+  for (const v of shownVictims()) c[v.status]++;
+  $('counts').innerHTML = Object.entries(c).map(([k, n]) => `<span style="color:${k === 'false_alarm' ? '#ced4da' : '#fff'}"><i class="dot ${k}"></i>${n}</span>`).join('');
+}
+
+function skeletonSvg(sk) {
+  const pts = sk.map((p) => p && [p.x, p.y]).filter(Boolean);
+  if (pts.length < 2) return '<p>No skeleton.</p>';
+  const xs = pts.map((p) => p[0]), ys = pts.map((p) => p[1]);
+  const x0 = Math.min(...xs), y0 = Math.min(...ys), w = Math.max(Math.max(...xs) - x0, 1), h = Math.max(Math.max(...ys) - y0, 1);
+  const k = Math.min(300 / w, 150 / h), ox = (320 - w * k) / 2, oy = (170 - h * k) / 2;
+  const P = (p) => [ox + (p.x - x0) * k, oy + (p.y - y0) * k];
+  let s = `<svg class="skel" viewBox="0 0 320 170" aria-label="Completed skeleton: filled points observed, hollow points completed">`;
+  for (const [i, j] of LIMBS) {
+    const a = sk[i], b = sk[j];
+    if (!a || !b) continue;
+    const [ax, ay] = P(a), [bx, by] = P(b);
+    s += `<line x1="${ax}" y1="${ay}" x2="${bx}" y2="${by}" stroke="#343a40" stroke-width="3" ${a.observed && b.observed ? '' : 'stroke-dasharray="5 4"'}/>`;
+  }
+  sk.forEach((p, i) => {
+    if (!p) return;
+    const [x, y] = P(p);
+    s += `<circle class="kp ${p.observed ? 'observed' : 'completed'}" data-kp="${i}" cx="${x}" cy="${y}" r="6" fill="${p.observed ? '#1c7ed6' : '#fff'}" stroke="#1c7ed6" stroke-width="3"/>`;
+  });
+  return s + '</svg><div style="font-size:14px">● observed ○ completed</div>';
+}
+
+function renderDetail(error) {
+  const box = $('detail');
+  const d = st.detail;
+  if (!d) { box.hidden = st.selected == null; if (error) box.innerHTML = `<p class="msg">${esc(error)}</p>`; return; }
+  const v = d.victim;
+  box.hidden = false;
+  const [a] = ellipse(v.covariance_xy);
+  const ll = v.geodetic ? [v.geodetic.lat_deg, v.geodetic.lon_deg] : lonlat(v.position_enu[0], v.position_enu[1]);
+  const ro = !!st.scrubbed;
+  const btn = (cls, label, body, current) => `<button class="${cls}${current ? ' current' : ''}" data-act='${JSON.stringify(body)}' ${ro ? 'disabled' : ''}>${label}</button>`;
+  box.innerHTML = `<h3><span>V${v.id} · <span style="color:${STATUS_COLOR[v.status]}">${STATUS_WORD[v.status]}</span></span><button id="closedet" aria-label="Close">✕</button></h3>
+    <dl>
+      <dt>Position</dt><dd>E ${v.position_enu[0].toFixed(2)} m, N ${v.position_enu[1].toFixed(2)} m (±${(2 * a).toFixed(1)} m, 2σ)</dd>
+      ${ll ? `<dt>Lat/Lon</dt><dd>${ll[0].toFixed(6)}°, ${ll[1].toFixed(6)}°</dd>` : ''}
+      <dt>Class</dt><dd>${esc(v.class)}${v.pose ? ` · ${v.pose.class} (${(v.pose.confidence * 100).toFixed(0)}%)` : ''}</dd>
+      <dt>Priority</dt><dd>${v.priority ? v.priority.toUpperCase() : '—'}</dd>
+      <dt>Last seen</dt><dd>${fmtTime(v.last_seen_ns)} (${ago(v.last_seen_ns)})</dd>
+      <dt>First seen</dt><dd>${fmtTime(v.first_seen_ns)}</dd>
+      <dt>Seen by</dt><dd>${esc(v.seen_by.join(', '))} · ${v.observations} obs · score ${v.score.toFixed(2)}</dd>
+      <dt>Track</dt><dd>${d.history ? d.history.length : 0} points${d.live === false ? ' · lost' : ''}</dd>
+      ${v.note ? `<dt>Note</dt><dd>${esc(v.note)}</dd>` : ''}
+    </dl>
+    <div class="actions">
+      ${btn('confirm', 'Confirm', { action: 'confirm' }, v.status === 'confirmed')}
+      ${btn('rescued', 'Rescued', { action: 'rescued' }, v.status === 'rescued')}
+      ${btn('false_alarm', 'False alarm', { action: 'false_alarm' }, v.status === 'false_alarm')}
+      ${btn('prio-urgent', 'URGENT', { action: 'priority', priority: 'urgent' }, v.priority === 'urgent')}
+      ${btn('prio-priority', 'PRIORITY', { action: 'priority', priority: 'priority' }, v.priority === 'priority')}
+      ${btn('prio-routine', 'ROUTINE', { action: 'priority', priority: 'routine' }, v.priority === 'routine')}
+      ${v.status !== 'detected' ? btn('reopen', 'Reopen', { action: 'reopen' }, false) : ''}
+    </div>
+    <form class="notebox" id="noteform"><input id="note" placeholder="Note for the crew" value="${esc(v.note || '')}" ${ro ? 'disabled' : ''}><button ${ro ? 'disabled' : ''}>Save note</button></form>
+    <div id="actmsg" class="msg"></div>
+    ${v.skeleton ? skeletonSvg(v.skeleton) : ''}`;
+  box.querySelectorAll('button[data-act]').forEach((b) => { b.onclick = () => act(v.id, JSON.parse(b.dataset.act)); });
+  $('noteform').onsubmit = (e) => { e.preventDefault(); act(v.id, { action: 'note', text: $('note').value }); };
+  $('closedet').onclick = () => { st.selected = null; st.detail = null; box.hidden = true; render(); };
+}
+
+function renderConn() {
+  const c = $('conn');
+  c.className = 'conn ' + (st.connected ? 'on' : 'off');
+  c.textContent = st.connected ? 'LIVE LINK' : 'NO LINK — retrying';
+}
+
+function render() {
+  renderList();
+  // Do not rebuild the detail while the crew member is typing a note.
+  if (document.activeElement?.id !== 'note') renderDetail();
+  renderMap();
+}
+
+// ---------- timeline ----------
+// Scrubbing uses the server's GET /api/v1/timeline?at=<stamp_ns> (the map rebuilt from the record)
+// when it exists, else the snapshots this page has received since it opened.
+async function scrubTo(frac) {
+  const tl = st.timeline;
+  if (!tl.length) return;
+  let t0 = tl[0].stamp, t1 = tl[tl.length - 1].stamp;
+  if (st.serverTimeline) { t0 = Math.min(t0, st.serverTimeline.start_ns); t1 = Math.max(t1, st.serverTimeline.end_ns); }
+  const at = Math.round(t0 + frac * (t1 - t0));
+  $('scrubtime').textContent = fmtTime(at);
+  if (st.serverTimeline !== false) {
+    try {
+      const m = await getJSON(`/timeline?at=${at}`);
+      st.scrubbed = { stamp: at, victims: m.victims?.victims ?? m.victims ?? [], robots: m.robots?.robots ?? [] };
+      render(); return;
+    } catch { st.serverTimeline = false; }
+  }
+  let best = tl[0];
+  for (const e of tl) if (e.stamp <= at) best = e;
+  st.scrubbed = { stamp: best.stamp, victims: best.victims, robots: best.robots };
+  render();
+}
+function goLive() {
+  st.scrubbed = null; $('scrub').value = 1000; $('scrubtime').textContent = 'live';
+  $('livebtn').classList.add('on'); $('livebtn').setAttribute('aria-pressed', 'true'); render();
+}
+$('scrub').addEventListener('input', (e) => {
+  const f = e.target.value / 1000;
+  if (f >= 1) { goLive(); return; }
+  $('livebtn').classList.remove('on'); $('livebtn').setAttribute('aria-pressed', 'false');
+  scrubTo(f);
+});
+$('livebtn').onclick = goLive;
+getJSON('/timeline').then((t) => { st.serverTimeline = t; }).catch(() => { st.serverTimeline = false; });
+
+setInterval(() => { if (!st.scrubbed) renderList(); }, 5000); // keep "last seen" ages fresh
+renderConn();
+connect();
