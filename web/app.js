@@ -447,4 +447,7 @@ getJSON('/timeline').then((t) => { st.serverTimeline = t; }).catch(() => { st.se
 
 setInterval(() => { if (!st.scrubbed) renderList(); }, 5000); // keep "last seen" ages fresh
 renderConn();
+// First paint over HTTP (the socket sends the same snapshots once it is up).
+Promise.allSettled([getJSON('/victims').then(onVictims), getJSON('/robots').then(onRobots), getJSON('/terrain').then(onTerrain)]);
+loadMission();
 connect();

@@ -1,0 +1,137 @@
+// End-to-end tests of the crew UI: the real `sarmap serve` binary with its built-in demo mission,
+// driven through headless Chromium (Debian's package) with playwright-core.
+import { test, before, after } from 'node:test';
+import assert from 'node:assert/strict';
+import { spawn } from 'node:child_process';
+import { mkdtempSync, mkdirSync, rmSync } from 'node:fs';
+import { tmpdir } from 'node:os';
+import { join, resolve, dirname } from 'node:path';
+import { fileURLToPath } from 'node:url';
+import net from 'node:net';
+import { chromium } from 'playwright-core';
+
+const here = dirname(fileURLToPath(import.meta.url));
+const BIN = resolve(here, process.env.SARMAP_BIN || '../../target/debug/sarmap');
+const CHROMIUM = process.env.CHROMIUM_PATH || '/usr/bin/chromium';
+const WEB_ROOT = resolve(here, '../../web');
+const ARTIFACTS = resolve(here, '../artifacts');
+const tmp = mkdtempSync(join(tmpdir(), 'sarmap-web-'));
+const DB = join(tmp, 'mission.db');
+
+function freePort() {
+  return new Promise((res, rej) => {
+    const s = net.createServer();
+    s.listen(0, '127.0.0.1', () => { const p = s.address().port; s.close(() => res(p)); });
+    s.on('error', rej);
+  });
+}
+
+let server = null, httpPort = 0, zenohPort = 0, browser = null, base = '';
+
+async function startServer() {
+  server = spawn(BIN, ['serve', '--demo', '--db', DB, '--http', `127.0.0.1:${httpPort}`,
+    '--listen', `tcp/127.0.0.1:${zenohPort}`, '--web-root', WEB_ROOT], { stdio: ['ignore', 'pipe', 'pipe'] });
+  let log = '';
+  server.stdout.on('data', (d) => { log += d; });
+  server.stderr.on('data', (d) => { log += d; });
+  const t0 = Date.now();
+  while (Date.now() - t0 < 30000) {
+    if (server.exitCode !== null) throw new Error(`sarmap serve exited ${server.exitCode}:\n${log}`);
+    try { const r = await fetch(`${base}/healthz`); if (r.ok) return; } catch { /* not up yet */ }
+    await new Promise((r) => setTimeout(r, 200));
+  }
+  throw new Error(`sarmap serve did not answer /healthz in 30 s:\n${log}`);
+}
+async function stopServer(signal = 'SIGKILL') {
+  if (!server || server.exitCode !== null) return;
+  const done = new Promise((r) => server.once('exit', r));
+  server.kill(signal);
+  await done;
+}
+async function api(path) { const r = await fetch(`${base}/api/v1${path}`); assert.ok(r.ok, `${path}: ${r.status}`); return r.json(); }
+async function newPage() {
+  const ctx = await browser.newContext({ viewport: { width: 1024, height: 768 } }); // tablet, landscape
+  const page = await ctx.newPage();
+  await page.goto(base + '/');
+  return page;
+}
+
+before(async () => {
+  httpPort = await freePort(); zenohPort = await freePort();
+  base = `http://127.0.0.1:${httpPort}`;
+  await startServer();
+  browser = await chromium.launch({
+    executablePath: CHROMIUM, headless: true,
+    args: ['--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run', '--disable-background-networking',
+      '--disable-component-update', '--disable-sync'],
+    // playwright-core refuses --user-data-dir with launch(); it gives each launch a fresh
+    // temporary profile itself, which is what the flag was for.
+  });
+});
+after(async () => {
+  await browser?.close();
+  await stopServer('SIGTERM');
+  rmSync(tmp, { recursive: true, force: true });
+});
+
+test('victims from the simulated stream appear on the map where the API puts them', async () => {
+  const page = await newPage();
+  await page.waitForSelector('#conn.on', { timeout: 15000 });
+  await page.waitForSelector('g.victim', { timeout: 20000 });
+  const apiVictims = (await api('/victims')).victims;
+  assert.ok(apiVictims.length > 0);
+  // Each marker's screen position, inverted through the page's view transform, is within 0.5 m
+  // of where the API placed it (the live stream may have moved it a little since).
+  const onScreen = await page.$$eval('g.victim', (gs) => gs.map((g) => {
+    const c = g.querySelector('circle.marker').getBoundingClientRect();
+    const m = document.getElementById('map').getBoundingClientRect();
+    const [x, y] = window.__sarmap.screenToWorld(c.x + c.width / 2 - m.x, c.y + c.height / 2 - m.y);
+    return { id: Number(g.dataset.id), x, y };
+  }));
+  let matched = 0;
+  for (const s of onScreen) {
+    const v = apiVictims.find((a) => a.id === s.id);
+    if (!v) continue;
+    matched++;
+    const d = Math.hypot(s.x - v.position_enu[0], s.y - v.position_enu[1]);
+    assert.ok(d < 0.5, `victim ${s.id}: marker ${s.x.toFixed(2)},${s.y.toFixed(2)} vs API ${v.position_enu} (${d.toFixed(2)} m)`);
+  }
+  assert.ok(matched > 0, 'no marker matched an API victim');
+  // The list shows one row per victim.
+  const rows = await page.$$eval('#list li', (l) => l.length);
+  assert.equal(rows, onScreen.length);
+  mkdirSync(ARTIFACTS, { recursive: true });
+  await page.click('#list li');
+  await page.waitForSelector('#detail:not([hidden]) .actions');
+  await page.screenshot({ path: join(ARTIFACTS, 'crew-ui.png') });
+  await page.context().close();
+});
+
+test('a crew action in one browser shows in another and survives a server restart', async () => {
+  const a = await newPage(), b = await newPage();
+  await a.waitForSelector('#list li', { timeout: 20000 });
+  await b.waitForSelector('#list li', { timeout: 20000 });
+  const id = Number(await a.$eval('#list li', (li) => li.dataset.victimId));
+  await a.click(`#list li[data-victim-id="${id}"]`);
+  await a.click('#detail button.confirm');
+  await a.click('#detail button.prio-urgent');
+  await a.fill('#note', 'two people, one trapped');
+  await a.click('#noteform button');
+  await b.waitForSelector(`#list li[data-victim-id="${id}"][data-status="confirmed"]`, { timeout: 10000 });
+  await b.waitForFunction((vid) => document.querySelector(`#list li[data-victim-id="${vid}"] .badge.urgent`), id, { timeout: 10000 });
+  const v = (await api(`/victims/${id}`)).victim;
+  assert.equal(v.status, 'confirmed');
+  assert.equal(v.priority, 'urgent');
+  assert.equal(v.note, 'two people, one trapped');
+
+  await stopServer('SIGKILL');
+  await b.waitForSelector('#conn.off', { timeout: 10000 });
+  await startServer();
+  await b.waitForSelector('#conn.on', { timeout: 20000 }); // reconnects by itself
+  await b.reload();
+  await b.waitForSelector(`#list li[data-victim-id="${id}"][data-status="confirmed"]`, { timeout: 15000 });
+  const after = (await api(`/victims/${id}`)).victim;
+  assert.equal(after.status, 'confirmed');
+  assert.equal(after.note, 'two people, one trapped');
+  await a.context().close(); await b.context().close();
+});
