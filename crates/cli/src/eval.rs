@@ -1,10 +1,139 @@
-//! `sarmap eval` (being built; see the issue tracker).
+//! `sarmap eval`: accuracy of the real pipeline on simulated scenarios (or a recording), ground
+//! robot alone, drone alone and both fused, mean ± sd over seeds.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use sarmap_eval::{MeanSd, ScenarioReport, evaluate_scenario};
+
+#[path = "eval_other.rs"]
+mod eval_other;
 
 /// Arguments of `sarmap eval`.
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Built-in scenario, TOML file, `cyberzoo` (all five CyberZoo scenarios), a `.mcap`
+    /// recording, or `keypoints`, `terrain`, `altitude`.
+    pub scenario: String,
+    /// Seeds 0..N.
+    #[arg(long, default_value_t = 5)]
+    pub seeds: u64,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Write the localized measurement streams (for tests/eval/stonesoup_compare.py).
+    #[arg(long)]
+    pub dump_measurements: Option<PathBuf>,
+    /// Annotation file (keypoints evaluation).
+    #[arg(long)]
+    pub annotations: Option<PathBuf>,
+    /// Override the scenario duration, seconds.
+    #[arg(long)]
+    pub duration: Option<f64>,
+}
+
+fn fmt(m: Option<&MeanSd>, pct: bool) -> String {
+    match m {
+        None => "-".into(),
+        Some(m) if pct => format!("{:.1} ± {:.1} %", 100.0 * m.mean, 100.0 * m.sd),
+        Some(m) => format!("{:.3} ± {:.3}", m.mean, m.sd),
+    }
+}
+
+fn print_report(r: &ScenarioReport) {
+    println!("{} ({} seeds)", r.scenario, r.seeds.len());
+    println!(
+        "  {:<7} {:>18} {:>18} {:>18} {:>18} {:>18} {:>16} {:>10}",
+        "robots", "RMSE/r", "extreme dev (m)", "area ratio", "mean error (m)", "raw RMSE (m)", "GOSPA (m)", "id sw"
+    );
+    for v in &r.summary {
+        let g = |k: &str| v.metrics.get(k);
+        println!(
+            "  {:<7} {:>18} {:>18} {:>18} {:>18} {:>18} {:>16} {:>10}",
+            v.variant,
+            fmt(g("rmse_over_r"), true),
+            fmt(g("extreme_m"), false),
+            fmt(g("area_covered"), true),
+            fmt(g("mean_m"), false),
+            fmt(g("raw_rmse_m"), false),
+            fmt(g("gospa_m"), false),
+            g("id_switches").map_or("-".into(), |m| format!("{:.1}", m.mean)),
+        );
+    }
+}
 
 /// Runs `sarmap eval`.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`sarmap eval` is not built yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let name = args.scenario.as_str();
+    if matches!(name, "keypoints" | "terrain" | "altitude") {
+        return eval_other::run(name, args.json, args.annotations);
+    }
+    if name.ends_with(".mcap") {
+        return eval_recording(&args);
+    }
+    anyhow::ensure!(args.seeds > 0, "--seeds must be at least 1");
+    let names: Vec<String> = if name == "cyberzoo" {
+        sarmap_sim::CYBERZOO.iter().map(|s| s.to_string()).collect()
+    } else {
+        vec![name.to_string()]
+    };
+    let mut dumps = Vec::new();
+    let mut reports = Vec::new();
+    for n in &names {
+        let mut s = crate::sim::load_scenario(n)?;
+        if let Some(d) = args.duration {
+            s.duration_s = d;
+            s.markers.retain(|m| m.drop_s < d);
+        }
+        let want_dump = args.dump_measurements.is_some();
+        let r = evaluate_scenario(&s, args.seeds, want_dump.then_some(&mut dumps)).with_context(|| format!("evaluating {n}"))?;
+        if !args.json {
+            print_report(&r);
+        }
+        reports.push(r);
+    }
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&reports)?);
+    }
+    if let Some(p) = &args.dump_measurements {
+        std::fs::write(p, serde_json::to_vec(&dumps)?).with_context(|| format!("writing {}", p.display()))?;
+        eprintln!("wrote {} measurement streams to {}", dumps.len(), p.display());
+    }
+    Ok(())
+}
+
+fn eval_recording(args: &Args) -> anyhow::Result<()> {
+    let recs = sarmap_record::read(std::path::Path::new(&args.scenario))?;
+    let mission = recs
+        .iter()
+        .find_map(|r| sarmap_protocol::KeyExpr::parse(&r.key).ok().map(|k| k.mission))
+        .unwrap_or_else(|| "default".into());
+    let cfg = sarmap_fusion_config(&mission);
+    let out = sarmap_eval::ingest_recording(&recs, cfg)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&out.victims)?);
+    } else {
+        println!(
+            "{}: {} records, {} accepted, {} rejected, {} localized detections, {} victims (no ground truth in a recording)",
+            args.scenario,
+            recs.len(),
+            out.accepted,
+            out.rejected,
+            out.localizations.len(),
+            out.victims.len()
+        );
+        for v in &out.victims {
+            println!(
+                "  victim {:>3} {:<12} at ({:7.2}, {:7.2}) seen by {:?}, {} observations",
+                v.id, v.class, v.position_enu[0], v.position_enu[1], v.seen_by, v.observations
+            );
+        }
+    }
+    Ok(())
+}
+
+fn sarmap_fusion_config(mission: &str) -> sarmap_eval::FusionConfigAlias {
+    let mut c = sarmap_eval::FusionConfigAlias { mission: mission.to_string(), ..Default::default() };
+    c.accept_unknown_robots = true;
+    c
 }
