@@ -1,1 +1,553 @@
-//! Durable mission record in SQLite (WAL): observations and crew actions, replayed on start.
+//! Durable mission record in SQLite (WAL mode).
+//!
+//! The record is one ordered sequence (`seq`, SQLite `AUTOINCREMENT`, never reused) of
+//! everything that changed the base station's map:
+//!
+//! - every accepted robot observation **as received**: key expression, exact payload bytes,
+//!   encoding, receive time, capture stamp, robot and message kind;
+//! - every crew action (JSON, as the API received it);
+//! - every pipeline tick (the `advance(now)` calls), so a replay makes the very same calls in the
+//!   very same order and rebuilds the very same map.
+//!
+//! The server appends a batch, waits for the commit, and only then applies the batch to its
+//! in-memory map: "accepted" means "durable".
+//!
+//! Durability: the database runs in WAL mode. With [`Durability::Normal`] (`synchronous=NORMAL`)
+//! a commit is in the WAL file (the OS page cache) when [`Store::append`] returns, which survives
+//! the process being killed (`kill -9`, panic, OOM killer) but not a power cut or kernel crash,
+//! which can lose the last commits (never corrupt the file). [`Durability::Full`]
+//! (`synchronous=FULL`) also fsyncs the WAL on every commit, surviving power loss at the cost of
+//! one fsync per batch.
+
+use rusqlite::{Connection, OptionalExtension, params};
+use sarmap_protocol::Encoding;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+use thiserror::Error;
+
+/// Schema version written to SQLite's `user_version`.
+pub const SCHEMA_VERSION: i64 = 1;
+
+/// Errors of the mission record.
+#[derive(Debug, Error)]
+pub enum StoreError {
+    /// SQLite refused an operation.
+    #[error("sqlite {op} on {path}: {source}")]
+    Sqlite {
+        /// What was attempted.
+        op: &'static str,
+        /// Database file.
+        path: PathBuf,
+        /// SQLite's error.
+        #[source]
+        source: rusqlite::Error,
+    },
+    /// Creating the database's folder failed.
+    #[error("creating folder {path}: {source}")]
+    Io {
+        /// Folder.
+        path: PathBuf,
+        /// OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The file was written by a newer sarmap (or is another application's database).
+    #[error("database {path} has schema version {found}; this build reads version {supported}")]
+    SchemaVersion {
+        /// Database file.
+        path: PathBuf,
+        /// `user_version` found.
+        found: i64,
+        /// Version this build writes.
+        supported: i64,
+    },
+    /// A row of the record cannot be read back (unknown entry kind, missing column, bad JSON).
+    #[error("record row seq={seq} in {path} is corrupt: {reason}")]
+    Corrupt {
+        /// Database file.
+        path: PathBuf,
+        /// Sequence number of the row.
+        seq: i64,
+        /// What is wrong.
+        reason: String,
+    },
+    /// An entry given to [`Store::append`] is not storable.
+    #[error("refusing to record entry {index} of the batch: {reason}")]
+    InvalidEntry {
+        /// Index in the batch.
+        index: usize,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The database belongs to another mission.
+    #[error("database {path} holds mission {found:?}, not {expected:?}")]
+    WrongMission {
+        /// Database file.
+        path: PathBuf,
+        /// Mission found in the file.
+        found: String,
+        /// Mission asked for.
+        expected: String,
+    },
+}
+
+/// How hard a commit tries to reach the disk (see the crate docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Durability {
+    /// `synchronous=NORMAL`: survives process kill; the last commits may be lost on power loss.
+    #[default]
+    Normal,
+    /// `synchronous=FULL`: fsync per commit; survives power loss.
+    Full,
+}
+
+/// One accepted robot observation, exactly as it was received.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Observation {
+    /// Zenoh key expression it arrived on.
+    pub key: String,
+    /// Exact payload bytes.
+    pub payload: Vec<u8>,
+    /// Encoding marked by the sender (`None`: unmarked, sniffed when decoded).
+    pub encoding: Option<Encoding>,
+    /// Receive time, ns since the Unix epoch.
+    pub recv_ns: i64,
+    /// Capture stamp from the payload, ns since the Unix epoch.
+    pub stamp_ns: i64,
+    /// Robot id.
+    pub robot: String,
+    /// Message kind (`detections`, `pose`, …).
+    pub kind: String,
+}
+
+/// One entry of the mission record.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Entry {
+    /// A robot observation.
+    Observation(Observation),
+    /// A crew action, as JSON.
+    CrewAction {
+        /// Time the server received it, ns since the Unix epoch.
+        recv_ns: i64,
+        /// The action as JSON text (the server's `CrewAction` shape).
+        json: String,
+    },
+    /// A pipeline tick: the map was advanced to `now_ns`.
+    Tick {
+        /// Time passed to the pipeline, ns since the Unix epoch.
+        now_ns: i64,
+    },
+}
+
+impl Entry {
+    fn label(&self) -> &'static str {
+        match self {
+            Entry::Observation(_) => "observation",
+            Entry::CrewAction { .. } => "crew_action",
+            Entry::Tick { .. } => "tick",
+        }
+    }
+}
+
+/// An entry with its place in the record.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Record {
+    /// Sequence number (strictly increasing, never reused).
+    pub seq: i64,
+    /// The entry.
+    pub entry: Entry,
+}
+
+/// Counts of what the record holds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RecordStats {
+    /// Observations.
+    pub observations: u64,
+    /// Crew actions.
+    pub crew_actions: u64,
+    /// Ticks.
+    pub ticks: u64,
+    /// Highest sequence number (0 when empty).
+    pub last_seq: i64,
+}
+
+/// The mission record: one SQLite database file.
+pub struct Store {
+    conn: Connection,
+    path: PathBuf,
+}
+
+fn encoding_label(e: Option<Encoding>) -> Option<&'static str> {
+    e.map(|e| match e {
+        Encoding::Json => "json",
+        Encoding::Cbor => "cbor",
+    })
+}
+
+/// One raw row: seq, entry, recv_ns, key, encoding, payload, stamp_ns, robot, kind, json.
+type Row = (
+    i64,
+    String,
+    i64,
+    Option<String>,
+    Option<String>,
+    Option<Vec<u8>>,
+    Option<i64>,
+    Option<String>,
+    Option<String>,
+    Option<String>,
+);
+
+/// Rows read per query during [`Store::replay`]: bounds memory on a long mission.
+const REPLAY_CHUNK: usize = 4096;
+
+impl Store {
+    /// Opens (creating if needed) the record at `path`, in WAL mode with `durability`.
+    pub fn open(path: impl AsRef<Path>, durability: Durability) -> Result<Self, StoreError> {
+        let path = path.as_ref().to_path_buf();
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(|source| StoreError::Io {
+                path: dir.to_path_buf(),
+                source,
+            })?;
+        }
+        let sql = |op: &'static str, p: &Path| {
+            let p = p.to_path_buf();
+            move |source| StoreError::Sqlite {
+                op,
+                path: p.clone(),
+                source,
+            }
+        };
+        let conn = Connection::open(&path).map_err(sql("open", &path))?;
+        conn.busy_timeout(Duration::from_secs(5))
+            .map_err(sql("busy_timeout", &path))?;
+        let mode: String = conn
+            .query_row("PRAGMA journal_mode=WAL", [], |r| r.get(0))
+            .map_err(sql("journal_mode=WAL", &path))?;
+        if !mode.eq_ignore_ascii_case("wal") {
+            return Err(StoreError::Sqlite {
+                op: "journal_mode=WAL",
+                path,
+                source: rusqlite::Error::InvalidParameterName(format!(
+                    "journal mode stayed {mode}"
+                )),
+            });
+        }
+        let sync = match durability {
+            Durability::Normal => "PRAGMA synchronous=NORMAL",
+            Durability::Full => "PRAGMA synchronous=FULL",
+        };
+        conn.execute_batch(sync)
+            .map_err(sql("synchronous", &path))?;
+        let version: i64 = conn
+            .query_row("PRAGMA user_version", [], |r| r.get(0))
+            .map_err(sql("user_version", &path))?;
+        match version {
+            0 => {
+                conn.execute_batch(
+                    "BEGIN;
+                     CREATE TABLE IF NOT EXISTS meta (
+                         key   TEXT PRIMARY KEY,
+                         value TEXT NOT NULL
+                     );
+                     CREATE TABLE IF NOT EXISTS record (
+                         seq      INTEGER PRIMARY KEY AUTOINCREMENT,
+                         entry    TEXT    NOT NULL,
+                         recv_ns  INTEGER NOT NULL,
+                         key      TEXT,
+                         encoding TEXT,
+                         payload  BLOB,
+                         stamp_ns INTEGER,
+                         robot    TEXT,
+                         kind     TEXT,
+                         json     TEXT
+                     );
+                     PRAGMA user_version = 1;
+                     COMMIT;",
+                )
+                .map_err(sql("create schema", &path))?;
+            }
+            SCHEMA_VERSION => {}
+            found => {
+                return Err(StoreError::SchemaVersion {
+                    path,
+                    found,
+                    supported: SCHEMA_VERSION,
+                });
+            }
+        }
+        Ok(Store { conn, path })
+    }
+
+    /// Database file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    fn err(&self, op: &'static str) -> impl Fn(rusqlite::Error) -> StoreError + '_ {
+        move |source| StoreError::Sqlite {
+            op,
+            path: self.path.clone(),
+            source,
+        }
+    }
+
+    /// Binds the record to `mission` on first use; refuses a file that holds another mission
+    /// (mixing two missions' observations would fuse them into one map).
+    pub fn ensure_mission(&mut self, mission: &str) -> Result<(), StoreError> {
+        match self.meta("mission")? {
+            Some(found) if found != mission => Err(StoreError::WrongMission {
+                path: self.path.clone(),
+                found,
+                expected: mission.to_string(),
+            }),
+            Some(_) => Ok(()),
+            None => self.set_meta("mission", mission),
+        }
+    }
+
+    /// Reads a metadata value.
+    pub fn meta(&self, key: &str) -> Result<Option<String>, StoreError> {
+        self.conn
+            .query_row("SELECT value FROM meta WHERE key = ?1", [key], |r| r.get(0))
+            .optional()
+            .map_err(self.err("read meta"))
+    }
+
+    /// Writes a metadata value.
+    pub fn set_meta(&mut self, key: &str, value: &str) -> Result<(), StoreError> {
+        self.conn
+            .execute(
+                "INSERT INTO meta(key, value) VALUES (?1, ?2)
+                 ON CONFLICT(key) DO UPDATE SET value = excluded.value",
+                params![key, value],
+            )
+            .map(|_| ())
+            .map_err(self.err("write meta"))
+    }
+
+    /// Appends `entries` in one transaction and returns the sequence number of each.
+    ///
+    /// When this returns `Ok`, the entries are committed (see [`Durability`]); on `Err` none of
+    /// them is.
+    pub fn append(&mut self, entries: &[Entry]) -> Result<Vec<i64>, StoreError> {
+        for (index, e) in entries.iter().enumerate() {
+            if let Entry::CrewAction { json, .. } = e
+                && let Err(err) = serde_json::from_str::<serde_json::Value>(json)
+            {
+                return Err(StoreError::InvalidEntry {
+                    index,
+                    reason: format!("crew action is not JSON: {err}"),
+                });
+            }
+        }
+        let path = self.path.clone();
+        let e = move |op: &'static str| {
+            let path = path.clone();
+            move |source| StoreError::Sqlite { op, path, source }
+        };
+        let tx = self.conn.transaction().map_err(e("begin"))?;
+        let mut seqs = Vec::with_capacity(entries.len());
+        {
+            let mut stmt = tx
+                .prepare_cached(
+                    "INSERT INTO record(entry, recv_ns, key, encoding, payload, stamp_ns, robot, kind, json)
+                     VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9)",
+                )
+                .map_err(e("prepare insert"))?;
+            for entry in entries {
+                let label = entry.label();
+                match entry {
+                    Entry::Observation(o) => stmt.execute(params![
+                        label,
+                        o.recv_ns,
+                        o.key,
+                        encoding_label(o.encoding),
+                        o.payload,
+                        o.stamp_ns,
+                        o.robot,
+                        o.kind,
+                        Option::<String>::None
+                    ]),
+                    Entry::CrewAction { recv_ns, json } => stmt.execute(params![
+                        label,
+                        recv_ns,
+                        Option::<String>::None,
+                        Option::<String>::None,
+                        Option::<Vec<u8>>::None,
+                        Option::<i64>::None,
+                        Option::<String>::None,
+                        Option::<String>::None,
+                        json
+                    ]),
+                    Entry::Tick { now_ns } => stmt.execute(params![
+                        label,
+                        now_ns,
+                        Option::<String>::None,
+                        Option::<String>::None,
+                        Option::<Vec<u8>>::None,
+                        Option::<i64>::None,
+                        Option::<String>::None,
+                        Option::<String>::None,
+                        Option::<String>::None
+                    ]),
+                }
+                .map_err(e("insert"))?;
+                seqs.push(tx.last_insert_rowid());
+            }
+        }
+        tx.commit().map_err(e("commit"))?;
+        Ok(seqs)
+    }
+
+    /// Reads up to `limit` records with `seq > after_seq`, in order.
+    pub fn read_after(&self, after_seq: i64, limit: usize) -> Result<Vec<Record>, StoreError> {
+        match self.read_chunk(after_seq, limit)? {
+            (rows, None) => Ok(rows),
+            (_, Some(e)) => Err(e),
+        }
+    }
+
+    /// The readable rows up to the first unreadable one, and that row's error.
+    fn read_chunk(
+        &self,
+        after_seq: i64,
+        limit: usize,
+    ) -> Result<(Vec<Record>, Option<StoreError>), StoreError> {
+        let mut stmt = self
+            .conn
+            .prepare_cached(
+                "SELECT seq, entry, recv_ns, key, encoding, payload, stamp_ns, robot, kind, json
+                 FROM record WHERE seq > ?1 ORDER BY seq LIMIT ?2",
+            )
+            .map_err(self.err("prepare read"))?;
+        let limit = i64::try_from(limit).unwrap_or(i64::MAX);
+        let rows = stmt
+            .query_map(params![after_seq, limit], |r| -> rusqlite::Result<Row> {
+                Ok((
+                    r.get(0)?,
+                    r.get(1)?,
+                    r.get(2)?,
+                    r.get(3)?,
+                    r.get(4)?,
+                    r.get(5)?,
+                    r.get(6)?,
+                    r.get(7)?,
+                    r.get(8)?,
+                    r.get(9)?,
+                ))
+            })
+            .map_err(self.err("read"))?;
+        let mut out = Vec::new();
+        for row in rows {
+            match row
+                .map_err(self.err("read row"))
+                .and_then(|r| self.decode_row(r))
+            {
+                Ok(rec) => out.push(rec),
+                Err(e) => return Ok((out, Some(e))),
+            }
+        }
+        Ok((out, None))
+    }
+
+    fn decode_row(&self, row: Row) -> Result<Record, StoreError> {
+        {
+            let (seq, entry, recv_ns, key, encoding, payload, stamp_ns, robot, kind, json) = row;
+            let corrupt = |reason: String| StoreError::Corrupt {
+                path: self.path.clone(),
+                seq,
+                reason,
+            };
+            let need = |name: &str| corrupt(format!("{entry} row without `{name}`"));
+            let entry = match entry.as_str() {
+                "observation" => {
+                    let encoding = match encoding.as_deref() {
+                        None => None,
+                        Some("json") => Some(Encoding::Json),
+                        Some("cbor") => Some(Encoding::Cbor),
+                        Some(other) => return Err(corrupt(format!("unknown encoding {other:?}"))),
+                    };
+                    Entry::Observation(Observation {
+                        key: key.ok_or_else(|| need("key"))?,
+                        payload: payload.ok_or_else(|| need("payload"))?,
+                        encoding,
+                        recv_ns,
+                        stamp_ns: stamp_ns.ok_or_else(|| need("stamp_ns"))?,
+                        robot: robot.ok_or_else(|| need("robot"))?,
+                        kind: kind.ok_or_else(|| need("kind"))?,
+                    })
+                }
+                "crew_action" => {
+                    let json = json.ok_or_else(|| need("json"))?;
+                    if let Err(e) = serde_json::from_str::<serde_json::Value>(&json) {
+                        return Err(corrupt(format!("crew action is not JSON: {e}")));
+                    }
+                    Entry::CrewAction { recv_ns, json }
+                }
+                "tick" => Entry::Tick { now_ns: recv_ns },
+                other => return Err(corrupt(format!("unknown entry kind {other:?}"))),
+            };
+            Ok(Record { seq, entry })
+        }
+    }
+
+    /// Calls `f` on every record in sequence order, reading in chunks; returns how many.
+    ///
+    /// Stops at the first unreadable row with [`StoreError::Corrupt`] (what came before it has
+    /// been handed to `f`).
+    pub fn replay(&self, mut f: impl FnMut(Record)) -> Result<u64, StoreError> {
+        let mut after = 0;
+        let mut n = 0;
+        loop {
+            let (chunk, err) = self.read_chunk(after, REPLAY_CHUNK)?;
+            if let Some(last) = chunk.last() {
+                after = last.seq;
+            }
+            let empty = chunk.is_empty();
+            for r in chunk {
+                n += 1;
+                f(r);
+            }
+            if let Some(e) = err {
+                return Err(e);
+            }
+            if empty {
+                return Ok(n);
+            }
+        }
+    }
+
+    /// Counts of the record's entries.
+    pub fn stats(&self) -> Result<RecordStats, StoreError> {
+        let mut s = RecordStats::default();
+        let mut stmt = self
+            .conn
+            .prepare_cached("SELECT entry, COUNT(*), MAX(seq) FROM record GROUP BY entry")
+            .map_err(self.err("prepare stats"))?;
+        let rows = stmt
+            .query_map([], |r| {
+                Ok((
+                    r.get::<_, String>(0)?,
+                    r.get::<_, i64>(1)?,
+                    r.get::<_, i64>(2)?,
+                ))
+            })
+            .map_err(self.err("stats"))?;
+        for row in rows {
+            let (entry, count, max) = row.map_err(self.err("stats row"))?;
+            let count = u64::try_from(count).unwrap_or(0);
+            match entry.as_str() {
+                "observation" => s.observations = count,
+                "crew_action" => s.crew_actions = count,
+                "tick" => s.ticks = count,
+                _ => {}
+            }
+            s.last_seq = s.last_seq.max(max);
+        }
+        Ok(s)
+    }
+}
