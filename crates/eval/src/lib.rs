@@ -33,6 +33,9 @@ pub enum EvalError {
     Record(#[from] sarmap_record::RecordError),
 }
 
+/// The fusion configuration type (re-exported so callers need not depend on sarmap-fusion).
+pub type FusionConfigAlias = FusionConfig;
+
 /// What a pipeline run produced.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct FusionOutput {
