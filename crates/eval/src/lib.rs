@@ -36,6 +36,12 @@ pub enum EvalError {
 /// The fusion configuration type (re-exported so callers need not depend on sarmap-fusion).
 pub type FusionConfigAlias = FusionConfig;
 
+/// Live victims at one time: `(t_ns, [(victim id, [x, y])])`.
+pub type Snapshot = (i64, Vec<(u64, [f64; 2])>);
+
+/// Reads one metric of a score.
+type Field<'a> = (&'a str, &'a dyn Fn(&VariantScore) -> Option<f64>);
+
 /// What a pipeline run produced.
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct FusionOutput {
@@ -46,7 +52,7 @@ pub struct FusionOutput {
     /// Every accepted, localized detection.
     pub localizations: Vec<Localized>,
     /// Live victims sampled once per second: `(t_ns, [(id, [x, y])])`.
-    pub snapshots: Vec<(i64, Vec<(u64, [f64; 2])>)>,
+    pub snapshots: Vec<Snapshot>,
     /// Messages ingested / rejected.
     pub accepted: u64,
     /// Messages rejected (any reason).
@@ -475,7 +481,7 @@ pub fn summarize(runs: &[Vec<VariantScore>]) -> Vec<VariantSummary> {
             let col = |f: &dyn Fn(&VariantScore) -> Option<f64>| -> Vec<f64> {
                 runs.iter().filter_map(|r| r.get(i)).filter_map(f).collect()
             };
-            let fields: [(&str, &dyn Fn(&VariantScore) -> Option<f64>); 10] = [
+            let fields: [Field; 10] = [
                 ("rmse_over_r", &|v| v.rmse_over_r),
                 ("rmse_m", &|v| v.rmse_m),
                 ("extreme_m", &|v| v.extreme_m),

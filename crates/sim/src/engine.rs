@@ -982,7 +982,7 @@ impl Scenario {
                     let st = rs.state(ts);
                     let ctx = CamCtx {
                         spec: c,
-                        cam: cam.clone(),
+                        cam,
                         cam_to_world: st.truth * c2b,
                         occluders: &self.occluders,
                     };

@@ -730,9 +730,10 @@ fn check_motion(field: &str, m: &Motion) -> Result<(), SimError> {
             z,
             ..
         } => {
-            if !finite(center)
-                || !finite(&[*phase_deg, *z])
-                || !(*radius_m > 0.0 && radius_m.is_finite())
+            if !(finite(center)
+                && finite(&[*phase_deg, *z])
+                && *radius_m > 0.0
+                && radius_m.is_finite())
             {
                 return bad(format!("radius_m {radius_m} must be > 0, values finite"));
             }
@@ -752,8 +753,10 @@ fn check_motion(field: &str, m: &Motion) -> Result<(), SimError> {
             if !points.iter().all(|p| finite(p)) {
                 return bad("waypoints must be finite".into());
             }
-            if !(speed_mps.is_finite() && *speed_mps > 0.0)
-                || !(dwell_s.is_finite() && *dwell_s >= 0.0)
+            if !(speed_mps.is_finite()
+                && *speed_mps > 0.0
+                && dwell_s.is_finite()
+                && *dwell_s >= 0.0)
             {
                 return bad(format!("speed_mps {speed_mps} must be > 0, dwell_s >= 0"));
             }
