@@ -44,7 +44,14 @@ fn print_report(r: &ScenarioReport) {
     println!("{} ({} seeds)", r.scenario, r.seeds.len());
     println!(
         "  {:<7} {:>18} {:>18} {:>18} {:>18} {:>18} {:>16} {:>10}",
-        "robots", "RMSE/r", "extreme dev (m)", "area ratio", "mean error (m)", "raw RMSE (m)", "GOSPA (m)", "id sw"
+        "robots",
+        "RMSE/r",
+        "extreme dev (m)",
+        "area ratio",
+        "mean error (m)",
+        "raw RMSE (m)",
+        "GOSPA (m)",
+        "id sw"
     );
     for v in &r.summary {
         let g = |k: &str| v.metrics.get(k);
@@ -86,7 +93,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             s.markers.retain(|m| m.drop_s < d);
         }
         let want_dump = args.dump_measurements.is_some();
-        let r = evaluate_scenario(&s, args.seeds, want_dump.then_some(&mut dumps)).with_context(|| format!("evaluating {n}"))?;
+        let r = evaluate_scenario(&s, args.seeds, want_dump.then_some(&mut dumps))
+            .with_context(|| format!("evaluating {n}"))?;
         if !args.json {
             print_report(&r);
         }
@@ -96,8 +104,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(&reports)?);
     }
     if let Some(p) = &args.dump_measurements {
-        std::fs::write(p, serde_json::to_vec(&dumps)?).with_context(|| format!("writing {}", p.display()))?;
-        eprintln!("wrote {} measurement streams to {}", dumps.len(), p.display());
+        std::fs::write(p, serde_json::to_vec(&dumps)?)
+            .with_context(|| format!("writing {}", p.display()))?;
+        eprintln!(
+            "wrote {} measurement streams to {}",
+            dumps.len(),
+            p.display()
+        );
     }
     Ok(())
 }
@@ -106,7 +119,11 @@ fn eval_recording(args: &Args) -> anyhow::Result<()> {
     let recs = sarmap_record::read(std::path::Path::new(&args.scenario))?;
     let mission = recs
         .iter()
-        .find_map(|r| sarmap_protocol::KeyExpr::parse(&r.key).ok().map(|k| k.mission))
+        .find_map(|r| {
+            sarmap_protocol::KeyExpr::parse(&r.key)
+                .ok()
+                .map(|k| k.mission)
+        })
         .unwrap_or_else(|| "default".into());
     let cfg = sarmap_fusion_config(&mission);
     let out = sarmap_eval::ingest_recording(&recs, cfg)?;
@@ -133,7 +150,10 @@ fn eval_recording(args: &Args) -> anyhow::Result<()> {
 }
 
 fn sarmap_fusion_config(mission: &str) -> sarmap_eval::FusionConfigAlias {
-    let mut c = sarmap_eval::FusionConfigAlias { mission: mission.to_string(), ..Default::default() };
+    let mut c = sarmap_eval::FusionConfigAlias {
+        mission: mission.to_string(),
+        ..Default::default()
+    };
     c.accept_unknown_robots = true;
     c
 }

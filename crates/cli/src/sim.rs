@@ -47,7 +47,10 @@ pub fn load_scenario(name: &str) -> anyhow::Result<Scenario> {
         return Ok(Scenario::builtin(name)?);
     }
     let text = std::fs::read_to_string(name).with_context(|| {
-        format!("{name:?} is neither a built-in scenario ({}) nor a readable file", sarmap_sim::BUILTIN.join(", "))
+        format!(
+            "{name:?} is neither a built-in scenario ({}) nor a readable file",
+            sarmap_sim::BUILTIN.join(", ")
+        )
     })?;
     Scenario::from_toml(&text).with_context(|| format!("loading {name}"))
 }
@@ -101,17 +104,44 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let enc = encoding(&args.encoding)?;
     let run = s.generate(args.seed)?;
     if let Some(path) = &args.record {
-        let sum = sarmap_record::write_messages(path, &run.mission, run.messages.iter().map(|(t, m)| (*t, m)), enc)?;
-        eprintln!("wrote {} messages on {} channels to {}", sum.messages, sum.channels, path.display());
+        let sum = sarmap_record::write_messages(
+            path,
+            &run.mission,
+            run.messages.iter().map(|(t, m)| (*t, m)),
+            enc,
+        )?;
+        eprintln!(
+            "wrote {} messages on {} channels to {}",
+            sum.messages,
+            sum.channels,
+            path.display()
+        );
         return Ok(());
     }
     let speed = if args.fast { f64::INFINITY } else { args.speed };
+    // Stamps follow scenario time: only at ×1 can they be moved to "now" without running ahead of
+    // the receiver's clock (a live server refuses stamps far in its future).
     let rt = tokio::runtime::Runtime::new()?;
     rt.block_on(async {
         let session = sarmap_bus::open(&args.bus.config()).await?;
         let publisher = sarmap_bus::Publisher::new(session.clone(), &run.mission, enc);
-        eprintln!("publishing {} ({} messages, {:.0} s) on mission {:?}", s.name, run.messages.len(), s.duration_s, run.mission);
-        let n = publish_realtime(&publisher, &run, RealtimeOptions { speed, looped: args.looped, restamp_to_now: true }).await?;
+        eprintln!(
+            "publishing {} ({} messages, {:.0} s) on mission {:?}",
+            s.name,
+            run.messages.len(),
+            s.duration_s,
+            run.mission
+        );
+        let n = publish_realtime(
+            &publisher,
+            &run,
+            RealtimeOptions {
+                speed,
+                looped: args.looped,
+                restamp_to_now: speed == 1.0,
+            },
+        )
+        .await?;
         eprintln!("published {n} messages");
         let _ = session.close().await;
         anyhow::Ok(())
