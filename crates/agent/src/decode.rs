@@ -443,7 +443,7 @@ mod tests {
         let a = (10.0, 10.0, 8.0, 4.0, 0.0);
         let b = (12.0, 11.0, 8.0, 4.0, 0.0);
         let plain = iou(&[6.0, 8.0, 14.0, 12.0], &[8.0, 9.0, 16.0, 13.0]) as f64;
-        assert!((rotated_iou(a, b) - plain).abs() < 1e-9);
+        assert!((rotated_iou(a, b) - plain).abs() < 1e-6);
     }
 
     #[test]

@@ -120,7 +120,7 @@ fn pose_keypoints_map_back_and_low_confidence_points_are_null() {
     let k16 = kps[16].unwrap();
     assert!((k16.0 - 660.0).abs() < 1e-3 && k16.1 == 0.0, "a point in the top padding clips to y = 0: {k16:?}");
     let v = serde_json::to_value(&df).unwrap();
-    assert!(sarmap_protocol::decode::<sarmap_protocol::DetectionFrame>(&serde_json::to_vec(&v).unwrap(), sarmap_protocol::Encoding::Json).is_ok());
+    assert!(sarmap_protocol::decode::<sarmap_protocol::DetectionFrame>(&serde_json::to_vec(&v).unwrap(), Some(sarmap_protocol::Encoding::Json), "DetectionFrame").is_ok());
 }
 
 fn rotated_half_extents(w: f64, h: f64, a: f64) -> (f64, f64) {
