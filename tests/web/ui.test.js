@@ -78,25 +78,34 @@ test('victims from the simulated stream appear on the map where the API puts the
   const page = await newPage();
   await page.waitForSelector('#conn.on', { timeout: 15000 });
   await page.waitForSelector('g.victim', { timeout: 20000 });
-  const apiVictims = (await api('/victims')).victims;
-  assert.ok(apiVictims.length > 0);
-  // Each marker's screen position, inverted through the page's view transform, is within 0.5 m
-  // of where the API placed it (the live stream may have moved it a little since).
-  const onScreen = await page.$$eval('g.victim', (gs) => gs.map((g) => {
+  // Each marker's screen position, inverted through the page's view transform, must match the
+  // position the page was given (transform check, 1 cm) and, read back to back with the API,
+  // lie within 0.5 m of where the API puts the victim (targets move ~0.6 m/s in the demo, so a
+  // few tries absorb the push interval).
+  const readMarkers = () => page.$$eval('g.victim', (gs) => gs.map((g) => {
     const c = g.querySelector('circle.marker').getBoundingClientRect();
     const m = document.getElementById('map').getBoundingClientRect();
     const [x, y] = window.__sarmap.screenToWorld(c.x + c.width / 2 - m.x, c.y + c.height / 2 - m.y);
-    return { id: Number(g.dataset.id), x, y };
+    return { id: Number(g.dataset.id), x, y, dx: Number(g.dataset.x), dy: Number(g.dataset.y) };
   }));
-  let matched = 0;
-  for (const s of onScreen) {
-    const v = apiVictims.find((a) => a.id === s.id);
-    if (!v) continue;
-    matched++;
-    const d = Math.hypot(s.x - v.position_enu[0], s.y - v.position_enu[1]);
-    assert.ok(d < 0.5, `victim ${s.id}: marker ${s.x.toFixed(2)},${s.y.toFixed(2)} vs API ${v.position_enu} (${d.toFixed(2)} m)`);
+  let onScreen = [], worst = Infinity, detail = '';
+  for (let attempt = 0; attempt < 20 && worst >= 0.5; attempt++) {
+    const apiVictims = (await api('/victims')).victims;
+    onScreen = await readMarkers();
+    assert.ok(apiVictims.length > 0);
+    worst = 0; let matched = 0;
+    for (const s of onScreen) {
+      assert.ok(Math.hypot(s.x - s.dx, s.y - s.dy) < 0.01, `victim ${s.id}: marker drawn away from its data`);
+      const v = apiVictims.find((a) => a.id === s.id);
+      if (!v) { worst = Infinity; detail = `victim ${s.id} not in the API`; continue; }
+      matched++;
+      const d = Math.hypot(s.x - v.position_enu[0], s.y - v.position_enu[1]);
+      if (d > worst) { worst = d; detail = `victim ${s.id}: marker ${s.x.toFixed(2)},${s.y.toFixed(2)} vs API ${v.position_enu} (${d.toFixed(2)} m)`; }
+    }
+    if (!matched) worst = Infinity;
+    if (worst >= 0.5) await new Promise((r) => setTimeout(r, 250));
   }
-  assert.ok(matched > 0, 'no marker matched an API victim');
+  assert.ok(worst < 0.5, detail);
   // The list shows one row per victim.
   const rows = await page.$$eval('#list li', (l) => l.length);
   assert.equal(rows, onScreen.length);
