@@ -1,10 +1,175 @@
-//! `sarmap export` (being built; see the issue tracker).
+//! `sarmap export`: rebuilds the map from a mission record (the same replay the server runs at
+//! start) and writes it as GeoJSON, Foxglove GeoJSON, KML, a KML network link, CSV or
+//! Cursor-on-Target XML; `--tak host:port` also pushes the CoT events to a TAK server.
+
+use anyhow::{Context, bail};
+use sarmap_export::{CotOptions, MapView};
+use sarmap_fusion::{CrewAction, Fusion};
+use sarmap_geometry::geodesy::{EnuFrame, Geodetic};
+use sarmap_protocol::{PROTOCOL_VERSION, RobotsSnapshot, VictimsSnapshot, decode_message};
+use sarmap_server::config::ServerConfig;
+use sarmap_store::{Durability, Entry, Store};
+use std::io::Write;
+use std::path::PathBuf;
+
+/// Export formats.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum Format {
+    /// GeoJSON FeatureCollection (WGS84 with an origin, else local ENU metres).
+    Geojson,
+    /// `foxglove.GeoJSON` message for Foxglove's Map panel (needs an origin).
+    Foxglove,
+    /// KML document (needs an origin).
+    Kml,
+    /// KML NetworkLink that refreshes from `--url`.
+    KmlLink,
+    /// CSV, one row per victim.
+    Csv,
+    /// Cursor-on-Target XML events, one per line (needs an origin).
+    Cot,
+}
 
 /// Arguments of `sarmap export`.
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Mission record (SQLite database written by `sarmap serve`).
+    #[arg(long)]
+    pub db: Option<PathBuf>,
+    /// Server config (mission id, WGS84 origin); defaults to the embedded demo config.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Output format.
+    #[arg(long, value_enum)]
+    pub format: Format,
+    /// Output file (default: standard output).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Rebuild the map as it was at this capture time (ns since the Unix epoch).
+    #[arg(long)]
+    pub at_ns: Option<i64>,
+    /// Override the WGS84 origin: `lat,lon,alt`.
+    #[arg(long)]
+    pub origin: Option<String>,
+    /// For `kml-link`: the URL the link refreshes from.
+    #[arg(long, default_value = "http://127.0.0.1:8080/api/v1/map.kml")]
+    pub url: String,
+    /// For `kml-link`: refresh interval, seconds.
+    #[arg(long, default_value_t = 10.0)]
+    pub refresh_s: f64,
+    /// Also push the CoT events to a TAK server's plain TCP input (`host:port`, often 8087).
+    #[arg(long)]
+    pub tak: Option<String>,
+}
+
+/// Replays a mission record into a fresh fusion engine, stopping after `until_ns` if given.
+pub fn rebuild(cfg: &ServerConfig, until_ns: Option<i64>) -> anyhow::Result<Fusion> {
+    let mut fcfg = sarmap_server::fusion_config(cfg);
+    // Everything in the record was accepted once; robots the demo added at run time are not in
+    // the config file.
+    fcfg.accept_unknown_robots = true;
+    let mut fusion = Fusion::new(fcfg).context("fusion config")?;
+    let store = Store::open(&cfg.store.path, Durability::Normal)
+        .with_context(|| format!("opening mission record {}", cfg.store.path.display()))?;
+    let mut skipped = 0u64;
+    store.replay(|rec| match rec.entry {
+        Entry::Observation(o) => {
+            if until_ns.is_some_and(|t| o.recv_ns > t) {
+                return;
+            }
+            match decode_message(&o.key, &o.payload, o.encoding) {
+                Ok((_, msg)) => {
+                    let _ = fusion.ingest(&msg, o.recv_ns);
+                }
+                Err(_) => skipped += 1,
+            }
+        }
+        Entry::CrewAction { json, .. } => match serde_json::from_str::<CrewAction>(&json) {
+            Ok(a) if until_ns.is_none_or(|t| a.stamp_ns <= t) => {
+                let _ = fusion.apply_crew_action(&a);
+            }
+            Ok(_) => {}
+            Err(_) => skipped += 1,
+        },
+        Entry::Tick { now_ns } => {
+            if until_ns.is_none_or(|t| now_ns <= t) {
+                fusion.advance(now_ns);
+            }
+        }
+    })?;
+    if skipped > 0 {
+        eprintln!("warning: {skipped} record entries could not be read and were skipped");
+    }
+    Ok(fusion)
+}
 
 /// Runs `sarmap export`.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`sarmap export` is not built yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let mut cfg = match &args.config {
+        Some(p) => ServerConfig::load(p).with_context(|| format!("loading {}", p.display()))?,
+        None => ServerConfig::embedded_demo(),
+    };
+    if let Some(db) = &args.db {
+        cfg.store.path = db.clone();
+    }
+    if !cfg.store.path.exists() {
+        bail!("mission record {} does not exist (pass --db)", cfg.store.path.display());
+    }
+    let origin = match &args.origin {
+        Some(s) => {
+            let p: Vec<f64> = s
+                .split(',')
+                .map(|x| x.trim().parse::<f64>())
+                .collect::<Result<_, _>>()
+                .with_context(|| format!("--origin {s:?}: expected lat,lon,alt"))?;
+            if p.len() != 3 {
+                bail!("--origin {s:?}: expected lat,lon,alt");
+            }
+            Some(Geodetic { lat_deg: p[0], lon_deg: p[1], alt_m: p[2] })
+        }
+        None => cfg.origin.map(|g| Geodetic { lat_deg: g.lat_deg, lon_deg: g.lon_deg, alt_m: g.alt_m }),
+    };
+    let frame = match origin {
+        Some(g) => Some(EnuFrame::try_new(g).with_context(|| format!("origin {g:?}"))?),
+        None => None,
+    };
+    let fusion = rebuild(&cfg, args.at_ns)?;
+    let stamp = fusion.newest_stamp_ns();
+    let victims = VictimsSnapshot {
+        v: PROTOCOL_VERSION,
+        mission: cfg.mission.clone(),
+        stamp_ns: stamp,
+        victims: fusion.victims(),
+    };
+    let robots = RobotsSnapshot { v: PROTOCOL_VERSION, mission: cfg.mission.clone(), stamp_ns: stamp, robots: fusion.robots() };
+    let mut view = MapView::new(&victims).with_robots(&robots);
+    if let Some(f) = &frame {
+        view = view.with_origin(f);
+    }
+    let now_ns = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as i64)
+        .unwrap_or(stamp);
+    let cot = || sarmap_export::cot_events(&view, now_ns, &CotOptions::default());
+    let text = match args.format {
+        Format::Geojson => serde_json::to_string_pretty(&sarmap_export::geojson(&view)?)?,
+        Format::Foxglove => serde_json::to_string(&sarmap_export::foxglove_geojson(&view)?)?,
+        Format::Kml => sarmap_export::kml(&view)?,
+        Format::KmlLink => sarmap_export::kml_network_link(&format!("sarmap {}", cfg.mission), &args.url, args.refresh_s)?,
+        Format::Csv => sarmap_export::csv(&view)?,
+        Format::Cot => cot()?.join("\n"),
+    };
+    match &args.out {
+        Some(p) => std::fs::write(p, text.as_bytes()).with_context(|| format!("writing {}", p.display()))?,
+        None => {
+            let mut o = std::io::stdout().lock();
+            o.write_all(text.as_bytes())?;
+            o.write_all(b"\n")?;
+        }
+    }
+    if let Some(addr) = &args.tak {
+        let n = sarmap_export::push_to_tak(addr, &cot()?, std::time::Duration::from_secs(10))?;
+        eprintln!("pushed {n} CoT events to {addr}");
+    }
+    eprintln!("{} victims, {} robots exported from {}", victims.victims.len(), robots.robots.len(), cfg.store.path.display());
+    Ok(())
 }
