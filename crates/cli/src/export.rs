@@ -112,7 +112,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         cfg.store.path = db.clone();
     }
     if !cfg.store.path.exists() {
-        bail!("mission record {} does not exist (pass --db)", cfg.store.path.display());
+        bail!(
+            "mission record {} does not exist (pass --db)",
+            cfg.store.path.display()
+        );
     }
     let origin = match &args.origin {
         Some(s) => {
@@ -124,9 +127,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             if p.len() != 3 {
                 bail!("--origin {s:?}: expected lat,lon,alt");
             }
-            Some(Geodetic { lat_deg: p[0], lon_deg: p[1], alt_m: p[2] })
+            Some(Geodetic {
+                lat_deg: p[0],
+                lon_deg: p[1],
+                alt_m: p[2],
+            })
         }
-        None => cfg.origin.map(|g| Geodetic { lat_deg: g.lat_deg, lon_deg: g.lon_deg, alt_m: g.alt_m }),
+        None => cfg.origin.map(|g| Geodetic {
+            lat_deg: g.lat_deg,
+            lon_deg: g.lon_deg,
+            alt_m: g.alt_m,
+        }),
     };
     let frame = match origin {
         Some(g) => Some(EnuFrame::try_new(g).with_context(|| format!("origin {g:?}"))?),
@@ -140,7 +151,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         stamp_ns: stamp,
         victims: fusion.victims(),
     };
-    let robots = RobotsSnapshot { v: PROTOCOL_VERSION, mission: cfg.mission.clone(), stamp_ns: stamp, robots: fusion.robots() };
+    let robots = RobotsSnapshot {
+        v: PROTOCOL_VERSION,
+        mission: cfg.mission.clone(),
+        stamp_ns: stamp,
+        robots: fusion.robots(),
+    };
     let mut view = MapView::new(&victims).with_robots(&robots);
     if let Some(f) = &frame {
         view = view.with_origin(f);
@@ -154,12 +170,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Format::Geojson => serde_json::to_string_pretty(&sarmap_export::geojson(&view)?)?,
         Format::Foxglove => serde_json::to_string(&sarmap_export::foxglove_geojson(&view)?)?,
         Format::Kml => sarmap_export::kml(&view)?,
-        Format::KmlLink => sarmap_export::kml_network_link(&format!("sarmap {}", cfg.mission), &args.url, args.refresh_s)?,
+        Format::KmlLink => sarmap_export::kml_network_link(
+            &format!("sarmap {}", cfg.mission),
+            &args.url,
+            args.refresh_s,
+        )?,
         Format::Csv => sarmap_export::csv(&view)?,
         Format::Cot => cot()?.join("\n"),
     };
     match &args.out {
-        Some(p) => std::fs::write(p, text.as_bytes()).with_context(|| format!("writing {}", p.display()))?,
+        Some(p) => std::fs::write(p, text.as_bytes())
+            .with_context(|| format!("writing {}", p.display()))?,
         None => {
             let mut o = std::io::stdout().lock();
             o.write_all(text.as_bytes())?;
@@ -170,6 +191,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let n = sarmap_export::push_to_tak(addr, &cot()?, std::time::Duration::from_secs(10))?;
         eprintln!("pushed {n} CoT events to {addr}");
     }
-    eprintln!("{} victims, {} robots exported from {}", victims.victims.len(), robots.robots.len(), cfg.store.path.display());
+    eprintln!(
+        "{} victims, {} robots exported from {}",
+        victims.victims.len(),
+        robots.robots.len(),
+        cfg.store.path.display()
+    );
     Ok(())
 }
