@@ -42,6 +42,7 @@ function lonlat(x, y) {
   const R = 6378137, lat0 = st.origin.lat_deg * Math.PI / 180;
   return [st.origin.lat_deg + (y / R) * 180 / Math.PI, st.origin.lon_deg + (x / (R * Math.cos(lat0))) * 180 / Math.PI];
 }
+const fmtM = (m) => (m < 1 ? m.toFixed(2) : m.toFixed(1));
 const fmtTime = (ns) => ns ? new Date(ns / 1e6).toISOString().substring(11, 19) + 'Z' : '—';
 function ago(ns) {
   if (!ns) return '—';
@@ -199,7 +200,7 @@ function renderMap() {
   for (let x = Math.ceil(x0 / step) * step; x <= x1; x += step) {
     const [px] = worldToScreen(x, 0);
     el('line', { x1: px, y1: 0, x2: px, y2: H, 'stroke-width': Math.abs(x) < 1e-9 ? 2.5 : 1, stroke: Math.abs(x) < 1e-9 ? '#495057' : '#ced4da' }, g);
-    const t = el('text', { x: px + 3, y: H - 30, fill: '#495057', 'font-size': 13 }, svg); t.textContent = `${+x.toFixed(3)} m`;
+    const t = el('text', { x: px + 3, y: 18, fill: '#495057', 'font-size': 13 }, svg); t.textContent = `${+x.toFixed(3)} m`;
   }
   for (let y = Math.ceil(y0 / step) * step; y <= y1; y += step) {
     const [, py] = worldToScreen(0, y);
@@ -228,7 +229,7 @@ function renderMap() {
     const gr = el('g', { transform: `translate(${px},${py}) rotate(${hd})`, class: 'robot', 'data-robot': rb.robot }, svg);
     const range = Math.max(3, Math.min(12, (rb.position_enu[2] || 1) * 1.5)) * s;
     const half = 30 * Math.PI / 180;
-    el('path', { d: `M0,0 L${-range * Math.sin(half)},${-range * Math.cos(half)} A${range},${range} 0 0 1 ${range * Math.sin(half)},${-range * Math.cos(half)} Z`, fill: '#1c7ed6', 'fill-opacity': 0.12, stroke: '#1c7ed6', 'stroke-opacity': 0.5 }, gr);
+    el('path', { d: `M0,0 L${-range * Math.sin(half)},${-range * Math.cos(half)} A${range},${range} 0 0 1 ${range * Math.sin(half)},${-range * Math.cos(half)} Z`, fill: '#1c7ed6', 'fill-opacity': 0.07, stroke: '#1c7ed6', 'stroke-opacity': 0.35, 'stroke-dasharray': '6 4' }, gr);
     el('path', { d: 'M0,-16 L11,12 L0,6 L-11,12 Z', fill: '#1c7ed6', stroke: '#fff', 'stroke-width': 2 }, gr);
     const lt = el('text', { x: px + 16, y: py + 5, 'font-size': 15, 'font-weight': 700, fill: '#1864ab', stroke: '#fff', 'stroke-width': 4, 'paint-order': 'stroke' }, svg);
     lt.textContent = rb.robot;
@@ -327,7 +328,7 @@ function renderList() {
     const pose = v.pose ? `${v.pose.class} ${(v.pose.confidence * 100).toFixed(0)}%` : v.class;
     li.innerHTML = `<span class="vid">V${v.id}</span><span class="st" style="color:${STATUS_COLOR[v.status]}">${STATUS_WORD[v.status]}</span>` +
       `<span>${v.priority ? `<span class="badge ${v.priority}">${v.priority.toUpperCase()}</span>` : ''}</span>` +
-      `<span class="meta">${esc(pose)} · E ${v.position_enu[0].toFixed(1)} N ${v.position_enu[1].toFixed(1)} m · ±${(2 * ellipse(v.covariance_xy)[0]).toFixed(1)} m · ${ago(v.last_seen_ns)} · ${esc(v.seen_by.join(', '))} · score ${v.score.toFixed(2)}</span>`;
+      `<span class="meta">${esc(pose)} · E ${v.position_enu[0].toFixed(1)} N ${v.position_enu[1].toFixed(1)} m · ±${fmtM(2 * ellipse(v.covariance_xy)[0])} m · ${ago(v.last_seen_ns)} · ${esc(v.seen_by.join(', '))} · score ${v.score.toFixed(2)}</span>`;
     li.onclick = () => select(v.id);
     return li;
   }));
@@ -370,7 +371,7 @@ function renderDetail(error) {
   const btn = (cls, label, body, current) => `<button class="${cls}${current ? ' current' : ''}" data-act='${JSON.stringify(body)}' ${ro ? 'disabled' : ''}>${label}</button>`;
   box.innerHTML = `<h3><span>V${v.id} · <span style="color:${STATUS_COLOR[v.status]}">${STATUS_WORD[v.status]}</span></span><button id="closedet" aria-label="Close">✕</button></h3>
     <dl>
-      <dt>Position</dt><dd>E ${v.position_enu[0].toFixed(2)} m, N ${v.position_enu[1].toFixed(2)} m (±${(2 * a).toFixed(1)} m, 2σ)</dd>
+      <dt>Position</dt><dd>E ${v.position_enu[0].toFixed(2)} m, N ${v.position_enu[1].toFixed(2)} m (±${fmtM(2 * a)} m, 2σ)</dd>
       ${ll ? `<dt>Lat/Lon</dt><dd>${ll[0].toFixed(6)}°, ${ll[1].toFixed(6)}°</dd>` : ''}
       <dt>Class</dt><dd>${esc(v.class)}${v.pose ? ` · ${v.pose.class} (${(v.pose.confidence * 100).toFixed(0)}%)` : ''}</dd>
       <dt>Priority</dt><dd>${v.priority ? v.priority.toUpperCase() : '—'}</dd>
