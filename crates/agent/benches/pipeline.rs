@@ -17,30 +17,79 @@ use sarmap_agent::pipeline::{Pipeline, PipelineConfig};
 use sarmap_protocol::Message;
 
 fn main() {
-    let Some((lib, py)) = common::externals() else { return };
-    let frames: usize = std::env::var("SARMAP_BENCH_FRAMES").ok().and_then(|s| s.parse().ok()).unwrap_or(30);
-    let threads: usize = std::env::var("SARMAP_BENCH_THREADS").ok().and_then(|s| s.parse().ok()).unwrap_or(0);
+    let Some((lib, py)) = common::externals() else {
+        return;
+    };
+    let frames: usize = std::env::var("SARMAP_BENCH_FRAMES")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(30);
+    let threads: usize = std::env::var("SARMAP_BENCH_THREADS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
     let dir = tempfile::tempdir().unwrap();
     let model_path = dir.path().join("cost.onnx");
-    let o = std::process::Command::new(&py).arg(common::repo().join("tests/models/make_models.py")).arg("cost").arg(&model_path).output().unwrap();
+    let o = std::process::Command::new(&py)
+        .arg(common::repo().join("tests/models/make_models.py"))
+        .arg("cost")
+        .arg(&model_path)
+        .output()
+        .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     print!("{}", String::from_utf8_lossy(&o.stdout));
 
     let assets = common::repo().join(".venv/share/ultralytics-assets");
-    let mut images: Vec<std::path::PathBuf> = ["bus.jpg", "zidane.jpg"].iter().map(|n| assets.join(n)).filter(|p| p.is_file()).collect();
+    let mut images: Vec<std::path::PathBuf> = ["bus.jpg", "zidane.jpg"]
+        .iter()
+        .map(|n| assets.join(n))
+        .filter(|p| p.is_file())
+        .collect();
     if images.is_empty() {
         let p = dir.path().join("gen.jpg");
-        image::RgbImage::from_fn(1280, 720, |x, y| image::Rgb([(x % 256) as u8, (y % 256) as u8, 90])).save(&p).unwrap();
+        image::RgbImage::from_fn(1280, 720, |x, y| {
+            image::Rgb([(x % 256) as u8, (y % 256) as u8, 90])
+        })
+        .save(&p)
+        .unwrap();
         images.push(p);
     }
     let raw: Vec<Vec<u8>> = images.iter().map(|p| std::fs::read(p).unwrap()).collect();
 
-    let model = Model::load(&ModelConfig { path: model_path.clone(), ort_library: Some(lib), threads, ..ModelConfig::default() }).unwrap();
-    let mut pipe = Pipeline::new(model, PipelineConfig { robot: "r1".into(), camera: "cam0".into(), decode: DecodeConfig::default(), keypoint_min_conf: 0.0, undistort: None });
-    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
-    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
-    let session = rt.block_on(sarmap_bus::open(&sarmap_bus::BusConfig::loopback(port, &[]))).unwrap();
-    let publisher = sarmap_bus::Publisher::new(session, "bench", sarmap_protocol::Encoding::Cbor).drop_detections_when_congested(true);
+    let model = Model::load(&ModelConfig {
+        path: model_path.clone(),
+        ort_library: Some(lib),
+        threads,
+        ..ModelConfig::default()
+    })
+    .unwrap();
+    let mut pipe = Pipeline::new(
+        model,
+        PipelineConfig {
+            robot: "r1".into(),
+            camera: "cam0".into(),
+            decode: DecodeConfig::default(),
+            keypoint_min_conf: 0.0,
+            undistort: None,
+        },
+    );
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let session = rt
+        .block_on(sarmap_bus::open(&sarmap_bus::BusConfig::loopback(
+            port,
+            &[],
+        )))
+        .unwrap();
+    let publisher = sarmap_bus::Publisher::new(session, "bench", sarmap_protocol::Encoding::Cbor)
+        .drop_detections_when_congested(true);
 
     // Warm-up (first run allocates ONNX Runtime's arena).
     let f = sarmap_agent::source::decode_image(&raw[0], "warm", 0, 0).unwrap();
@@ -50,13 +99,22 @@ fn main() {
     let mut dets = 0usize;
     let t_all = Instant::now();
     for i in 0..frames {
-        let f = sarmap_agent::source::decode_image(&raw[i % raw.len()], "bench", i as u64, i as i64).unwrap();
+        let f =
+            sarmap_agent::source::decode_image(&raw[i % raw.len()], "bench", i as u64, i as i64)
+                .unwrap();
         let (df, t) = pipe.process(&f).unwrap();
         dets += df.detections.len();
         let t0 = Instant::now();
-        rt.block_on(publisher.publish(&Message::Detections(df))).unwrap();
+        rt.block_on(publisher.publish(&Message::Detections(df)))
+            .unwrap();
         let publish_ns = t0.elapsed().as_nanos() as f64;
-        for (s, v) in sum.iter_mut().zip([t.decode_ns as f64, t.preprocess_ns as f64, t.inference_ns as f64, t.postprocess_ns as f64, publish_ns]) {
+        for (s, v) in sum.iter_mut().zip([
+            t.decode_ns as f64,
+            t.preprocess_ns as f64,
+            t.inference_ns as f64,
+            t.postprocess_ns as f64,
+            publish_ns,
+        ]) {
             *s += v / 1e6;
         }
     }
@@ -66,18 +124,37 @@ fn main() {
     println!(
         "rust: decode {:.2} ms, preprocess {:.2} ms, inference {:.2} ms, postprocess {:.3} ms, publish {:.3} ms; \
          pre+post+publish = {:.2}% of inference ({:.2}% with decode); {:.2} frames/s serial; {:.1} detections/frame",
-        m[0], m[1], m[2], m[3], m[4], 100.0 * non_inf / m[2], 100.0 * (non_inf + m[0]) / m[2], frames as f64 / wall, dets as f64 / frames as f64
+        m[0],
+        m[1],
+        m[2],
+        m[3],
+        m[4],
+        100.0 * non_inf / m[2],
+        100.0 * (non_inf + m[0]) / m[2],
+        frames as f64 / wall,
+        dets as f64 / frames as f64
     );
 
     let mut cmd = std::process::Command::new(&py);
-    cmd.arg(common::repo().join("tests/models/python_pipeline.py")).arg(&model_path).args(&images).args(["--frames", &frames.to_string()]);
+    cmd.arg(common::repo().join("tests/models/python_pipeline.py"))
+        .arg(&model_path)
+        .args(&images)
+        .args(["--frames", &frames.to_string()]);
     if threads > 0 {
         cmd.args(["--threads", &threads.to_string()]);
     }
     match cmd.output() {
         Ok(o) if o.status.success() => print!("python: {}", String::from_utf8_lossy(&o.stdout)),
-        Ok(o) => println!("python pipeline failed (needs opencv-python-headless): {}", String::from_utf8_lossy(&o.stderr)),
+        Ok(o) => println!(
+            "python pipeline failed (needs opencv-python-headless): {}",
+            String::from_utf8_lossy(&o.stderr)
+        ),
         Err(e) => println!("python pipeline not run: {e}"),
     }
-    println!("load average: {}", std::fs::read_to_string("/proc/loadavg").unwrap_or_default().trim());
+    println!(
+        "load average: {}",
+        std::fs::read_to_string("/proc/loadavg")
+            .unwrap_or_default()
+            .trim()
+    );
 }

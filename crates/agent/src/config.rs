@@ -1,5 +1,8 @@
 //! Agent configuration (TOML; see `config/agent.example.toml` and docs/agent.md).
 
+// `!(x > t)` is deliberate throughout: it also rejects NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use std::path::{Path, PathBuf};
 
 use sarmap_bus::BusConfig;
@@ -30,7 +33,14 @@ pub struct DetectConfig {
 
 impl Default for DetectConfig {
     fn default() -> Self {
-        DetectConfig { conf: 0.5, iou: 0.7, max_det: 300, classes: Vec::new(), agnostic: false, keypoint_min_conf: 0.0 }
+        DetectConfig {
+            conf: 0.5,
+            iou: 0.7,
+            max_det: 300,
+            classes: Vec::new(),
+            agnostic: false,
+            keypoint_min_conf: 0.0,
+        }
     }
 }
 
@@ -137,29 +147,51 @@ pub enum ConfigError {
 impl AgentConfig {
     /// Parses TOML text; relative paths stay relative to the working directory.
     pub fn from_toml(text: &str, what: &str) -> Result<Self, ConfigError> {
-        let c: AgentConfig = toml::from_str(text).map_err(|e| ConfigError::Parse { path: what.into(), detail: e.to_string() })?;
+        let c: AgentConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: what.into(),
+            detail: e.to_string(),
+        })?;
         c.validate()?;
         Ok(c)
     }
 
     /// Reads a TOML file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read { path: path.display().to_string(), detail: e.to_string() })?;
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read {
+            path: path.display().to_string(),
+            detail: e.to_string(),
+        })?;
         Self::from_toml(&text, &path.display().to_string())
     }
 
     fn validate(&self) -> Result<(), ConfigError> {
-        if !sarmap_protocol::validate::is_valid_id(&self.robot) || !sarmap_protocol::validate::is_valid_id(&self.camera) || !sarmap_protocol::validate::is_valid_id(&self.mission) {
-            return Err(ConfigError::Invalid(format!("robot {:?}, camera {:?} and mission {:?} must be valid ids", self.robot, self.camera, self.mission)));
+        if !sarmap_protocol::validate::is_valid_id(&self.robot)
+            || !sarmap_protocol::validate::is_valid_id(&self.camera)
+            || !sarmap_protocol::validate::is_valid_id(&self.mission)
+        {
+            return Err(ConfigError::Invalid(format!(
+                "robot {:?}, camera {:?} and mission {:?} must be valid ids",
+                self.robot, self.camera, self.mission
+            )));
         }
         if !(0.0..=1.0).contains(&self.detect.conf) || !(0.0..=1.0).contains(&self.detect.iou) {
-            return Err(ConfigError::Invalid(format!("detect.conf {} and detect.iou {} must be in [0, 1]", self.detect.conf, self.detect.iou)));
+            return Err(ConfigError::Invalid(format!(
+                "detect.conf {} and detect.iou {} must be in [0, 1]",
+                self.detect.conf, self.detect.iou
+            )));
         }
         if self.detect.max_det == 0 || self.detect.max_det > sarmap_protocol::MAX_DETECTIONS {
-            return Err(ConfigError::Invalid(format!("detect.max_det {} must be in 1..={}", self.detect.max_det, sarmap_protocol::MAX_DETECTIONS)));
+            return Err(ConfigError::Invalid(format!(
+                "detect.max_det {} must be in 1..={}",
+                self.detect.max_det,
+                sarmap_protocol::MAX_DETECTIONS
+            )));
         }
         if !(self.republish_period_s > 0.0) {
-            return Err(ConfigError::Invalid(format!("republish_period_s {} must be > 0", self.republish_period_s)));
+            return Err(ConfigError::Invalid(format!(
+                "republish_period_s {} must be > 0",
+                self.republish_period_s
+            )));
         }
         self.wire_encoding()?;
         Ok(())
@@ -170,7 +202,9 @@ impl AgentConfig {
         match self.encoding.as_str() {
             "cbor" => Ok(sarmap_protocol::Encoding::Cbor),
             "json" => Ok(sarmap_protocol::Encoding::Json),
-            e => Err(ConfigError::Invalid(format!("encoding {e:?}: use cbor or json"))),
+            e => Err(ConfigError::Invalid(format!(
+                "encoding {e:?}: use cbor or json"
+            ))),
         }
     }
 }
@@ -178,7 +212,10 @@ impl AgentConfig {
 /// Loads the camera from a ROS or OpenCV YAML (by content: ROS files have `camera_matrix:` with
 /// `data:` and `image_width:`; OpenCV FileStorage files start with `%YAML` and use `!!opencv-matrix`).
 pub fn load_calibration(path: &Path) -> Result<PinholeCamera, ConfigError> {
-    let err = |detail: String| ConfigError::Calibration { path: path.display().to_string(), detail };
+    let err = |detail: String| ConfigError::Calibration {
+        path: path.display().to_string(),
+        detail,
+    };
     let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
     if text.contains("opencv-matrix") {
         sarmap_geometry::calib::from_opencv_yaml(&text).map_err(|e| err(e.to_string()))
@@ -189,7 +226,11 @@ pub fn load_calibration(path: &Path) -> Result<PinholeCamera, ConfigError> {
 
 /// The camera model for frames of `width x height`: the calibration, else an ideal camera from
 /// `hfov_deg`; None when neither is configured.
-pub fn camera_model(cfg: &CameraConfig, width: u32, height: u32) -> Result<Option<PinholeCamera>, ConfigError> {
+pub fn camera_model(
+    cfg: &CameraConfig,
+    width: u32,
+    height: u32,
+) -> Result<Option<PinholeCamera>, ConfigError> {
     if let Some(p) = &cfg.calibration {
         let cam = load_calibration(p)?;
         if (cam.width, cam.height) != (width, height) {
@@ -203,14 +244,26 @@ pub fn camera_model(cfg: &CameraConfig, width: u32, height: u32) -> Result<Optio
         return Ok(Some(cam));
     }
     match cfg.hfov_deg {
-        Some(h) => PinholeCamera::from_hfov(width, height, h.to_radians()).map(Some).map_err(|e| ConfigError::Invalid(format!("hfov_deg {h}: {e}"))),
+        Some(h) => PinholeCamera::from_hfov(width, height, h.to_radians())
+            .map(Some)
+            .map_err(|e| ConfigError::Invalid(format!("hfov_deg {h}: {e}"))),
         None => Ok(None),
     }
 }
 
 /// The `CameraInfo` message for a camera (zero distortion when points are undistorted on board).
-pub fn camera_info(robot: &str, camera: &str, cam: &PinholeCamera, cfg: &CameraConfig, stamp_ns: i64) -> CameraInfo {
-    let d = if cfg.undistort_points { sarmap_geometry::Distortion::default() } else { cam.distortion };
+pub fn camera_info(
+    robot: &str,
+    camera: &str,
+    cam: &PinholeCamera,
+    cfg: &CameraConfig,
+    stamp_ns: i64,
+) -> CameraInfo {
+    let d = if cfg.undistort_points {
+        sarmap_geometry::Distortion::default()
+    } else {
+        cam.distortion
+    };
     CameraInfo {
         v: PROTOCOL_VERSION,
         robot: robot.into(),
@@ -218,8 +271,20 @@ pub fn camera_info(robot: &str, camera: &str, cam: &PinholeCamera, cfg: &CameraC
         stamp_ns,
         width: cam.width,
         height: cam.height,
-        intrinsics: sarmap_protocol::Intrinsics { fx: cam.intrinsics.fx, fy: cam.intrinsics.fy, cx: cam.intrinsics.cx, cy: cam.intrinsics.cy, skew: cam.intrinsics.skew },
-        distortion: sarmap_protocol::Distortion { k1: d.k1, k2: d.k2, p1: d.p1, p2: d.p2, k3: d.k3 },
+        intrinsics: sarmap_protocol::Intrinsics {
+            fx: cam.intrinsics.fx,
+            fy: cam.intrinsics.fy,
+            cx: cam.intrinsics.cx,
+            cy: cam.intrinsics.cy,
+            skew: cam.intrinsics.skew,
+        },
+        distortion: sarmap_protocol::Distortion {
+            k1: d.k1,
+            k2: d.k2,
+            p1: d.p1,
+            p2: d.p2,
+            k3: d.k3,
+        },
         camera_to_body: cfg.camera_to_body,
         ground_homography: None,
         ground_z_m: 0.0,
@@ -242,7 +307,8 @@ mod tests {
 
     #[test]
     fn bad_values_are_rejected_with_the_value() {
-        let text = include_str!("../../../config/agent.example.toml").replace("conf = 0.5", "conf = 1.5");
+        let text =
+            include_str!("../../../config/agent.example.toml").replace("conf = 0.5", "conf = 1.5");
         let e = AgentConfig::from_toml(&text, "x").unwrap_err().to_string();
         assert!(e.contains("1.5"), "{e}");
     }

@@ -8,6 +8,9 @@
 //!
 //! All coordinates are in network-input (letterboxed) pixels until [`to_detection`] maps them.
 
+// `!(x > t)` is deliberate throughout: it also rejects NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use nalgebra::Point2;
 use sarmap_geometry::PinholeCamera;
 use sarmap_protocol::{BBox, Detection, Keypoint, OrientedBox};
@@ -46,7 +49,9 @@ pub enum DecodeError {
     #[error("unsupported model task {0:?}: sarmap-agent decodes detect, pose and obb")]
     UnsupportedTask(String),
     /// The output shape does not fit the task and class count.
-    #[error("output shape [1, {channels}, {anchors}] does not fit task {task:?} with {nc} classes and keypoints {kpt:?}")]
+    #[error(
+        "output shape [1, {channels}, {anchors}] does not fit task {task:?} with {nc} classes and keypoints {kpt:?}"
+    )]
     Shape {
         /// Rows.
         channels: usize,
@@ -88,7 +93,13 @@ pub struct DecodeConfig {
 
 impl Default for DecodeConfig {
     fn default() -> Self {
-        DecodeConfig { conf: 0.5, iou: 0.7, max_det: 300, classes: None, agnostic: false }
+        DecodeConfig {
+            conf: 0.5,
+            iou: 0.7,
+            max_det: 300,
+            classes: None,
+            agnostic: false,
+        }
     }
 }
 
@@ -126,13 +137,27 @@ impl Layout {
             Task::Pose => Some(kpt.unwrap_or((17, 3))),
             _ => None,
         };
-        let bad = |nc| DecodeError::Shape { channels, anchors, task, nc, kpt };
-        let inferred = channels.checked_sub(4 + extra).ok_or(bad(nc.unwrap_or(0)))?;
+        let bad = |nc| DecodeError::Shape {
+            channels,
+            anchors,
+            task,
+            nc,
+            kpt,
+        };
+        let inferred = channels
+            .checked_sub(4 + extra)
+            .ok_or(bad(nc.unwrap_or(0)))?;
         let nc = nc.unwrap_or(inferred);
         if nc == 0 || nc != inferred || kpt.is_some_and(|(_, d)| d != 2 && d != 3) {
             return Err(bad(nc));
         }
-        Ok(Layout { task, nc, kpt, channels, anchors })
+        Ok(Layout {
+            task,
+            nc,
+            kpt,
+            channels,
+            anchors,
+        })
     }
 }
 
@@ -173,7 +198,11 @@ pub fn decode(
 ) -> Result<Vec<RawDetection>, DecodeError> {
     let (c, n) = (layout.channels, layout.anchors);
     if out.len() != c * n {
-        return Err(DecodeError::BufferSize { got: out.len(), channels: c, anchors: n });
+        return Err(DecodeError::BufferSize {
+            got: out.len(),
+            channels: c,
+            anchors: n,
+        });
     }
     let row = |r: usize| &out[r * n..(r + 1) * n];
     // Best class per anchor, walking rows so every read is contiguous.
@@ -199,7 +228,7 @@ pub fn decode(
             continue;
         }
         let (mut w, mut h) = (row(2)[i], row(3)[i]);
-        if !(w > 0.0 && h > 0.0) || !row(0)[i].is_finite() || !row(1)[i].is_finite() {
+        if !(w > 0.0 && h > 0.0 && row(0)[i].is_finite() && row(1)[i].is_finite()) {
             continue;
         }
         let angle = if layout.task == Task::Obb {
@@ -318,7 +347,8 @@ pub fn rotated_iou(a: (f64, f64, f64, f64, f64), b: (f64, f64, f64, f64, f64)) -
     for i in 0..4 {
         let (e0, e1) = (pa[i], pa[(i + 1) % 4]);
         // Positive side = inside, for either winding.
-        let side = |p: (f64, f64)| orient * ((e1.0 - e0.0) * (p.1 - e0.1) - (e1.1 - e0.1) * (p.0 - e0.0));
+        let side =
+            |p: (f64, f64)| orient * ((e1.0 - e0.0) * (p.1 - e0.1) - (e1.1 - e0.1) * (p.0 - e0.0));
         let input = std::mem::take(&mut pb);
         if input.is_empty() {
             break;
@@ -335,9 +365,17 @@ pub fn rotated_iou(a: (f64, f64, f64, f64, f64), b: (f64, f64, f64, f64, f64)) -
             }
         }
     }
-    let inter = if pb.len() >= 3 { signed_area(&pb).abs() } else { 0.0 };
+    let inter = if pb.len() >= 3 {
+        signed_area(&pb).abs()
+    } else {
+        0.0
+    };
     let union = area_a + area_b - inter;
-    if union > 0.0 { (inter / union).clamp(0.0, 1.0) } else { 0.0 }
+    if union > 0.0 {
+        (inter / union).clamp(0.0, 1.0)
+    } else {
+        0.0
+    }
 }
 
 /// Maps a network-pixel detection to the original image: undoes the letterbox, clips to the
@@ -424,10 +462,18 @@ pub fn to_detection(
         None
     };
     Some(Detection {
-        class: names.get(d.class_id).cloned().unwrap_or_else(|| d.class_id.to_string()),
+        class: names
+            .get(d.class_id)
+            .cloned()
+            .unwrap_or_else(|| d.class_id.to_string()),
         class_id: Some(d.class_id as u32),
         score: (d.score as f64).clamp(0.0, 1.0),
-        bbox: BBox { x_min: bx1, y_min: by1, x_max: bx2, y_max: by2 },
+        bbox: BBox {
+            x_min: bx1,
+            y_min: by1,
+            x_max: bx2,
+            y_max: by2,
+        },
         obb,
         keypoints,
     })
@@ -466,8 +512,18 @@ mod tests {
     fn layout_rejects_wrong_channel_counts() {
         assert!(Layout::new(Task::Detect, Some(80), None, 84, 8400).is_ok());
         assert!(Layout::new(Task::Detect, Some(80), None, 85, 8400).is_err());
-        assert_eq!(Layout::new(Task::Pose, None, Some((17, 3)), 56, 8400).unwrap().nc, 1);
-        assert_eq!(Layout::new(Task::Obb, Some(15), None, 20, 21504).unwrap().nc, 15);
+        assert_eq!(
+            Layout::new(Task::Pose, None, Some((17, 3)), 56, 8400)
+                .unwrap()
+                .nc,
+            1
+        );
+        assert_eq!(
+            Layout::new(Task::Obb, Some(15), None, 20, 21504)
+                .unwrap()
+                .nc,
+            15
+        );
         assert!(Layout::new(Task::Pose, None, Some((17, 3)), 40, 8400).is_err());
     }
 
@@ -482,6 +538,10 @@ mod tests {
             4.0, 4.0, f32::NAN,
             f32::NAN, 0.9, 0.9,
         ];
-        assert!(decode(&out, &layout, &DecodeConfig::default()).unwrap().is_empty());
+        assert!(
+            decode(&out, &layout, &DecodeConfig::default())
+                .unwrap()
+                .is_empty()
+        );
     }
 }

@@ -5,11 +5,11 @@
 //! suppresses ([`decode`]), and [`run`] publishes `DetectionFrame`s plus the camera model and
 //! robot pose ([`pose`]) through `sarmap_bus`.
 
+pub mod config;
 pub mod decode;
 pub mod model;
-pub mod preprocess;
-pub mod config;
 pub mod pipeline;
 pub mod pose;
+pub mod preprocess;
 pub mod run;
 pub mod source;

@@ -43,7 +43,10 @@ pub enum ModelError {
 }
 
 fn ort_err<E: std::fmt::Display>(op: &'static str) -> impl FnOnce(E) -> ModelError {
-    move |e| ModelError::Ort { op, detail: e.to_string() }
+    move |e| ModelError::Ort {
+        op,
+        detail: e.to_string(),
+    }
 }
 
 /// Which execution provider runs the model.
@@ -90,14 +93,26 @@ pub struct ModelInfo {
 
 /// Parses Ultralytics' `names` value, a Python dict repr such as `{0: 'person', 1: "a 'b'"}`.
 pub fn parse_names(s: &str) -> Result<Vec<String>, String> {
-    let body = s.trim().strip_prefix('{').and_then(|b| b.strip_suffix('}')).ok_or_else(|| format!("names {s:?} is not a dict"))?;
+    let body = s
+        .trim()
+        .strip_prefix('{')
+        .and_then(|b| b.strip_suffix('}'))
+        .ok_or_else(|| format!("names {s:?} is not a dict"))?;
     let mut out: Vec<(usize, String)> = Vec::new();
     let mut rest = body.trim();
     while !rest.is_empty() {
-        let colon = rest.find(':').ok_or_else(|| format!("names: missing ':' near {rest:?}"))?;
-        let id: usize = rest[..colon].trim().parse().map_err(|_| format!("names: bad id {:?}", &rest[..colon]))?;
+        let colon = rest
+            .find(':')
+            .ok_or_else(|| format!("names: missing ':' near {rest:?}"))?;
+        let id: usize = rest[..colon]
+            .trim()
+            .parse()
+            .map_err(|_| format!("names: bad id {:?}", &rest[..colon]))?;
         let v = rest[colon + 1..].trim_start();
-        let q = v.chars().next().ok_or_else(|| "names: missing value".to_string())?;
+        let q = v
+            .chars()
+            .next()
+            .ok_or_else(|| "names: missing value".to_string())?;
         if q != '\'' && q != '"' {
             return Err(format!("names: value for {id} is not quoted"));
         }
@@ -130,17 +145,33 @@ pub fn parse_names(s: &str) -> Result<Vec<String>, String> {
 }
 
 fn parse_int_list(s: &str) -> Result<Vec<i64>, String> {
-    let b = s.trim().trim_start_matches(['[', '(']).trim_end_matches([']', ')']);
-    b.split(',').filter(|t| !t.trim().is_empty()).map(|t| t.trim().parse::<i64>().map_err(|_| format!("{s:?} is not a list of integers"))).collect()
+    let b = s
+        .trim()
+        .trim_start_matches(['[', '('])
+        .trim_end_matches([']', ')']);
+    b.split(',')
+        .filter(|t| !t.trim().is_empty())
+        .map(|t| {
+            t.trim()
+                .parse::<i64>()
+                .map_err(|_| format!("{s:?} is not a list of integers"))
+        })
+        .collect()
 }
 
 /// Finds ONNX Runtime: the configured path, else `ORT_DYLIB_PATH`.
 pub fn resolve_library(configured: Option<&Path>) -> Result<PathBuf, ModelError> {
-    let p = configured.map(Path::to_path_buf).or_else(|| std::env::var_os("ORT_DYLIB_PATH").map(PathBuf::from));
+    let p = configured
+        .map(Path::to_path_buf)
+        .or_else(|| std::env::var_os("ORT_DYLIB_PATH").map(PathBuf::from));
     match p {
         Some(p) if p.is_file() => Ok(p),
-        Some(p) => Err(ModelError::NoRuntime { detail: format!("{} does not exist", p.display()) }),
-        None => Err(ModelError::NoRuntime { detail: "neither [model] ort_library nor ORT_DYLIB_PATH is set".into() }),
+        Some(p) => Err(ModelError::NoRuntime {
+            detail: format!("{} does not exist", p.display()),
+        }),
+        None => Err(ModelError::NoRuntime {
+            detail: "neither [model] ort_library nor ORT_DYLIB_PATH is set".into(),
+        }),
     }
 }
 
@@ -150,21 +181,37 @@ static ENV: std::sync::OnceLock<ort::environment::Environment> = std::sync::Once
 fn environment(lib: &Path) -> Result<&'static ort::environment::Environment, ModelError> {
     let r = INIT.get_or_init(|| {
         let b = ort::init_from(lib).map_err(|e| format!("{}: {e}", lib.display()))?;
-        let env = b.with_name("sarmap-agent").build().map_err(|e| e.to_string())?;
+        let env = b
+            .with_name("sarmap-agent")
+            .build()
+            .map_err(|e| e.to_string())?;
         let _ = ENV.set(env);
         Ok(())
     });
-    r.clone().map_err(|detail| ModelError::NoRuntime { detail })?;
-    ENV.get().ok_or_else(|| ModelError::NoRuntime { detail: "environment not created".into() })
+    r.clone()
+        .map_err(|detail| ModelError::NoRuntime { detail })?;
+    ENV.get().ok_or_else(|| ModelError::NoRuntime {
+        detail: "environment not created".into(),
+    })
 }
 
 #[cfg(feature = "gpu")]
-fn register_provider(mut builder: ort::session::builder::SessionBuilder, want: Provider, lib: &Path) -> (ort::session::builder::SessionBuilder, Provider) {
+fn register_provider(
+    mut builder: ort::session::builder::SessionBuilder,
+    want: Provider,
+    lib: &Path,
+) -> (ort::session::builder::SessionBuilder, Provider) {
     use ort::ep::ExecutionProvider;
     let (available, ep) = match want {
         Provider::Cpu => return (builder, Provider::Cpu),
-        Provider::Cuda => (ort::ep::CUDA::default().is_available().unwrap_or(false), ort::ep::CUDA::default().build()),
-        Provider::Tensorrt => (ort::ep::TensorRT::default().is_available().unwrap_or(false), ort::ep::TensorRT::default().build()),
+        Provider::Cuda => (
+            ort::ep::CUDA::default().is_available().unwrap_or(false),
+            ort::ep::CUDA::default().build(),
+        ),
+        Provider::Tensorrt => (
+            ort::ep::TensorRT::default().is_available().unwrap_or(false),
+            ort::ep::TensorRT::default().build(),
+        ),
     };
     if !available {
         tracing::warn!(provider = ?want, library = %lib.display(), "execution provider not in this ONNX Runtime build (install onnxruntime-gpu); using CPU");
@@ -181,7 +228,11 @@ fn register_provider(mut builder: ort::session::builder::SessionBuilder, want: P
 }
 
 #[cfg(not(feature = "gpu"))]
-fn register_provider(builder: ort::session::builder::SessionBuilder, want: Provider, lib: &Path) -> (ort::session::builder::SessionBuilder, Provider) {
+fn register_provider(
+    builder: ort::session::builder::SessionBuilder,
+    want: Provider,
+    lib: &Path,
+) -> (ort::session::builder::SessionBuilder, Provider) {
     if want != Provider::Cpu {
         tracing::warn!(provider = ?want, library = %lib.display(), "sarmap-agent was built without the `gpu` feature (cargo build --features gpu); using CPU");
     }
@@ -203,7 +254,11 @@ pub struct Model {
 
 impl std::fmt::Debug for Model {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Model").field("info", &self.info).field("layout", &self.layout).field("provider", &self.provider).finish()
+        f.debug_struct("Model")
+            .field("info", &self.info)
+            .field("layout", &self.layout)
+            .field("provider", &self.provider)
+            .finish()
     }
 }
 
@@ -212,20 +267,34 @@ impl Model {
     pub fn load(cfg: &ModelConfig) -> Result<Self, ModelError> {
         let lib = resolve_library(cfg.ort_library.as_deref())?;
         let env = environment(&lib)?;
-        let meta_err = |detail: String| ModelError::Metadata { path: cfg.path.clone(), detail };
+        let meta_err = |detail: String| ModelError::Metadata {
+            path: cfg.path.clone(),
+            detail,
+        };
         if !cfg.path.is_file() {
             return Err(meta_err("file not found".into()));
         }
         let mut builder = Session::builder(env).map_err(ort_err("session builder"))?;
         if cfg.threads > 0 {
-            builder = builder.with_intra_threads(cfg.threads).map_err(ort_err("intra threads"))?;
+            builder = builder
+                .with_intra_threads(cfg.threads)
+                .map_err(ort_err("intra threads"))?;
         }
         let (builder, provider) = register_provider(builder, cfg.provider, &lib);
         let mut builder = builder;
-        let session = builder.commit_from_file(&cfg.path).map_err(ort_err("load model"))?;
+        let session = builder
+            .commit_from_file(&cfg.path)
+            .map_err(ort_err("load model"))?;
         let md = session.metadata().map_err(ort_err("metadata"))?;
-        let task: Task = md.custom("task").ok_or_else(|| meta_err("no `task` metadata (not an Ultralytics export?)".into()))?.parse()?;
-        let names = parse_names(&md.custom("names").ok_or_else(|| meta_err("no `names` metadata".into()))?).map_err(meta_err)?;
+        let task: Task = md
+            .custom("task")
+            .ok_or_else(|| meta_err("no `task` metadata (not an Ultralytics export?)".into()))?
+            .parse()?;
+        let names = parse_names(
+            &md.custom("names")
+                .ok_or_else(|| meta_err("no `names` metadata".into()))?,
+        )
+        .map_err(meta_err)?;
         let kpt_shape = match md.custom("kpt_shape") {
             Some(s) => match parse_int_list(&s).map_err(meta_err)?.as_slice() {
                 [n, d] if *n > 0 && *d > 0 => Some((*n as usize, *d as usize)),
@@ -233,34 +302,78 @@ impl Model {
             },
             None => None,
         };
-        let stride = md.custom("stride").and_then(|s| s.trim().parse().ok()).unwrap_or(32);
+        let stride = md
+            .custom("stride")
+            .and_then(|s| s.trim().parse().ok())
+            .unwrap_or(32);
         drop(md);
-        let input = session.inputs().first().ok_or_else(|| meta_err("no inputs".into()))?;
+        let input = session
+            .inputs()
+            .first()
+            .ok_or_else(|| meta_err("no inputs".into()))?;
         let input_name = input.name().to_string();
-        let in_shape: Vec<i64> = input.dtype().tensor_shape().map(|s| s.to_vec()).unwrap_or_default();
-        let output = session.outputs().first().ok_or_else(|| meta_err("no outputs".into()))?;
+        let in_shape: Vec<i64> = input
+            .dtype()
+            .tensor_shape()
+            .map(|s| s.to_vec())
+            .unwrap_or_default();
+        let output = session
+            .outputs()
+            .first()
+            .ok_or_else(|| meta_err("no outputs".into()))?;
         let output_name = output.name().to_string();
-        let out_shape: Vec<i64> = output.dtype().tensor_shape().map(|s| s.to_vec()).unwrap_or_default();
+        let out_shape: Vec<i64> = output
+            .dtype()
+            .tensor_shape()
+            .map(|s| s.to_vec())
+            .unwrap_or_default();
         let imgsz = match in_shape.as_slice() {
             [1, 3, h, w] if *h > 0 && *w > 0 => (*h as u32, *w as u32),
-            other => return Err(meta_err(format!("input {input_name} has shape {other:?}, expected [1, 3, H, W]"))),
+            other => {
+                return Err(meta_err(format!(
+                    "input {input_name} has shape {other:?}, expected [1, 3, H, W]"
+                )));
+            }
         };
         let (channels, anchors) = match out_shape.as_slice() {
             [1, c, n] if *c > 0 && *n > 0 => (*c as usize, *n as usize),
-            other => return Err(meta_err(format!("output {output_name} has shape {other:?}, expected [1, C, N]"))),
+            other => {
+                return Err(meta_err(format!(
+                    "output {output_name} has shape {other:?}, expected [1, C, N]"
+                )));
+            }
         };
         let layout = Layout::new(task, Some(names.len()), kpt_shape, channels, anchors)?;
-        let info = ModelInfo { task, names, kpt_shape, imgsz, stride };
-        Ok(Model { session, info, layout, provider, input_name, output_name })
+        let info = ModelInfo {
+            task,
+            names,
+            kpt_shape,
+            imgsz,
+            stride,
+        };
+        Ok(Model {
+            session,
+            info,
+            layout,
+            provider,
+            input_name,
+            output_name,
+        })
     }
 
     /// Runs the network on a letterboxed NCHW tensor (`3 * h * w` floats) and copies `output0`
     /// into `out` (flat [C, N]).
     pub fn infer(&mut self, input: &[f32], out: &mut Vec<f32>) -> Result<(), ModelError> {
         let (h, w) = (self.info.imgsz.0 as usize, self.info.imgsz.1 as usize);
-        let t = TensorRef::from_array_view(([1usize, 3, h, w], input)).map_err(ort_err("input tensor"))?;
-        let outputs = self.session.run(ort::inputs![self.input_name.as_str() => t]).map_err(ort_err("run"))?;
-        let (_, data) = outputs[self.output_name.as_str()].try_extract_tensor::<f32>().map_err(ort_err("extract output"))?;
+        let t = TensorRef::from_array_view(([1usize, 3, h, w], input))
+            .map_err(ort_err("input tensor"))?;
+        let outputs = self
+            .session
+            .run(ort::inputs![self.input_name.as_str() => t])
+            .map_err(ort_err("run"))?;
+        let (_, data) = outputs[self.output_name.as_str()]
+            .try_extract_tensor::<f32>()
+            .map_err(ort_err("extract output"))?;
         out.clear();
         out.extend_from_slice(data);
         Ok(())

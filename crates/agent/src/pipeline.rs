@@ -68,7 +68,13 @@ pub struct Pipeline {
 impl Pipeline {
     /// A pipeline for `model`.
     pub fn new(model: Model, cfg: PipelineConfig) -> Self {
-        Pipeline { model, cfg, pre: Preprocessor::new(), input: Vec::new(), output: Vec::new() }
+        Pipeline {
+            model,
+            cfg,
+            pre: Preprocessor::new(),
+            input: Vec::new(),
+            output: Vec::new(),
+        }
     }
 
     /// The settings.
@@ -78,18 +84,40 @@ impl Pipeline {
 
     /// Processes one frame.
     pub fn process(&mut self, frame: &Frame) -> Result<(DetectionFrame, Timings), PipelineError> {
-        let mut t = Timings { decode_ns: frame.decode_ns, ..Timings::default() };
+        let mut t = Timings {
+            decode_ns: frame.decode_ns,
+            ..Timings::default()
+        };
         let (net_h, net_w) = self.model.info.imgsz;
         let t0 = Instant::now();
-        let lb = self.pre.run(&frame.rgb, frame.width, frame.height, net_w, net_h, &mut self.input)?;
+        let lb = self.pre.run(
+            &frame.rgb,
+            frame.width,
+            frame.height,
+            net_w,
+            net_h,
+            &mut self.input,
+        )?;
         let t1 = Instant::now();
         self.model.infer(&self.input, &mut self.output)?;
         let t2 = Instant::now();
         let raw = decode::decode(&self.output, &self.model.layout, &self.cfg.decode)?;
-        let undistort = self.cfg.undistort.as_ref().filter(|c| !c.distortion.is_zero());
+        let undistort = self
+            .cfg
+            .undistort
+            .as_ref()
+            .filter(|c| !c.distortion.is_zero());
         let detections = raw
             .iter()
-            .filter_map(|d| decode::to_detection(d, &lb, &self.model.info.names, self.cfg.keypoint_min_conf, undistort))
+            .filter_map(|d| {
+                decode::to_detection(
+                    d,
+                    &lb,
+                    &self.model.info.names,
+                    self.cfg.keypoint_min_conf,
+                    undistort,
+                )
+            })
             .collect();
         let t3 = Instant::now();
         t.preprocess_ns = (t1 - t0).as_nanos() as u64;

@@ -1,6 +1,9 @@
 //! The robot's own pose: static config, a Zenoh topic carrying `RobotPose`, or an NMEA log /
 //! serial device parsed with `sarmap_navigation`.
 
+// `!(x > t)` is deliberate throughout: it also rejects NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use std::io::BufRead;
 use std::path::PathBuf;
 
@@ -26,10 +29,11 @@ pub enum PoseError {
 }
 
 /// Where the robot pose comes from (the `[pose]` table).
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum PoseConfig {
     /// No pose: the agent publishes detections only.
+    #[default]
     None,
     /// A fixed pose (surveyed ground camera, tests).
     Static {
@@ -67,12 +71,6 @@ fn identity() -> [f64; 4] {
     [0.0, 0.0, 0.0, 1.0]
 }
 
-impl Default for PoseConfig {
-    fn default() -> Self {
-        PoseConfig::None
-    }
-}
-
 fn quality_digit(q: FixQuality) -> u8 {
     match q {
         FixQuality::Invalid => 0,
@@ -88,14 +86,30 @@ fn quality_digit(q: FixQuality) -> u8 {
 }
 
 /// Builds the static pose message (checked), stamped `stamp_ns`.
-pub fn static_pose(cfg: &PoseConfig, robot: &str, stamp_ns: i64) -> Result<Option<RobotPose>, PoseError> {
-    let PoseConfig::Static { position_enu, geodetic, orientation, height_agl_m } = cfg else { return Ok(None) };
+pub fn static_pose(
+    cfg: &PoseConfig,
+    robot: &str,
+    stamp_ns: i64,
+) -> Result<Option<RobotPose>, PoseError> {
+    let PoseConfig::Static {
+        position_enu,
+        geodetic,
+        orientation,
+        height_agl_m,
+    } = cfg
+    else {
+        return Ok(None);
+    };
     if position_enu.is_none() && geodetic.is_none() {
-        return Err(PoseError::Config("static pose needs position_enu or geodetic".into()));
+        return Err(PoseError::Config(
+            "static pose needs position_enu or geodetic".into(),
+        ));
     }
     let n = orientation.iter().map(|q| q * q).sum::<f64>().sqrt();
     if !((n - 1.0).abs() < 1e-6) {
-        return Err(PoseError::Config(format!("orientation {orientation:?} is not a unit quaternion")));
+        return Err(PoseError::Config(format!(
+            "orientation {orientation:?} is not a unit quaternion"
+        )));
     }
     Ok(Some(RobotPose {
         v: PROTOCOL_VERSION,
@@ -113,14 +127,23 @@ pub fn static_pose(cfg: &PoseConfig, robot: &str, stamp_ns: i64) -> Result<Optio
 
 /// Converts an accepted GPS fix to a pose. Needs an ellipsoidal height (GGA with geoid
 /// separation); None otherwise, because MSL used as ellipsoidal height is off by up to ~100 m.
-pub fn fix_to_pose(fix: &GpsFix, robot: &str, orientation: [f64; 4], stamp_ns: i64) -> Option<RobotPose> {
+pub fn fix_to_pose(
+    fix: &GpsFix,
+    robot: &str,
+    orientation: [f64; 4],
+    stamp_ns: i64,
+) -> Option<RobotPose> {
     let g = fix.geodetic()?;
     Some(RobotPose {
         v: PROTOCOL_VERSION,
         robot: robot.to_string(),
         stamp_ns,
         position_enu: None,
-        geodetic: Some(GeoPoint { lat_deg: g.lat_deg, lon_deg: g.lon_deg, alt_m: g.alt_m }),
+        geodetic: Some(GeoPoint {
+            lat_deg: g.lat_deg,
+            lon_deg: g.lon_deg,
+            alt_m: g.alt_m,
+        }),
         height_agl_m: None,
         orientation,
         covariance: None,
@@ -135,7 +158,12 @@ pub fn fix_to_pose(fix: &GpsFix, robot: &str, orientation: [f64; 4], stamp_ns: i
 
 /// Reads NMEA lines from `reader`, calling `on_pose` for every newly accepted fix. Stamps are
 /// the receiver's UTC when it gave a date (RMC), else the arrival time.
-pub fn read_nmea<R: BufRead>(reader: R, robot: &str, orientation: [f64; 4], mut on_pose: impl FnMut(RobotPose) -> bool) -> u64 {
+pub fn read_nmea<R: BufRead>(
+    reader: R,
+    robot: &str,
+    orientation: [f64; 4],
+    mut on_pose: impl FnMut(RobotPose) -> bool,
+) -> u64 {
     let mut tracker = GpsFixTracker::new(FixTrackerConfig::default());
     let t0 = std::time::Instant::now();
     let mut last: Option<f64> = None;
@@ -151,7 +179,10 @@ pub fn read_nmea<R: BufRead>(reader: R, robot: &str, orientation: [f64; 4], mut 
                 continue;
             }
             last = Some(fix.received_s);
-            let stamp = fix.unix_time_s.map(|s| (s * 1e9) as i64).unwrap_or_else(sarmap_bus::now_ns);
+            let stamp = fix
+                .unix_time_s
+                .map(|s| (s * 1e9) as i64)
+                .unwrap_or_else(sarmap_bus::now_ns);
             if let Some(p) = fix_to_pose(&fix, robot, orientation, stamp) {
                 published += 1;
                 if !on_pose(p) {
@@ -167,7 +198,10 @@ pub fn read_nmea<R: BufRead>(reader: R, robot: &str, orientation: [f64; 4], mut 
 pub fn open_nmea(path: &std::path::Path) -> Result<std::io::BufReader<std::fs::File>, PoseError> {
     std::fs::File::open(path)
         .map(std::io::BufReader::new)
-        .map_err(|e| PoseError::Open { path: path.display().to_string(), detail: e.to_string() })
+        .map_err(|e| PoseError::Open {
+            path: path.display().to_string(),
+            detail: e.to_string(),
+        })
 }
 
 #[cfg(test)]
@@ -177,12 +211,30 @@ mod tests {
 
     #[test]
     fn static_pose_requires_a_position_and_unit_quaternion() {
-        let bad = PoseConfig::Static { position_enu: None, geodetic: None, orientation: identity(), height_agl_m: None };
+        let bad = PoseConfig::Static {
+            position_enu: None,
+            geodetic: None,
+            orientation: identity(),
+            height_agl_m: None,
+        };
         assert!(static_pose(&bad, "r", 0).is_err());
-        let bad_q = PoseConfig::Static { position_enu: Some([0.0; 3]), geodetic: None, orientation: [0.0, 0.0, 0.0, 2.0], height_agl_m: None };
+        let bad_q = PoseConfig::Static {
+            position_enu: Some([0.0; 3]),
+            geodetic: None,
+            orientation: [0.0, 0.0, 0.0, 2.0],
+            height_agl_m: None,
+        };
         assert!(static_pose(&bad_q, "r", 0).is_err());
-        let ok = PoseConfig::Static { position_enu: Some([1.0, 2.0, 3.0]), geodetic: None, orientation: identity(), height_agl_m: Some(3.0) };
-        assert_eq!(static_pose(&ok, "r", 5).unwrap().unwrap().position_enu, Some([1.0, 2.0, 3.0]));
+        let ok = PoseConfig::Static {
+            position_enu: Some([1.0, 2.0, 3.0]),
+            geodetic: None,
+            orientation: identity(),
+            height_agl_m: Some(3.0),
+        };
+        assert_eq!(
+            static_pose(&ok, "r", 5).unwrap().unwrap().position_enu,
+            Some([1.0, 2.0, 3.0])
+        );
     }
 
     #[test]

@@ -65,7 +65,12 @@ impl Letterbox {
     /// fills it rather than stopping at the next stride multiple).
     pub fn new(src_w: u32, src_h: u32, net_w: u32, net_h: u32) -> Result<Self, PreprocessError> {
         if src_w == 0 || src_h == 0 || net_w == 0 || net_h == 0 {
-            return Err(PreprocessError::Degenerate { width: src_w, height: src_h, net_w, net_h });
+            return Err(PreprocessError::Degenerate {
+                width: src_w,
+                height: src_h,
+                net_w,
+                net_h,
+            });
         }
         let r = (net_w as f64 / src_w as f64).min(net_h as f64 / src_h as f64);
         let new_w = ((src_w as f64 * r).round() as u32).clamp(1, net_w);
@@ -75,7 +80,17 @@ impl Letterbox {
         // Ultralytics rounds (d - 0.1) so odd padding puts the extra pixel right/bottom.
         let pad_x = (dw - 0.1).round().max(0.0);
         let pad_y = (dh - 0.1).round().max(0.0);
-        Ok(Letterbox { gain: r, pad_x, pad_y, new_w, new_h, src_w, src_h, net_w, net_h })
+        Ok(Letterbox {
+            gain: r,
+            pad_x,
+            pad_y,
+            new_w,
+            new_h,
+            src_w,
+            src_h,
+            net_w,
+            net_h,
+        })
     }
 
     /// Network pixel -> original pixel (not clipped).
@@ -131,7 +146,12 @@ impl Preprocessor {
         let lb = Letterbox::new(width, height, net_w, net_h)?;
         let expected = width as usize * height as usize * 3;
         if rgb.len() != expected {
-            return Err(PreprocessError::BufferSize { got: rgb.len(), expected, width, height });
+            return Err(PreprocessError::BufferSize {
+                got: rgb.len(),
+                expected,
+                width,
+                height,
+            });
         }
         let key = (width, height, lb.new_w, lb.new_h);
         if self.key != key || self.xs.is_empty() {
@@ -223,7 +243,16 @@ mod tests {
 
     #[test]
     fn wrong_buffer_size_is_an_error() {
-        let err = Preprocessor::new().run(&[0u8; 10], 4, 4, 8, 8, &mut Vec::new()).unwrap_err();
-        assert!(matches!(err, PreprocessError::BufferSize { got: 10, expected: 48, .. }));
+        let err = Preprocessor::new()
+            .run(&[0u8; 10], 4, 4, 8, 8, &mut Vec::new())
+            .unwrap_err();
+        assert!(matches!(
+            err,
+            PreprocessError::BufferSize {
+                got: 10,
+                expected: 48,
+                ..
+            }
+        ));
     }
 }

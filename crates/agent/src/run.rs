@@ -41,7 +41,14 @@ impl RunStats {
     pub fn mean_ms(&self) -> [f64; 5] {
         let n = self.processed.max(1) as f64 * 1e6;
         let t = &self.total;
-        [t.decode_ns, t.preprocess_ns, t.inference_ns, t.postprocess_ns, t.publish_ns].map(|v| v as f64 / n)
+        [
+            t.decode_ns,
+            t.preprocess_ns,
+            t.inference_ns,
+            t.postprocess_ns,
+            t.publish_ns,
+        ]
+        .map(|v| v as f64 / n)
     }
 }
 
@@ -51,12 +58,20 @@ fn class_ids(names: &[String], wanted: &[String]) -> anyhow::Result<Option<Vec<u
     }
     wanted
         .iter()
-        .map(|w| names.iter().position(|n| n == w).with_context(|| format!("detect.classes: the model has no class {w:?} (it has {names:?})")))
+        .map(|w| {
+            names.iter().position(|n| n == w).with_context(|| {
+                format!("detect.classes: the model has no class {w:?} (it has {names:?})")
+            })
+        })
         .collect::<anyhow::Result<Vec<_>>>()
         .map(Some)
 }
 
-fn spawn_pose(cfg: &AgentConfig, session: &sarmap_bus::zenoh::Session, tx: watch::Sender<Option<RobotPose>>) -> anyhow::Result<()> {
+fn spawn_pose(
+    cfg: &AgentConfig,
+    session: &sarmap_bus::zenoh::Session,
+    tx: watch::Sender<Option<RobotPose>>,
+) -> anyhow::Result<()> {
     let robot = cfg.robot.clone();
     match &cfg.pose {
         PoseConfig::None => {}
@@ -67,9 +82,11 @@ fn spawn_pose(cfg: &AgentConfig, session: &sarmap_bus::zenoh::Session, tx: watch
         PoseConfig::Nmea { path, orientation } => {
             let reader = pose::open_nmea(path)?;
             let q = *orientation;
-            std::thread::Builder::new().name("sarmap-nmea".into()).spawn(move || {
-                pose::read_nmea(reader, &robot, q, |p| tx.send(Some(p)).is_ok());
-            })?;
+            std::thread::Builder::new()
+                .name("sarmap-nmea".into())
+                .spawn(move || {
+                    pose::read_nmea(reader, &robot, q, |p| tx.send(Some(p)).is_ok());
+                })?;
         }
         PoseConfig::Zenoh { key } => {
             let session = session.clone();
@@ -83,7 +100,9 @@ fn spawn_pose(cfg: &AgentConfig, session: &sarmap_bus::zenoh::Session, tx: watch
                     }
                 };
                 while let Some(s) = sub.rx.recv().await {
-                    let enc = s.encoding.unwrap_or_else(|| sarmap_protocol::Encoding::sniff(&s.payload));
+                    let enc = s
+                        .encoding
+                        .unwrap_or_else(|| sarmap_protocol::Encoding::sniff(&s.payload));
                     match sarmap_protocol::decode::<RobotPose>(&s.payload, Some(enc), "RobotPose") {
                         Ok(mut p) => {
                             p.robot = robot.clone();
@@ -101,11 +120,15 @@ fn spawn_pose(cfg: &AgentConfig, session: &sarmap_bus::zenoh::Session, tx: watch
 }
 
 /// Runs the agent until the source ends or `shutdown` resolves.
-pub async fn run(cfg: AgentConfig, shutdown: impl std::future::Future<Output = ()>) -> anyhow::Result<RunStats> {
+pub async fn run(
+    cfg: AgentConfig,
+    shutdown: impl std::future::Future<Output = ()>,
+) -> anyhow::Result<RunStats> {
     let started = Instant::now();
     let enc = cfg.wire_encoding()?;
     let session = sarmap_bus::open(&cfg.zenoh).await?;
-    let publisher = Publisher::new(session.clone(), &cfg.mission, enc).drop_detections_when_congested(true);
+    let publisher =
+        Publisher::new(session.clone(), &cfg.mission, enc).drop_detections_when_congested(true);
     if !cfg.zenoh.connect.is_empty() {
         wait_for_link(&session, Duration::from_secs_f64(cfg.connect_wait_s)).await;
     }
@@ -118,7 +141,13 @@ pub async fn run(cfg: AgentConfig, shutdown: impl std::future::Future<Output = (
     let pcfg = PipelineConfig {
         robot: cfg.robot.clone(),
         camera: cfg.camera.clone(),
-        decode: DecodeConfig { conf: d.conf, iou: d.iou, max_det: d.max_det, classes, agnostic: d.agnostic },
+        decode: DecodeConfig {
+            conf: d.conf,
+            iou: d.iou,
+            max_det: d.max_det,
+            classes,
+            agnostic: d.agnostic,
+        },
         keypoint_min_conf: d.keypoint_min_conf,
         undistort: None,
     };
@@ -133,32 +162,34 @@ pub async fn run(cfg: AgentConfig, shutdown: impl std::future::Future<Output = (
     let cam_cfg = cfg.camera_model.clone();
     let frame_errors = Arc::new(std::sync::atomic::AtomicU64::new(0));
     let fe = frame_errors.clone();
-    let infer = std::thread::Builder::new().name("sarmap-infer".into()).spawn(move || -> anyhow::Result<()> {
-        let mut pipe = Pipeline::new(model, pcfg);
-        let mut size = None;
-        while let Some(frame) = mailbox.take() {
-            if size != Some((frame.width, frame.height)) {
-                size = Some((frame.width, frame.height));
-                let cam = config::camera_model(&cam_cfg, frame.width, frame.height)?;
-                let mut pc = pipe_cfg(&pipe);
-                pc.undistort = if cam_cfg.undistort_points { cam.clone() } else { None };
-                pipe = Pipeline::new(pipe.model, pc);
-                let _ = cam_tx.blocking_send((frame.width, frame.height));
-            }
-            match pipe.process(&frame) {
-                Ok(r) => {
-                    if tx.blocking_send(r).is_err() {
-                        break;
+    let infer = std::thread::Builder::new()
+        .name("sarmap-infer".into())
+        .spawn(move || -> anyhow::Result<()> {
+            let mut pipe = Pipeline::new(model, pcfg);
+            let mut size = None;
+            while let Some(frame) = mailbox.take() {
+                if size != Some((frame.width, frame.height)) {
+                    size = Some((frame.width, frame.height));
+                    let cam = config::camera_model(&cam_cfg, frame.width, frame.height)?;
+                    let mut pc = pipe_cfg(&pipe);
+                    pc.undistort = if cam_cfg.undistort_points { cam } else { None };
+                    pipe = Pipeline::new(pipe.model, pc);
+                    let _ = cam_tx.blocking_send((frame.width, frame.height));
+                }
+                match pipe.process(&frame) {
+                    Ok(r) => {
+                        if tx.blocking_send(r).is_err() {
+                            break;
+                        }
+                    }
+                    Err(e) => {
+                        fe.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        tracing::warn!(frame = frame.index, error = %e, "frame failed");
                     }
                 }
-                Err(e) => {
-                    fe.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                    tracing::warn!(frame = frame.index, error = %e, "frame failed");
-                }
             }
-        }
-        Ok(())
-    })?;
+            Ok(())
+        })?;
 
     let mut stats = RunStats::default();
     let mut camera: Option<CameraInfo> = None;
@@ -212,7 +243,9 @@ pub async fn run(cfg: AgentConfig, shutdown: impl std::future::Future<Output = (
     stats.dropped = capture.mailbox.dropped();
     drop(rx);
     let cap = capture.join();
-    let inf = infer.join().map_err(|_| anyhow::anyhow!("inference thread panicked"))?;
+    let inf = infer
+        .join()
+        .map_err(|_| anyhow::anyhow!("inference thread panicked"))?;
     stats.frame_errors = frame_errors.load(std::sync::atomic::Ordering::Relaxed);
     stats.wall = started.elapsed();
     cap?;
@@ -232,7 +265,10 @@ async fn wait_for_link(session: &sarmap_bus::zenoh::Session, max: Duration) {
         }
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
-    tracing::warn!(waited_s = max.as_secs_f64(), "no Zenoh peer or router connected yet; publishing anyway (Zenoh keeps retrying)");
+    tracing::warn!(
+        waited_s = max.as_secs_f64(),
+        "no Zenoh peer or router connected yet; publishing anyway (Zenoh keeps retrying)"
+    );
 }
 
 fn pipe_cfg(p: &Pipeline) -> PipelineConfig {

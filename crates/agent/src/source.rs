@@ -14,7 +14,9 @@ use thiserror::Error;
 #[derive(Debug, Error)]
 pub enum SourceError {
     /// `ffmpeg`/`ffprobe` is not installed.
-    #[error("`{tool}` not found on PATH ({detail}). Fix: install it (Debian: `apt-get install -y ffmpeg`)")]
+    #[error(
+        "`{tool}` not found on PATH ({detail}). Fix: install it (Debian: `apt-get install -y ffmpeg`)"
+    )]
     NoFfmpeg {
         /// Program name.
         tool: &'static str,
@@ -172,7 +174,10 @@ pub enum SourceConfig {
 }
 
 fn now_ns() -> i64 {
-    SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos() as i64).unwrap_or(0)
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_nanos() as i64)
+        .unwrap_or(0)
 }
 
 fn mtime_ns(p: &Path) -> Option<i64> {
@@ -181,27 +186,52 @@ fn mtime_ns(p: &Path) -> Option<i64> {
 }
 
 /// Decodes a JPEG/PNG into a frame.
-pub fn decode_image(bytes: &[u8], what: &str, index: u64, stamp_ns: i64) -> Result<Frame, SourceError> {
+pub fn decode_image(
+    bytes: &[u8],
+    what: &str,
+    index: u64,
+    stamp_ns: i64,
+) -> Result<Frame, SourceError> {
     let t0 = Instant::now();
     let img = image::load_from_memory(bytes)
-        .map_err(|e| SourceError::Decode { path: what.to_string(), detail: e.to_string() })?
+        .map_err(|e| SourceError::Decode {
+            path: what.to_string(),
+            detail: e.to_string(),
+        })?
         .into_rgb8();
     let (width, height) = img.dimensions();
-    Ok(Frame { index, stamp_ns, width, height, rgb: img.into_raw(), decode_ns: t0.elapsed().as_nanos() as u64 })
+    Ok(Frame {
+        index,
+        stamp_ns,
+        width,
+        height,
+        rgb: img.into_raw(),
+        decode_ns: t0.elapsed().as_nanos() as u64,
+    })
 }
 
 /// Image files of a directory in file-name order.
 pub fn list_images(dir: &Path) -> Result<Vec<PathBuf>, SourceError> {
-    let rd = std::fs::read_dir(dir).map_err(|e| SourceError::Io { what: "read dir", path: dir.display().to_string(), detail: e.to_string() })?;
+    let rd = std::fs::read_dir(dir).map_err(|e| SourceError::Io {
+        what: "read dir",
+        path: dir.display().to_string(),
+        detail: e.to_string(),
+    })?;
     let mut v: Vec<PathBuf> = rd
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| {
-            p.extension().and_then(|e| e.to_str()).map(|e| matches!(e.to_ascii_lowercase().as_str(), "jpg" | "jpeg" | "png")).unwrap_or(false)
+            p.extension()
+                .and_then(|e| e.to_str())
+                .map(|e| matches!(e.to_ascii_lowercase().as_str(), "jpg" | "jpeg" | "png"))
+                .unwrap_or(false)
         })
         .collect();
     v.sort();
     if v.is_empty() {
-        return Err(SourceError::Config(format!("no .jpg/.jpeg/.png files in {}", dir.display())));
+        return Err(SourceError::Config(format!(
+            "no .jpg/.jpeg/.png files in {}",
+            dir.display()
+        )));
     }
     Ok(v)
 }
@@ -239,7 +269,12 @@ pub fn start(cfg: &SourceConfig) -> Result<Capture, SourceError> {
     let stop = Arc::new(AtomicBool::new(false));
     let (mb, st) = (mailbox.clone(), stop.clone());
     let body: Box<dyn FnOnce() -> Result<(), SourceError> + Send> = match cfg.clone() {
-        SourceConfig::Directory { path, fps, realtime, repeat } => {
+        SourceConfig::Directory {
+            path,
+            fps,
+            realtime,
+            repeat,
+        } => {
             let files = list_images(&path)?;
             if let Some(f) = fps
                 && !(f > 0.0 && f.is_finite())
@@ -248,18 +283,31 @@ pub fn start(cfg: &SourceConfig) -> Result<Capture, SourceError> {
             }
             Box::new(move || run_directory(files, fps, realtime, repeat.max(1), &mb, &st))
         }
-        SourceConfig::Ffmpeg { url, width, height, realtime } => {
+        SourceConfig::Ffmpeg {
+            url,
+            width,
+            height,
+            realtime,
+        } => {
             let (w, h, fps) = match (width, height) {
                 (Some(w), Some(h)) if w > 0 && h > 0 => (w, h, probe(&url).ok().and_then(|p| p.2)),
                 (None, None) => probe(&url)?,
-                _ => return Err(SourceError::Config("give both width and height, or neither".into())),
+                _ => {
+                    return Err(SourceError::Config(
+                        "give both width and height, or neither".into(),
+                    ));
+                }
             };
             let child = spawn_ffmpeg(&url, width.zip(height), realtime)?;
             let live = realtime || is_live(&url);
             Box::new(move || run_ffmpeg(child, w, h, fps, live, &mb, &st))
         }
         SourceConfig::Mcap { path, topic } => {
-            let bytes = std::fs::read(&path).map_err(|e| SourceError::Io { what: "read", path: path.display().to_string(), detail: e.to_string() })?;
+            let bytes = std::fs::read(&path).map_err(|e| SourceError::Io {
+                what: "read",
+                path: path.display().to_string(),
+                detail: e.to_string(),
+            })?;
             Box::new(move || run_mcap(&bytes, &topic, &mb, &st))
         }
     };
@@ -272,11 +320,25 @@ pub fn start(cfg: &SourceConfig) -> Result<Capture, SourceError> {
             r
         })
         .map_err(|e| SourceError::Config(format!("spawn capture thread: {e}")))?;
-    Ok(Capture { mailbox, stop, thread: Some(thread) })
+    Ok(Capture {
+        mailbox,
+        stop,
+        thread: Some(thread),
+    })
 }
 
-fn run_directory(files: Vec<PathBuf>, fps: Option<f64>, realtime: bool, repeat: u32, mb: &Mailbox, stop: &AtomicBool) -> Result<(), SourceError> {
-    let start_ns = files.first().and_then(|p| mtime_ns(p)).unwrap_or_else(now_ns);
+fn run_directory(
+    files: Vec<PathBuf>,
+    fps: Option<f64>,
+    realtime: bool,
+    repeat: u32,
+    mb: &Mailbox,
+    stop: &AtomicBool,
+) -> Result<(), SourceError> {
+    let start_ns = files
+        .first()
+        .and_then(|p| mtime_ns(p))
+        .unwrap_or_else(now_ns);
     let t0 = Instant::now();
     let mut index = 0u64;
     for _ in 0..repeat {
@@ -294,7 +356,11 @@ fn run_directory(files: Vec<PathBuf>, fps: Option<f64>, realtime: bool, repeat: 
                     std::thread::sleep(wait);
                 }
             }
-            let bytes = std::fs::read(p).map_err(|e| SourceError::Io { what: "read", path: p.display().to_string(), detail: e.to_string() })?;
+            let bytes = std::fs::read(p).map_err(|e| SourceError::Io {
+                what: "read",
+                path: p.display().to_string(),
+                detail: e.to_string(),
+            })?;
             match decode_image(&bytes, &p.display().to_string(), index, stamp) {
                 Ok(f) => mb.put(f, !realtime),
                 Err(e) => tracing::warn!(error = %e, "skipping undecodable image"),
@@ -307,7 +373,12 @@ fn run_directory(files: Vec<PathBuf>, fps: Option<f64>, realtime: bool, repeat: 
 
 fn is_live(url: &str) -> bool {
     let u = url.to_ascii_lowercase();
-    ["rtsp://", "rtsps://", "rtmp://", "udp://", "tcp://", "srt://", "http://", "https://"].iter().any(|p| u.starts_with(p)) || u.starts_with("/dev/video")
+    [
+        "rtsp://", "rtsps://", "rtmp://", "udp://", "tcp://", "srt://", "http://", "https://",
+    ]
+    .iter()
+    .any(|p| u.starts_with(p))
+        || u.starts_with("/dev/video")
 }
 
 fn input_args(url: &str) -> Vec<String> {
@@ -326,15 +397,34 @@ fn input_args(url: &str) -> Vec<String> {
 /// `(width, height, fps)` of the first video stream, by `ffprobe`.
 pub fn probe(url: &str) -> Result<(u32, u32, Option<f64>), SourceError> {
     let mut cmd = Command::new("ffprobe");
-    cmd.args(["-v", "error", "-select_streams", "v:0", "-show_entries", "stream=width,height,avg_frame_rate", "-of", "csv=p=0"]);
+    cmd.args([
+        "-v",
+        "error",
+        "-select_streams",
+        "v:0",
+        "-show_entries",
+        "stream=width,height,avg_frame_rate",
+        "-of",
+        "csv=p=0",
+    ]);
     if url.to_ascii_lowercase().starts_with("rtsp") {
         cmd.args(["-rtsp_transport", "tcp"]);
     }
-    let out = cmd.arg(url).output().map_err(|e| SourceError::NoFfmpeg { tool: "ffprobe", detail: e.to_string() })?;
+    let out = cmd.arg(url).output().map_err(|e| SourceError::NoFfmpeg {
+        tool: "ffprobe",
+        detail: e.to_string(),
+    })?;
     let text = String::from_utf8_lossy(&out.stdout);
     let line = text.lines().next().unwrap_or("");
     let f: Vec<&str> = line.split(',').map(str::trim).collect();
-    let bad = || SourceError::Io { what: "ffprobe", path: url.to_string(), detail: format!("no video stream size in {line:?}; stderr: {}", String::from_utf8_lossy(&out.stderr).trim()) };
+    let bad = || SourceError::Io {
+        what: "ffprobe",
+        path: url.to_string(),
+        detail: format!(
+            "no video stream size in {line:?}; stderr: {}",
+            String::from_utf8_lossy(&out.stderr).trim()
+        ),
+    };
     let w: u32 = f.first().and_then(|s| s.parse().ok()).ok_or_else(bad)?;
     let h: u32 = f.get(1).and_then(|s| s.parse().ok()).ok_or_else(bad)?;
     let fps = f.get(2).and_then(|s| {
@@ -345,7 +435,11 @@ pub fn probe(url: &str) -> Result<(u32, u32, Option<f64>), SourceError> {
     Ok((w, h, fps))
 }
 
-fn spawn_ffmpeg(url: &str, scale: Option<(u32, u32)>, realtime: bool) -> Result<std::process::Child, SourceError> {
+fn spawn_ffmpeg(
+    url: &str,
+    scale: Option<(u32, u32)>,
+    realtime: bool,
+) -> Result<std::process::Child, SourceError> {
     let mut cmd = Command::new("ffmpeg");
     cmd.args(["-hide_banner", "-loglevel", "error", "-nostdin"]);
     if realtime {
@@ -356,13 +450,29 @@ fn spawn_ffmpeg(url: &str, scale: Option<(u32, u32)>, realtime: bool) -> Result<
         cmd.args(["-vf", &format!("scale={w}:{h}")]);
     }
     cmd.args(["-f", "rawvideo", "-pix_fmt", "rgb24", "-"]);
-    cmd.stdout(Stdio::piped()).stderr(Stdio::inherit()).stdin(Stdio::null());
-    cmd.spawn().map_err(|e| SourceError::NoFfmpeg { tool: "ffmpeg", detail: e.to_string() })
+    cmd.stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .stdin(Stdio::null());
+    cmd.spawn().map_err(|e| SourceError::NoFfmpeg {
+        tool: "ffmpeg",
+        detail: e.to_string(),
+    })
 }
 
-fn run_ffmpeg(mut child: std::process::Child, w: u32, h: u32, fps: Option<f64>, live: bool, mb: &Mailbox, stop: &AtomicBool) -> Result<(), SourceError> {
+fn run_ffmpeg(
+    mut child: std::process::Child,
+    w: u32,
+    h: u32,
+    fps: Option<f64>,
+    live: bool,
+    mb: &Mailbox,
+    stop: &AtomicBool,
+) -> Result<(), SourceError> {
     let size = w as usize * h as usize * 3;
-    let mut stdout = child.stdout.take().ok_or_else(|| SourceError::Config("ffmpeg stdout not piped".into()))?;
+    let mut stdout = child
+        .stdout
+        .take()
+        .ok_or_else(|| SourceError::Config("ffmpeg stdout not piped".into()))?;
     let start_ns = now_ns();
     let mut index = 0u64;
     let result = loop {
@@ -374,14 +484,30 @@ fn run_ffmpeg(mut child: std::process::Child, w: u32, h: u32, fps: Option<f64>, 
         match stdout.read_exact(&mut buf) {
             Ok(()) => {}
             Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => break Ok(()),
-            Err(e) => break Err(SourceError::Io { what: "read ffmpeg output", path: String::new(), detail: e.to_string() }),
+            Err(e) => {
+                break Err(SourceError::Io {
+                    what: "read ffmpeg output",
+                    path: String::new(),
+                    detail: e.to_string(),
+                });
+            }
         }
         // Live streams: the arrival time is the best capture time we have. Files: nominal rate.
         let stamp = match (live, fps) {
             (false, Some(f)) => start_ns + (index as f64 * 1e9 / f) as i64,
             _ => now_ns(),
         };
-        mb.put(Frame { index, stamp_ns: stamp, width: w, height: h, rgb: buf, decode_ns: t0.elapsed().as_nanos() as u64 }, !live);
+        mb.put(
+            Frame {
+                index,
+                stamp_ns: stamp,
+                width: w,
+                height: h,
+                rgb: buf,
+                decode_ns: t0.elapsed().as_nanos() as u64,
+            },
+            !live,
+        );
         index += 1;
     };
     let _ = child.kill();
@@ -394,19 +520,28 @@ fn run_ffmpeg(mut child: std::process::Child, w: u32, h: u32, fps: Option<f64>, 
 pub fn find_image(payload: &[u8]) -> Option<&[u8]> {
     const JPEG: &[u8] = &[0xFF, 0xD8, 0xFF];
     const PNG: &[u8] = &[0x89, b'P', b'N', b'G'];
-    let pos = payload.windows(3).position(|w| w == JPEG).or_else(|| payload.windows(4).position(|w| w == PNG))?;
+    let pos = payload
+        .windows(3)
+        .position(|w| w == JPEG)
+        .or_else(|| payload.windows(4).position(|w| w == PNG))?;
     Some(&payload[pos..])
 }
 
 fn run_mcap(bytes: &[u8], topic: &str, mb: &Mailbox, stop: &AtomicBool) -> Result<(), SourceError> {
-    let stream = mcap::MessageStream::new(bytes).map_err(|e| SourceError::Decode { path: "mcap".into(), detail: e.to_string() })?;
+    let stream = mcap::MessageStream::new(bytes).map_err(|e| SourceError::Decode {
+        path: "mcap".into(),
+        detail: e.to_string(),
+    })?;
     let mut index = 0u64;
     let mut seen = false;
     for m in stream {
         if stop.load(Ordering::Relaxed) {
             break;
         }
-        let m = m.map_err(|e| SourceError::Decode { path: "mcap".into(), detail: e.to_string() })?;
+        let m = m.map_err(|e| SourceError::Decode {
+            path: "mcap".into(),
+            detail: e.to_string(),
+        })?;
         if m.channel.topic != topic {
             continue;
         }
@@ -422,7 +557,9 @@ fn run_mcap(bytes: &[u8], topic: &str, mb: &Mailbox, stop: &AtomicBool) -> Resul
         index += 1;
     }
     if !seen {
-        return Err(SourceError::Config(format!("no messages on topic {topic:?} in the mcap file")));
+        return Err(SourceError::Config(format!(
+            "no messages on topic {topic:?} in the mcap file"
+        )));
     }
     Ok(())
 }
@@ -433,7 +570,14 @@ mod tests {
     use super::*;
 
     fn frame(i: u64) -> Frame {
-        Frame { index: i, stamp_ns: i as i64, width: 1, height: 1, rgb: vec![0; 3], decode_ns: 0 }
+        Frame {
+            index: i,
+            stamp_ns: i as i64,
+            width: 1,
+            height: 1,
+            rgb: vec![0; 3],
+            decode_ns: 0,
+        }
     }
 
     #[test]

@@ -10,7 +10,11 @@ use sarmap_protocol::Message;
 use serde_json::json;
 
 fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
 }
 
 /// The Ultralytics photos when the lead's install script unpacked them, else generated images
@@ -26,7 +30,9 @@ fn frames_dir(dir: &std::path::Path) -> Vec<(u32, u32)> {
         } else {
             eprintln!("note: {} missing, using a generated image", src.display());
             let (w, h) = if i == 0 { (810, 1080) } else { (1280, 720) };
-            let img = image::RgbImage::from_fn(w, h, |x, y| image::Rgb([(x % 256) as u8, (y % 256) as u8, 128]));
+            let img = image::RgbImage::from_fn(w, h, |x, y| {
+                image::Rgb([(x % 256) as u8, (y % 256) as u8, 128])
+            });
             img.save(&dst).unwrap();
         }
         let img = image::open(&dst).unwrap();
@@ -37,7 +43,9 @@ fn frames_dir(dir: &std::path::Path) -> Vec<(u32, u32)> {
 
 #[test]
 fn folder_of_photos_to_zenoh_subscriber() {
-    let Some((lib, py)) = common::externals() else { return };
+    let Some((lib, py)) = common::externals() else {
+        return;
+    };
     let dir = tempfile::tempdir().unwrap();
     let frames = dir.path().join("frames");
     std::fs::create_dir(&frames).unwrap();
@@ -47,7 +55,12 @@ fn folder_of_photos_to_zenoh_subscriber() {
         col.extend([300.0 + k as f32, 250.0 + k as f32, 0.8]);
     }
     let out = common::output_json(56, 3, &[(0, col)], 0.0);
-    let model = common::spec_model(&py, dir.path(), "pose", &json!({"task": "pose", "names": ["person"], "kpt_shape": [17, 3], "output": out}));
+    let model = common::spec_model(
+        &py,
+        dir.path(),
+        "pose",
+        &json!({"task": "pose", "names": ["person"], "kpt_shape": [17, 3], "output": out}),
+    );
 
     let (sub_port, agent_port) = (free_port(), free_port());
     let cfg_text = format!(
@@ -83,24 +96,62 @@ position_enu = [1.0, 2.0, 30.0]
 
     let rt = tokio::runtime::Runtime::new().unwrap();
     let msgs = rt.block_on(async {
-        let session = sarmap_bus::open(&sarmap_bus::BusConfig::loopback(sub_port, &[])).await.unwrap();
-        let mut sub = sarmap_bus::subscribe(&session, &sarmap_protocol::keys::mission_selector("m1"), 64).await.unwrap();
-        let stats = sarmap_agent::run::run(cfg, std::future::pending()).await.unwrap();
+        let session = sarmap_bus::open(&sarmap_bus::BusConfig::loopback(sub_port, &[]))
+            .await
+            .unwrap();
+        let mut sub =
+            sarmap_bus::subscribe(&session, &sarmap_protocol::keys::mission_selector("m1"), 64)
+                .await
+                .unwrap();
+        let stats = sarmap_agent::run::run(cfg, std::future::pending())
+            .await
+            .unwrap();
         assert_eq!((stats.processed, stats.dropped, stats.published), (2, 0, 2));
         let mut msgs = Vec::new();
         let deadline = tokio::time::Instant::now() + Duration::from_secs(5);
-        while msgs.iter().filter(|m| matches!(m, Message::Detections(_))).count() < 2 {
-            let Ok(Some(s)) = tokio::time::timeout_at(deadline, sub.rx.recv()).await else { break };
+        while msgs
+            .iter()
+            .filter(|m| matches!(m, Message::Detections(_)))
+            .count()
+            < 2
+        {
+            let Ok(Some(s)) = tokio::time::timeout_at(deadline, sub.rx.recv()).await else {
+                break;
+            };
             let (_, m) = sarmap_protocol::decode_message(&s.key, &s.payload, s.encoding).unwrap();
             msgs.push(m);
         }
         msgs
     });
-    let dets: Vec<_> = msgs.iter().filter_map(|m| if let Message::Detections(d) = m { Some(d) } else { None }).collect();
+    let dets: Vec<_> = msgs
+        .iter()
+        .filter_map(|m| {
+            if let Message::Detections(d) = m {
+                Some(d)
+            } else {
+                None
+            }
+        })
+        .collect();
     assert_eq!(dets.len(), 2, "got {msgs:?}");
-    let cams: Vec<_> = msgs.iter().filter_map(|m| if let Message::Camera(c) = m { Some((c.width, c.height)) } else { None }).collect();
-    assert!(cams.contains(&sizes[0]) && cams.contains(&sizes[1]), "camera model on start and on size change: {cams:?}");
-    assert!(msgs.iter().any(|m| matches!(m, Message::Pose(p) if p.position_enu == Some([1.0, 2.0, 30.0]))));
+    let cams: Vec<_> = msgs
+        .iter()
+        .filter_map(|m| {
+            if let Message::Camera(c) = m {
+                Some((c.width, c.height))
+            } else {
+                None
+            }
+        })
+        .collect();
+    assert!(
+        cams.contains(&sizes[0]) && cams.contains(&sizes[1]),
+        "camera model on start and on size change: {cams:?}"
+    );
+    assert!(
+        msgs.iter()
+            .any(|m| matches!(m, Message::Pose(p) if p.position_enu == Some([1.0, 2.0, 30.0])))
+    );
     for (i, d) in dets.iter().enumerate() {
         assert_eq!(d.frame, i as u64);
         assert_eq!((d.image_width, d.image_height), sizes[i]);
@@ -111,8 +162,18 @@ position_enu = [1.0, 2.0, 30.0]
         let py = ((640.0 - (h * g).round()) / 2.0 - 0.1).round();
         let det = &d.detections[0];
         assert_eq!(d.detections.len(), 1);
-        let want = [(270.0 - px) / g, (220.0 - py) / g, (370.0 - px) / g, (420.0 - py) / g];
-        let got = [det.bbox.x_min, det.bbox.y_min, det.bbox.x_max, det.bbox.y_max];
+        let want = [
+            (270.0 - px) / g,
+            (220.0 - py) / g,
+            (370.0 - px) / g,
+            (420.0 - py) / g,
+        ];
+        let got = [
+            det.bbox.x_min,
+            det.bbox.y_min,
+            det.bbox.x_max,
+            det.bbox.y_max,
+        ];
         for (a, b) in got.iter().zip(want) {
             assert!((a - b).abs() < 1e-3, "{got:?} vs {want:?}");
         }

@@ -49,9 +49,15 @@ pub fn ort_lib() -> Option<PathBuf> {
 
 /// Python with `onnx`: SARMAP_PYTHON, else the repo venv.
 pub fn python() -> Option<PathBuf> {
-    let p = std::env::var_os("SARMAP_PYTHON").map(PathBuf::from).unwrap_or_else(|| repo().join(".venv/bin/python"));
+    let p = std::env::var_os("SARMAP_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repo().join(".venv/bin/python"));
     if p.is_file() {
-        let ok = std::process::Command::new(&p).args(["-c", "import onnx"]).output().map(|o| o.status.success()).unwrap_or(false);
+        let ok = std::process::Command::new(&p)
+            .args(["-c", "import onnx"])
+            .output()
+            .map(|o| o.status.success())
+            .unwrap_or(false);
         if ok {
             return Some(p);
         }
@@ -79,12 +85,21 @@ pub fn spec_model(py: &Path, dir: &Path, name: &str, spec: &serde_json::Value) -
         .arg(&out)
         .output()
         .unwrap();
-    assert!(o.status.success(), "make_models.py failed: {}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "make_models.py failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     out
 }
 
 /// An output tensor [1, C, N] filled with `fill`, as nested JSON lists, from per-anchor columns.
-pub fn output_json(channels: usize, anchors: usize, columns: &[(usize, Vec<f32>)], fill: f32) -> serde_json::Value {
+pub fn output_json(
+    channels: usize,
+    anchors: usize,
+    columns: &[(usize, Vec<f32>)],
+    fill: f32,
+) -> serde_json::Value {
     let mut t = vec![vec![fill; anchors]; channels];
     for (a, col) in columns {
         assert_eq!(col.len(), channels);
@@ -97,5 +112,12 @@ pub fn output_json(channels: usize, anchors: usize, columns: &[(usize, Vec<f32>)
 
 /// A solid RGB frame.
 pub fn frame(w: u32, h: u32, index: u64) -> sarmap_agent::source::Frame {
-    sarmap_agent::source::Frame { index, stamp_ns: 1_700_000_000_000_000_000 + index as i64, width: w, height: h, rgb: vec![90; (w * h * 3) as usize], decode_ns: 0 }
+    sarmap_agent::source::Frame {
+        index,
+        stamp_ns: 1_700_000_000_000_000_000 + index as i64,
+        width: w,
+        height: h,
+        rgb: vec![90; (w * h * 3) as usize],
+        decode_ns: 0,
+    }
 }
