@@ -1,1 +1,767 @@
-//! The sarmap base-station server: Zenoh ingest, fusion, durable record, HTTP API and live push.
+//! The sarmap base-station server: Zenoh ingest, the fusion pipeline, the durable mission
+//! record, the HTTP API and live push.
+//!
+//! One task, the *sequencer*, owns the mission record and is the only writer of the map: Zenoh
+//! samples, pipeline ticks and crew actions all pass through it, so the order in the record is
+//! the order the map saw, and a replay of the record rebuilds the same map. Per batch it
+//! decodes and validates, appends what was accepted to the record, waits for the commit, and only
+//! then applies the batch to the in-memory [`Fusion`]: "accepted" means "durable".
+//!
+//! HTTP handlers read the map under a short lock (always current); pushes to Zenoh, WebSocket
+//! and SSE go out at a bounded rate from a separate task, so a slow network or client never
+//! slows ingest.
+
+pub mod config;
+pub mod demo;
+pub mod geojson;
+pub mod http;
+pub mod metrics;
+pub mod openapi;
+
+pub use config::{ConfigError, ServerConfig};
+pub use metrics::Metrics;
+
+use sarmap_bus::{QueueStats, RawSample};
+use sarmap_fusion::{CrewAction, Fusion, FusionError};
+use sarmap_protocol::keys::{ServerTopic, server_key};
+use sarmap_protocol::{
+    PROTOCOL_VERSION, RobotState, RobotsSnapshot, TerrainSnapshot, Victim, VictimsSnapshot,
+    decode_message,
+};
+use sarmap_store::{Entry, Observation, RecordStats, Store};
+use serde::Serialize;
+use std::collections::HashMap;
+use std::net::SocketAddr;
+use std::sync::atomic::Ordering;
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+use thiserror::Error;
+use tokio::sync::{broadcast, mpsc, oneshot, watch};
+use tokio::task::JoinHandle;
+
+/// Errors starting or running the server.
+#[derive(Debug, Error)]
+pub enum ServerError {
+    /// The configuration is invalid.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// The mission record failed.
+    #[error(transparent)]
+    Store(#[from] sarmap_store::StoreError),
+    /// The fusion pipeline refused its configuration.
+    #[error("fusion pipeline: {0}")]
+    Fusion(#[from] FusionError),
+    /// Zenoh failed.
+    #[error(transparent)]
+    Bus(#[from] sarmap_bus::BusError),
+    /// Binding the HTTP listener failed.
+    #[error("binding HTTP on {addr}: {source}")]
+    Bind {
+        /// Address.
+        addr: String,
+        /// OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The demo mission could not be built.
+    #[error("demo mission: {0}")]
+    Demo(String),
+}
+
+/// Why a crew action was refused (mapped to HTTP status codes by [`http`]).
+#[derive(Debug, Error)]
+pub enum ActionError {
+    /// No victim with that id.
+    #[error("no victim with id {0}")]
+    UnknownVictim(u64),
+    /// The action is malformed.
+    #[error("{0}")]
+    Bad(String),
+    /// The record could not be written; nothing changed.
+    #[error("mission record: {0}")]
+    Store(String),
+    /// The server is shutting down.
+    #[error("server is shutting down")]
+    Closed,
+}
+
+/// A request to the sequencer.
+enum Command {
+    Crew {
+        action: CrewAction,
+        reply: oneshot::Sender<Result<Victim, ActionError>>,
+    },
+}
+
+/// One push of the live map.
+#[derive(Debug, Clone, Serialize)]
+#[serde(tag = "type", content = "data", rename_all = "snake_case")]
+pub enum LiveMessage {
+    /// The victim list.
+    Victims(VictimsSnapshot),
+    /// The robot list.
+    Robots(RobotsSnapshot),
+    /// The terrain grid.
+    Terrain(TerrainSnapshot),
+}
+
+/// State shared by the sequencer, the HTTP handlers and the publisher.
+pub struct Shared {
+    /// Configuration in effect.
+    pub cfg: ServerConfig,
+    fusion: Mutex<Fusion>,
+    /// Metrics.
+    pub metrics: Metrics,
+    /// Live pushes, already serialised as JSON (`{"type": …, "data": …}`).
+    pub live: broadcast::Sender<Arc<str>>,
+    cmd: mpsc::Sender<Command>,
+    record: Mutex<RecordStats>,
+    queue: Mutex<Option<Arc<QueueStats>>>,
+    /// Server start, ns since the Unix epoch.
+    pub started_ns: i64,
+    /// Entries replayed from the record at start.
+    pub replayed: u64,
+}
+
+impl Shared {
+    /// The map, locked (keep the guard short: ingest waits on it).
+    pub fn fusion(&self) -> MutexGuard<'_, Fusion> {
+        self.fusion.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Record counts as of the last commit.
+    pub fn record_stats(&self) -> RecordStats {
+        *self.record.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Current victim list.
+    pub fn victims_snapshot(&self) -> VictimsSnapshot {
+        let f = self.fusion();
+        snapshot_victims(&self.cfg.mission, &f)
+    }
+
+    /// Current robot list, with the server's own rejections (undecodable messages) included and
+    /// configured robots that have not spoken yet listed.
+    pub fn robots_snapshot(&self) -> RobotsSnapshot {
+        let f = self.fusion();
+        snapshot_robots(&self.cfg, &self.metrics, &f)
+    }
+
+    /// Current terrain grid, if any marker was mapped.
+    pub fn terrain_snapshot(&self) -> Option<TerrainSnapshot> {
+        self.fusion().terrain()
+    }
+
+    /// Records and applies a crew action through the sequencer; returns the updated victim.
+    pub async fn crew_action(&self, action: CrewAction) -> Result<Victim, ActionError> {
+        let (reply, rx) = oneshot::channel();
+        self.cmd
+            .send(Command::Crew { action, reply })
+            .await
+            .map_err(|_| ActionError::Closed)?;
+        rx.await.map_err(|_| ActionError::Closed)?
+    }
+
+    pub(crate) fn sync_queue_metrics(&self) {
+        if let Some(q) = self
+            .queue
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .as_ref()
+        {
+            self.metrics
+                .queue_received
+                .store(q.received.load(Ordering::Relaxed), Ordering::Relaxed);
+            self.metrics
+                .queue_dropped
+                .store(q.dropped.load(Ordering::Relaxed), Ordering::Relaxed);
+        }
+    }
+}
+
+fn stamp_or_zero(f: &Fusion) -> i64 {
+    f.newest_stamp_ns().max(0)
+}
+
+fn snapshot_victims(mission: &str, f: &Fusion) -> VictimsSnapshot {
+    VictimsSnapshot {
+        v: PROTOCOL_VERSION,
+        mission: mission.to_string(),
+        stamp_ns: stamp_or_zero(f),
+        victims: f.victims(),
+    }
+}
+
+fn snapshot_robots(cfg: &ServerConfig, metrics: &Metrics, f: &Fusion) -> RobotsSnapshot {
+    let mut robots: Vec<RobotState> = f.robots();
+    for r in &mut robots {
+        r.rejected += metrics.rejected_by(&r.robot);
+    }
+    for rc in &cfg.robots {
+        if !robots.iter().any(|r| r.robot == rc.id) {
+            robots.push(RobotState {
+                robot: rc.id.clone(),
+                kind: rc.kind.as_str().to_string(),
+                position_enu: None,
+                orientation: None,
+                heading_deg: None,
+                pose_source: None,
+                last_seen_ns: None,
+                accepted: 0,
+                rejected: metrics.rejected_by(&rc.id),
+                cameras: rc.cameras.iter().map(|c| c.camera.clone()).collect(),
+            });
+        }
+    }
+    robots.sort_by(|a, b| a.robot.cmp(&b.robot));
+    RobotsSnapshot {
+        v: PROTOCOL_VERSION,
+        mission: cfg.mission.clone(),
+        stamp_ns: sarmap_bus::now_ns(),
+        robots,
+    }
+}
+
+/// Logs a rejection at most once per interval per (robot, reason), with the count suppressed.
+struct RejectLog {
+    interval: Duration,
+    last: HashMap<(String, String), (Instant, u64)>,
+}
+
+impl RejectLog {
+    fn note(&mut self, robot: &str, reason: &str, detail: &dyn std::fmt::Display) {
+        let now = Instant::now();
+        let key = (robot.to_string(), reason.to_string());
+        match self.last.get_mut(&key) {
+            Some((at, suppressed)) if now.duration_since(*at) < self.interval => *suppressed += 1,
+            Some((at, suppressed)) => {
+                tracing::warn!(robot, reason, more = *suppressed, "rejected: {detail}");
+                *at = now;
+                *suppressed = 0;
+            }
+            None => {
+                tracing::warn!(robot, reason, "rejected: {detail}");
+                self.last.insert(key, (now, 0));
+            }
+        }
+    }
+}
+
+/// The sequencer's state; runs on the blocking pool (SQLite and fusion are CPU/disk work).
+struct Core {
+    store: Store,
+    shared: Arc<Shared>,
+    rejects: RejectLog,
+}
+
+/// Robot id claimed by a key that may not parse (for counting hostile traffic).
+fn claimed_robot(key: &str) -> String {
+    let parts: Vec<&str> = key.split('/').collect();
+    match parts.get(3) {
+        Some(r) if sarmap_protocol::validate::is_valid_id(r) => (*r).to_string(),
+        _ => "_invalid".to_string(),
+    }
+}
+
+impl Core {
+    fn reject(&mut self, robot: &str, reason: &str, detail: &dyn std::fmt::Display) {
+        self.shared.metrics.reject(robot, reason);
+        self.rejects.note(robot, reason, detail);
+    }
+
+    /// Decodes, records, then applies one batch of samples followed by a tick at `now_ns`.
+    fn process_samples(&mut self, batch: Vec<RawSample>, now_ns: i64) {
+        let mission = self.shared.cfg.mission.clone();
+        let mut entries = Vec::with_capacity(batch.len() + 1);
+        let mut msgs = Vec::with_capacity(batch.len());
+        for s in batch {
+            match decode_message(&s.key, &s.payload, s.encoding) {
+                Err(e) => {
+                    let robot = claimed_robot(&s.key);
+                    self.reject(&robot, e.reason_label(), &e);
+                }
+                Ok((k, _)) if k.mission != mission => {
+                    let robot = k.robot.clone();
+                    self.reject(&robot, "wrong_mission", &format!("key {}", s.key));
+                }
+                Ok((_, msg)) => {
+                    entries.push(Entry::Observation(Observation {
+                        key: s.key,
+                        payload: s.payload,
+                        encoding: s.encoding,
+                        recv_ns: s.recv_ns,
+                        stamp_ns: msg.stamp_ns(),
+                        robot: msg.robot().to_string(),
+                        kind: msg.kind().to_string(),
+                    }));
+                    msgs.push((msg, s.recv_ns));
+                }
+            }
+        }
+        entries.push(Entry::Tick { now_ns });
+        if !self.commit(&entries) {
+            return;
+        }
+        let m = &self.shared.metrics;
+        let mut fusion = self.shared.fusion();
+        let mut rejected = Vec::new();
+        let mut applied_stamps = Vec::with_capacity(msgs.len());
+        for (msg, recv_ns) in &msgs {
+            match fusion.ingest(msg, *recv_ns) {
+                Ok(outcome) => {
+                    m.accept(msg.robot(), outcome.kind);
+                    if let sarmap_protocol::Message::Detections(d) = msg {
+                        m.detections
+                            .fetch_add(d.detections.len() as u64, Ordering::Relaxed);
+                    }
+                    applied_stamps.push((msg.stamp_ns(), *recv_ns));
+                }
+                Err(r) => rejected.push(r),
+            }
+        }
+        fusion.advance(now_ns);
+        drop(fusion);
+        let done = sarmap_bus::now_ns();
+        for (stamp, recv) in applied_stamps {
+            m.recv_to_applied.observe_ns(done - recv);
+            m.stamp_to_applied.observe_ns(done - stamp);
+        }
+        m.batches.fetch_add(1, Ordering::Relaxed);
+        for r in rejected {
+            // Fusion already counts per robot; the server's metric carries the same label.
+            self.reject(&r.robot.clone(), r.reason, &r.detail);
+        }
+    }
+
+    /// Appends; on failure counts it and returns false (nothing is applied).
+    fn commit(&mut self, entries: &[Entry]) -> bool {
+        let t0 = Instant::now();
+        let result = self.store.append(entries);
+        self.shared
+            .metrics
+            .store_commit
+            .observe_ns(t0.elapsed().as_nanos() as i64);
+        match result {
+            Ok(seqs) => {
+                let mut st = self.shared.record.lock().unwrap_or_else(|p| p.into_inner());
+                for e in entries {
+                    match e {
+                        Entry::Observation(_) => st.observations += 1,
+                        Entry::CrewAction { .. } => st.crew_actions += 1,
+                        Entry::Tick { .. } => st.ticks += 1,
+                    }
+                }
+                if let Some(last) = seqs.last() {
+                    st.last_seq = *last;
+                }
+                true
+            }
+            Err(e) => {
+                self.shared
+                    .metrics
+                    .store_errors
+                    .fetch_add(1, Ordering::Relaxed);
+                tracing::error!(
+                    entries = entries.len(),
+                    "mission record append failed, batch not applied: {e}"
+                );
+                false
+            }
+        }
+    }
+
+    fn process_tick(&mut self, now_ns: i64) {
+        if self.commit(&[Entry::Tick { now_ns }]) {
+            self.shared.fusion().advance(now_ns);
+        }
+    }
+
+    fn process_crew(&mut self, action: CrewAction) -> Result<Victim, ActionError> {
+        if action.author.trim().is_empty() {
+            return Err(ActionError::Bad("author must not be empty".into()));
+        }
+        if let sarmap_fusion::CrewActionKind::Note(n) = &action.kind
+            && n.len() > sarmap_fusion::MAX_NOTE_BYTES
+        {
+            return Err(ActionError::Bad(format!(
+                "note is {} bytes, limit {}",
+                n.len(),
+                sarmap_fusion::MAX_NOTE_BYTES
+            )));
+        }
+        if self.shared.fusion().victim(action.victim).is_none() {
+            return Err(ActionError::UnknownVictim(action.victim));
+        }
+        let json = serde_json::to_string(&action).map_err(|e| ActionError::Bad(e.to_string()))?;
+        let entry = Entry::CrewAction {
+            recv_ns: sarmap_bus::now_ns(),
+            json,
+        };
+        if !self.commit(&[entry]) {
+            return Err(ActionError::Store(
+                "append failed; see the server log".into(),
+            ));
+        }
+        self.shared
+            .metrics
+            .crew_actions
+            .fetch_add(1, Ordering::Relaxed);
+        let mut f = self.shared.fusion();
+        match f.apply_crew_action(&action) {
+            Ok(()) => f
+                .victim(action.victim)
+                .ok_or(ActionError::UnknownVictim(action.victim)),
+            // Checked above; a failure here is replayed identically, so the map stays consistent.
+            Err(FusionError::UnknownVictim { id }) => Err(ActionError::UnknownVictim(id)),
+            Err(e) => Err(ActionError::Bad(e.to_string())),
+        }
+    }
+}
+
+/// Rebuilds the map from the record: the same calls, in the same order, as when it was live.
+fn replay(store: &Store, fusion: &mut Fusion, metrics: &Metrics) -> Result<u64, ServerError> {
+    let mut problems = 0u64;
+    let n = store.replay(|rec| match rec.entry {
+        Entry::Observation(o) => match decode_message(&o.key, &o.payload, o.encoding) {
+            Ok((_, msg)) => {
+                if let Ok(outcome) = fusion.ingest(&msg, o.recv_ns) {
+                    metrics.accept(msg.robot(), outcome.kind);
+                }
+            }
+            Err(e) => {
+                problems += 1;
+                tracing::warn!(seq = rec.seq, "recorded observation no longer decodes: {e}");
+            }
+        },
+        Entry::CrewAction { json, .. } => {
+            match serde_json::from_str::<CrewAction>(&json).map_err(|e| e.to_string()) {
+                Ok(a) => {
+                    if let Err(e) = fusion.apply_crew_action(&a) {
+                        tracing::debug!(seq = rec.seq, "recorded crew action refused again: {e}");
+                    }
+                }
+                Err(e) => {
+                    problems += 1;
+                    tracing::warn!(seq = rec.seq, "recorded crew action unreadable: {e}");
+                }
+            }
+        }
+        Entry::Tick { now_ns } => {
+            fusion.advance(now_ns);
+        }
+    })?;
+    if problems > 0 {
+        tracing::warn!(problems, "replay skipped unreadable entries");
+    }
+    Ok(n)
+}
+
+/// Builds the fusion configuration from the server's (top-level keys win over `[fusion]`).
+pub fn fusion_config(cfg: &ServerConfig) -> sarmap_fusion::FusionConfig {
+    let mut f = cfg.fusion.clone();
+    f.mission = cfg.mission.clone();
+    f.origin = cfg.origin;
+    f.robots = cfg.robots.clone();
+    f.accept_unknown_robots = cfg.ingest.accept_unknown_robots;
+    f
+}
+
+/// A running server.
+pub struct Server {
+    /// Address the HTTP API listens on.
+    pub http_addr: SocketAddr,
+    /// Shared state (metrics, map access).
+    pub shared: Arc<Shared>,
+    /// The Zenoh session (the demo publisher and tests may reuse it).
+    pub session: sarmap_bus::zenoh::Session,
+    shutdown: watch::Sender<bool>,
+    tasks: Vec<JoinHandle<()>>,
+}
+
+impl Server {
+    /// Opens the record, replays it, subscribes, and starts serving.
+    pub async fn start(mut cfg: ServerConfig) -> Result<Server, ServerError> {
+        cfg.check()?;
+        let demo_run = if cfg.demo.enabled {
+            let c = cfg.clone();
+            let (run, extra) = tokio::task::spawn_blocking(move || demo::generate(&c))
+                .await
+                .map_err(|e| ServerError::Demo(format!("generator task: {e}")))??;
+            cfg.robots.extend(extra);
+            Some(run)
+        } else {
+            None
+        };
+        let store_cfg = cfg.store.clone();
+        let mission = cfg.mission.clone();
+        let fcfg = fusion_config(&cfg);
+        // Opening and replaying is blocking work (disk, CPU): off the async workers.
+        let opened = tokio::task::spawn_blocking(move || -> Result<_, ServerError> {
+            let mut store = Store::open(&store_cfg.path, store_cfg.durability)?;
+            store.ensure_mission(&mission)?;
+            let mut fusion = Fusion::new(fcfg)?;
+            let metrics = Metrics::default();
+            let t0 = Instant::now();
+            let n = replay(&store, &mut fusion, &metrics)?;
+            let stats = store.stats()?;
+            tracing::info!(
+                entries = n,
+                observations = stats.observations,
+                crew_actions = stats.crew_actions,
+                ms = t0.elapsed().as_millis() as u64,
+                victims = fusion.victims().len(),
+                "mission record replayed from {}",
+                store_cfg.path.display()
+            );
+            Ok((store, fusion, metrics, n, stats))
+        })
+        .await
+        .map_err(|e| ServerError::Demo(format!("replay task: {e}")))??;
+        let (store, fusion, metrics, replayed, stats) = opened;
+        metrics.replayed.store(replayed, Ordering::Relaxed);
+
+        let (cmd_tx, cmd_rx) = mpsc::channel(64);
+        let (live_tx, _) = broadcast::channel(256);
+        let shared = Arc::new(Shared {
+            cfg: cfg.clone(),
+            fusion: Mutex::new(fusion),
+            metrics,
+            live: live_tx,
+            cmd: cmd_tx,
+            record: Mutex::new(stats),
+            queue: Mutex::new(None),
+            started_ns: sarmap_bus::now_ns(),
+            replayed,
+        });
+
+        let session = sarmap_bus::open(&cfg.zenoh).await?;
+        let sub = sarmap_bus::subscribe(
+            &session,
+            &sarmap_protocol::keys::mission_selector(&cfg.mission),
+            cfg.ingest.queue_capacity,
+        )
+        .await?;
+        *shared.queue.lock().unwrap_or_else(|p| p.into_inner()) = Some(sub.stats.clone());
+
+        let listener = tokio::net::TcpListener::bind(&cfg.http.bind)
+            .await
+            .map_err(|source| ServerError::Bind {
+                addr: cfg.http.bind.clone(),
+                source,
+            })?;
+        let http_addr = listener.local_addr().map_err(|source| ServerError::Bind {
+            addr: cfg.http.bind.clone(),
+            source,
+        })?;
+
+        let (shutdown, shutdown_rx) = watch::channel(false);
+        let (dirty_tx, dirty_rx) = watch::channel(0u64);
+        let core = Core {
+            store,
+            shared: shared.clone(),
+            rejects: RejectLog {
+                interval: Duration::from_secs(cfg.ingest.reject_log_interval_s),
+                last: HashMap::new(),
+            },
+        };
+        let mut tasks = Vec::new();
+        tasks.push(tokio::spawn(sequencer(
+            core,
+            sub,
+            cmd_rx,
+            dirty_tx,
+            shutdown_rx.clone(),
+        )));
+        tasks.push(tokio::spawn(publisher(
+            shared.clone(),
+            session.clone(),
+            dirty_rx,
+            shutdown_rx.clone(),
+        )));
+        let app = http::router(shared.clone());
+        let mut srx = shutdown_rx.clone();
+        tasks.push(tokio::spawn(async move {
+            let r = axum::serve(listener, app)
+                .with_graceful_shutdown(async move {
+                    stopped(&mut srx).await;
+                })
+                .await;
+            if let Err(e) = r {
+                tracing::error!("HTTP server stopped: {e}");
+            }
+        }));
+        if let Some(run) = demo_run {
+            tasks.push(demo::spawn(&cfg, run, session.clone(), shutdown_rx.clone()));
+        }
+        tracing::info!(
+            mission = %cfg.mission,
+            http = %http_addr,
+            db = %cfg.store.path.display(),
+            demo = cfg.demo.enabled,
+            "sarmap server started"
+        );
+        Ok(Server {
+            http_addr,
+            shared,
+            session,
+            shutdown,
+            tasks,
+        })
+    }
+
+    /// Stops every task (the record is already durable; nothing is flushed here).
+    pub async fn shutdown(self) {
+        let _ = self.shutdown.send(true);
+        for t in self.tasks {
+            let _ = tokio::time::timeout(Duration::from_secs(5), t).await;
+        }
+        let _ = self.session.close().await;
+    }
+}
+
+/// Resolves once shutdown is requested (or its sender is gone).
+async fn stopped(rx: &mut watch::Receiver<bool>) {
+    let _ = rx.wait_for(|s| *s).await;
+}
+
+/// Runs `f` on the blocking pool with the core, returning it (the core moves in and out).
+async fn blocking<R: Send + 'static>(
+    core: Core,
+    f: impl FnOnce(&mut Core) -> R + Send + 'static,
+) -> Option<(Core, R)> {
+    tokio::task::spawn_blocking(move || {
+        let mut core = core;
+        let r = f(&mut core);
+        (core, r)
+    })
+    .await
+    .ok()
+}
+
+async fn sequencer(
+    mut core: Core,
+    mut sub: sarmap_bus::Subscription,
+    mut cmds: mpsc::Receiver<Command>,
+    dirty: watch::Sender<u64>,
+    mut shutdown: watch::Receiver<bool>,
+) {
+    let batch_max = core.shared.cfg.store.batch_max;
+    let tick_every = Duration::from_millis(core.shared.cfg.ingest.tick_ms);
+    let mut tick = tokio::time::interval(tick_every);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut last_advance = Instant::now();
+    let mut generation = 0u64;
+    loop {
+        tokio::select! {
+            biased;
+            _ = stopped(&mut shutdown) => return,
+            Some(cmd) = cmds.recv() => {
+                let Command::Crew { action, reply } = cmd;
+                let Some((c, r)) = blocking(core, move |c| c.process_crew(action)).await else { return };
+                core = c;
+                let _ = reply.send(r);
+                generation += 1;
+                let _ = dirty.send(generation);
+            }
+            Some(first) = sub.rx.recv() => {
+                let mut batch = vec![first];
+                while batch.len() < batch_max {
+                    match sub.rx.try_recv() {
+                        Ok(s) => batch.push(s),
+                        Err(_) => break,
+                    }
+                }
+                let now = sarmap_bus::now_ns();
+                let Some((c, ())) = blocking(core, move |c| c.process_samples(batch, now)).await else { return };
+                core = c;
+                last_advance = Instant::now();
+                generation += 1;
+                let _ = dirty.send(generation);
+            }
+            _ = tick.tick() => {
+                core.shared.sync_queue_metrics();
+                // Batches advance the map themselves; an idle stream still needs time to pass
+                // (reordering window, track deletion).
+                if last_advance.elapsed() >= tick_every {
+                    let now = sarmap_bus::now_ns();
+                    let Some((c, ())) = blocking(core, move |c| c.process_tick(now)).await else { return };
+                    core = c;
+                    last_advance = Instant::now();
+                    generation += 1;
+                    let _ = dirty.send(generation);
+                }
+            }
+        }
+    }
+}
+
+fn live_json(m: &LiveMessage) -> Option<Arc<str>> {
+    serde_json::to_string(m).ok().map(Arc::from)
+}
+
+/// Pushes the map (Zenoh, live clients) when it changed, at most once per publish interval.
+async fn publisher(
+    shared: Arc<Shared>,
+    session: sarmap_bus::zenoh::Session,
+    mut dirty: watch::Receiver<u64>,
+    mut shutdown: watch::Receiver<bool>,
+) {
+    let pubr = sarmap_bus::Publisher::new(
+        session,
+        &shared.cfg.mission,
+        sarmap_protocol::Encoding::Json,
+    );
+    let interval = Duration::from_millis(shared.cfg.ingest.publish_interval_ms.max(1));
+    let mut last_terrain: Option<i64> = None;
+    loop {
+        tokio::select! {
+            _ = stopped(&mut shutdown) => return,
+            changed = dirty.changed() => {
+                if changed.is_err() {
+                    return;
+                }
+            }
+        }
+        let sh = shared.clone();
+        let Ok((victims, robots, terrain)) = tokio::task::spawn_blocking(move || {
+            let f = sh.fusion();
+            let v = snapshot_victims(&sh.cfg.mission, &f);
+            let r = snapshot_robots(&sh.cfg, &sh.metrics, &f);
+            (v, r, f.terrain())
+        })
+        .await
+        else {
+            return;
+        };
+        let mission = &shared.cfg.mission;
+        let send = |m: LiveMessage| {
+            if let Some(j) = live_json(&m) {
+                let _ = shared.live.send(j);
+            }
+        };
+        if let Err(e) = pubr
+            .publish_value(&server_key(mission, ServerTopic::Victims), &victims)
+            .await
+        {
+            tracing::debug!("publishing victims: {e}");
+        }
+        let _ = pubr
+            .publish_value(&server_key(mission, ServerTopic::Robots), &robots)
+            .await;
+        send(LiveMessage::Victims(victims));
+        send(LiveMessage::Robots(robots));
+        if let Some(t) = terrain
+            && last_terrain != Some(t.stamp_ns)
+        {
+            last_terrain = Some(t.stamp_ns);
+            let _ = pubr
+                .publish_value(&server_key(mission, ServerTopic::Terrain), &t)
+                .await;
+            send(LiveMessage::Terrain(t));
+        }
+        tokio::select! {
+            _ = stopped(&mut shutdown) => return,
+            _ = tokio::time::sleep(interval) => {}
+        }
+    }
+}

@@ -1,0 +1,211 @@
+//! Load benchmark: N simulated fixed robots at R fps with K person detections each, published
+//! over loopback Zenoh from a second session into a real server (record, fusion, HTTP).
+//!
+//! `cargo run --release -p sarmap-server --example load -- [robots] [fps] [detections] [seconds]`
+//! (defaults 100 30 20 20). Reports sustained detections/s, publish-to-applied latency
+//! (p50/p99/max: the message's `stamp_ns` is its publish time, read back when the batch holding
+//! it is durable and in the map), CPU time, peak memory and queue drops.
+
+#![allow(clippy::unwrap_used)]
+
+use sarmap_bus::{BusConfig, Publisher};
+use sarmap_protocol::{BBox, CameraInfo, Detection, DetectionFrame, Encoding, Message};
+use sarmap_server::config::{RobotConfig, RobotKind};
+use sarmap_server::{Server, ServerConfig};
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn status_kb(field: &str) -> u64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with(field))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse().ok())
+        })
+        .unwrap_or(0)
+}
+
+/// User + system CPU seconds of this process (Linux `/proc/self/stat`, clock ticks of 1/100 s).
+fn cpu_s() -> f64 {
+    let s = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let after = s.rsplit_once(')').map(|(_, r)| r).unwrap_or("");
+    let f: Vec<&str> = after.split_whitespace().collect();
+    let t = |i: usize| f.get(i).and_then(|x| x.parse::<f64>().ok()).unwrap_or(0.0);
+    (t(11) + t(12)) / 100.0
+}
+
+/// The CyberZoo ground camera (calibrated homography), moved `dx` metres east.
+fn camera(robot: &str, template: &CameraInfo, dx: f64) -> CameraInfo {
+    let mut c = template.clone();
+    c.robot = robot.into();
+    if let Some(h) = c.ground_homography.as_mut() {
+        // Pre-multiplying by a translation moves the whole ground plane: x' = x + dx.
+        let last = h[2];
+        for (x, w) in h[0].iter_mut().zip(last) {
+            *x += dx * w;
+        }
+    }
+    c
+}
+
+#[tokio::main(flavor = "multi_thread")]
+async fn main() {
+    let a: Vec<String> = std::env::args().skip(1).collect();
+    let arg = |i: usize, d: f64| a.get(i).and_then(|x| x.parse().ok()).unwrap_or(d);
+    let (robots, fps, k, secs) = (
+        arg(0, 100.0) as usize,
+        arg(1, 30.0),
+        arg(2, 20.0) as usize,
+        arg(3, 20.0),
+    );
+
+    let mut sc = sarmap_sim::Scenario::builtin("cyberzoo-1.0").unwrap();
+    sc.duration_s = 1.0;
+    let run = sc.generate(1).unwrap();
+    let template = run
+        .messages
+        .iter()
+        .find_map(|(_, m)| match m {
+            Message::Camera(c) if c.ground_homography.is_some() => Some(c.clone()),
+            _ => None,
+        })
+        .unwrap();
+
+    let dir = std::env::temp_dir().join(format!("sarmap-load-{}", std::process::id()));
+    let port = free_port();
+    let mut cfg = ServerConfig {
+        mission: "load".into(),
+        ..ServerConfig::default()
+    };
+    cfg.zenoh = BusConfig::loopback(port, &[]);
+    cfg.http.bind = "127.0.0.1:0".into();
+    cfg.store.path = dir.join("load.db");
+    cfg.robots = (0..robots)
+        .map(|i| RobotConfig {
+            id: format!("r{i}"),
+            kind: RobotKind::Fixed,
+            cameras: vec![],
+        })
+        .collect();
+    let server = Server::start(cfg).await.unwrap();
+
+    let session = sarmap_bus::open(&BusConfig::loopback(free_port(), &[port]))
+        .await
+        .unwrap();
+    tokio::time::sleep(Duration::from_millis(800)).await;
+    let p = Publisher::new(session, "load", Encoding::Cbor);
+    for i in 0..robots {
+        let c = camera(&format!("r{i}"), &template, 50.0 * i as f64);
+        p.publish(&Message::Camera(c)).await.unwrap();
+    }
+    tokio::time::sleep(Duration::from_millis(500)).await;
+
+    let m = &server.shared.metrics;
+    let det0 = m.detections.load(Ordering::Relaxed);
+    let cpu0 = cpu_s();
+    let t0 = Instant::now();
+    let period = Duration::from_secs_f64(1.0 / fps);
+    let mut tick = tokio::time::interval(period);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
+    let mut frame = 0u64;
+    let mut sent = 0u64;
+    let (w, h) = (template.width as f64, template.height as f64);
+    while t0.elapsed().as_secs_f64() < secs {
+        tick.tick().await;
+        frame += 1;
+        for i in 0..robots {
+            let detections = (0..k)
+                .map(|j| {
+                    // People standing in a row across the image, a little jitter per frame.
+                    let cx = w * (j as f64 + 0.5) / k as f64 + ((frame + j as u64) % 3) as f64;
+                    let bh = h * 0.25;
+                    Detection {
+                        class: "person".into(),
+                        class_id: Some(0),
+                        score: 0.9,
+                        bbox: BBox {
+                            x_min: cx - bh * 0.15,
+                            y_min: h * 0.6 - bh,
+                            x_max: cx + bh * 0.15,
+                            y_max: h * 0.6,
+                        },
+                        obb: None,
+                        keypoints: None,
+                    }
+                })
+                .collect();
+            let f = DetectionFrame {
+                v: 1,
+                robot: format!("r{i}"),
+                camera: template.camera.clone(),
+                stamp_ns: sarmap_bus::now_ns(),
+                frame,
+                image_width: template.width,
+                image_height: template.height,
+                detections,
+            };
+            p.publish(&Message::Detections(f)).await.unwrap();
+            sent += k as u64;
+        }
+    }
+    let wall = t0.elapsed().as_secs_f64();
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let cpu = cpu_s() - cpu0;
+    let det = m.detections.load(Ordering::Relaxed) - det0;
+    let metrics_text = m.render();
+    let drops = metrics_text
+        .lines()
+        .find_map(|l| l.strip_prefix("sarmap_queue_dropped_total "))
+        .unwrap_or("0")
+        .to_string();
+    let ms = |q: f64| m.stamp_to_applied.quantile_s(q).unwrap_or(f64::NAN) * 1e3;
+    println!("robots {robots} x {fps} fps x {k} detections for {wall:.1} s");
+    println!(
+        "offered   {:.0} detections/s ({sent} sent)",
+        sent as f64 / wall
+    );
+    println!(
+        "applied   {:.0} detections/s ({det} applied, queue drops {drops})",
+        det as f64 / wall
+    );
+    println!(
+        "latency publish->applied p50 {:.2} ms  p99 {:.2} ms  max {:.2} ms  ({} messages)",
+        ms(0.5),
+        ms(0.99),
+        m.stamp_to_applied.max_s() * 1e3,
+        m.stamp_to_applied.count()
+    );
+    println!(
+        "store commit p50 {:.3} ms p99 {:.3} ms",
+        m.store_commit.quantile_s(0.5).unwrap_or(0.0) * 1e3,
+        m.store_commit.quantile_s(0.99).unwrap_or(0.0) * 1e3
+    );
+    println!(
+        "cpu {:.1} s over {wall:.1} s ({:.0} % of one core, publisher included)",
+        cpu,
+        100.0 * cpu / wall
+    );
+    println!(
+        "memory VmHWM {} MiB, VmRSS {} MiB",
+        status_kb("VmHWM:") / 1024,
+        status_kb("VmRSS:") / 1024
+    );
+    println!("victims {}", server.shared.victims_snapshot().victims.len());
+    let rejected: Vec<&str> = metrics_text
+        .lines()
+        .filter(|l| l.starts_with("sarmap_messages_rejected_total{"))
+        .take(5)
+        .collect();
+    println!("rejections (first 5 series): {rejected:?}");
+    server.shutdown().await;
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -1,0 +1,273 @@
+//! Server configuration (`config/sarmap.toml` documents every key and its default).
+
+use sarmap_bus::BusConfig;
+use sarmap_protocol::GeoPoint;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+/// Errors loading a configuration.
+#[derive(Debug, Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("reading config {path}: {source}")]
+    Read {
+        /// File.
+        path: PathBuf,
+        /// OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The TOML is invalid or has unknown keys.
+    #[error("parsing config {path}: {source}")]
+    Parse {
+        /// File.
+        path: PathBuf,
+        /// Parser error (line, column, key).
+        #[source]
+        source: toml::de::Error,
+    },
+    /// A value is out of range.
+    #[error("config key `{key}` = {value}: {reason}")]
+    Invalid {
+        /// Key.
+        key: &'static str,
+        /// Value.
+        value: String,
+        /// What is wrong.
+        reason: &'static str,
+    },
+}
+
+pub use sarmap_fusion::{RobotConfig, RobotKind};
+
+/// The `[http]` table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HttpConfig {
+    /// Address the HTTP API binds to. Loopback by default: expose it on purpose.
+    pub bind: String,
+    /// Folder served at `/` (the browser UI).
+    pub web_root: PathBuf,
+    /// Allow cross-origin requests from any origin (a UI served elsewhere).
+    pub cors_any_origin: bool,
+}
+
+impl Default for HttpConfig {
+    fn default() -> Self {
+        HttpConfig {
+            bind: "127.0.0.1:8080".into(),
+            web_root: PathBuf::from("web"),
+            cors_any_origin: false,
+        }
+    }
+}
+
+/// The `[store]` table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StoreConfig {
+    /// Database file of the mission record.
+    pub path: PathBuf,
+    /// `normal` (survives process kill) or `full` (also survives power loss; one fsync per batch).
+    pub durability: sarmap_store::Durability,
+    /// Most entries committed in one transaction.
+    pub batch_max: usize,
+}
+
+impl Default for StoreConfig {
+    fn default() -> Self {
+        StoreConfig {
+            path: PathBuf::from("var/sarmap.db"),
+            durability: sarmap_store::Durability::Normal,
+            batch_max: 2048,
+        }
+    }
+}
+
+/// The `[ingest]` table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IngestConfig {
+    /// Samples queued between Zenoh and the pipeline; beyond it samples are dropped and counted.
+    pub queue_capacity: usize,
+    /// Accept robots not listed in `[[robots]]` (with kind `unknown`).
+    pub accept_unknown_robots: bool,
+    /// Pipeline tick period (advances time-driven logic: reordering window, track deletion), ms.
+    pub tick_ms: u64,
+    /// Least time between two pushes of the map (Zenoh, WebSocket, SSE), ms.
+    pub publish_interval_ms: u64,
+    /// Least time between two log lines about rejections from one robot for one reason, s.
+    pub reject_log_interval_s: u64,
+}
+
+impl Default for IngestConfig {
+    fn default() -> Self {
+        IngestConfig {
+            queue_capacity: 65_536,
+            accept_unknown_robots: false,
+            tick_ms: 100,
+            publish_interval_ms: 200,
+            reject_log_interval_s: 10,
+        }
+    }
+}
+
+/// The `[demo]` table: a built-in simulated mission published over Zenoh in-process.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DemoConfig {
+    /// Run the simulated mission.
+    pub enabled: bool,
+    /// Simulation seed (same seed, same noise).
+    pub seed: u64,
+    /// Built-in scenario played in a loop (see `sarmap_sim::BUILTIN`).
+    pub scenario: String,
+    /// Playback speed (1 = real time).
+    pub speed: f64,
+}
+
+impl Default for DemoConfig {
+    fn default() -> Self {
+        DemoConfig {
+            enabled: false,
+            seed: 7,
+            scenario: "cyberzoo-1.0".into(),
+            speed: 1.0,
+        }
+    }
+}
+
+/// The whole server configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ServerConfig {
+    /// Mission id (key expressions `sarmap/@v1/<mission>/…`; one database holds one mission).
+    pub mission: String,
+    /// WGS84 origin of the mission's ENU frame; victims then also carry latitude/longitude.
+    pub origin: Option<GeoPoint>,
+    /// Robots expected in the mission.
+    pub robots: Vec<RobotConfig>,
+    /// Zenoh session.
+    pub zenoh: BusConfig,
+    /// HTTP API.
+    pub http: HttpConfig,
+    /// Mission record.
+    pub store: StoreConfig,
+    /// Ingest queue and cadence.
+    pub ingest: IngestConfig,
+    /// Fusion pipeline settings (see `sarmap_fusion::FusionConfig`).
+    pub fusion: sarmap_fusion::FusionConfig,
+    /// Built-in simulated mission.
+    pub demo: DemoConfig,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        ServerConfig {
+            mission: "demo".into(),
+            origin: None,
+            robots: vec![],
+            zenoh: BusConfig::default(),
+            http: HttpConfig::default(),
+            store: StoreConfig::default(),
+            ingest: IngestConfig::default(),
+            fusion: sarmap_fusion::FusionConfig::default(),
+            demo: DemoConfig::default(),
+        }
+    }
+}
+
+impl ServerConfig {
+    /// Parses a TOML document.
+    pub fn from_toml(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        let cfg: ServerConfig = toml::from_str(text).map_err(|source| ConfigError::Parse {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        cfg.check()?;
+        Ok(cfg)
+    }
+
+    /// Reads and parses a TOML file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_toml(&text, path)
+    }
+
+    /// The embedded default of `sarmap serve` without a config: the demo mission with its two
+    /// robots, simulated and published over an in-process Zenoh peer.
+    pub fn embedded_demo() -> Self {
+        ServerConfig {
+            robots: vec![
+                RobotConfig {
+                    id: "drone".into(),
+                    kind: RobotKind::Drone,
+                    cameras: vec![],
+                },
+                RobotConfig {
+                    id: "ugv".into(),
+                    kind: RobotKind::Ground,
+                    cameras: vec![],
+                },
+            ],
+            demo: DemoConfig {
+                enabled: true,
+                ..DemoConfig::default()
+            },
+            ..ServerConfig::default()
+        }
+    }
+
+    /// Checks values serde cannot.
+    pub fn check(&self) -> Result<(), ConfigError> {
+        if !sarmap_protocol::validate::is_valid_id(&self.mission) {
+            return Err(ConfigError::Invalid {
+                key: "mission",
+                value: self.mission.clone(),
+                reason: "must be 1-64 characters of [A-Za-z0-9_-]",
+            });
+        }
+        for r in &self.robots {
+            if !sarmap_protocol::validate::is_valid_id(&r.id) {
+                return Err(ConfigError::Invalid {
+                    key: "robots.id",
+                    value: r.id.clone(),
+                    reason: "must be 1-64 characters of [A-Za-z0-9_-]",
+                });
+            }
+        }
+        if self.ingest.queue_capacity == 0 {
+            return Err(ConfigError::Invalid {
+                key: "ingest.queue_capacity",
+                value: "0".into(),
+                reason: "must be at least 1",
+            });
+        }
+        if self.store.batch_max == 0 {
+            return Err(ConfigError::Invalid {
+                key: "store.batch_max",
+                value: "0".into(),
+                reason: "must be at least 1",
+            });
+        }
+        if self.ingest.tick_ms == 0 {
+            return Err(ConfigError::Invalid {
+                key: "ingest.tick_ms",
+                value: "0".into(),
+                reason: "must be at least 1",
+            });
+        }
+        if self.http.bind.parse::<std::net::SocketAddr>().is_err() {
+            return Err(ConfigError::Invalid {
+                key: "http.bind",
+                value: self.http.bind.clone(),
+                reason: "must be an IP:port socket address",
+            });
+        }
+        Ok(())
+    }
+}

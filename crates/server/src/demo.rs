@@ -1,0 +1,66 @@
+//! The built-in simulated mission: a `sarmap-sim` scenario played in a loop onto Zenoh from
+//! inside the server process, exactly as live agents would publish it.
+
+use crate::ServerError;
+use crate::config::{RobotConfig, RobotKind, ServerConfig};
+use sarmap_sim::realtime::{RealtimeOptions, publish_realtime};
+use sarmap_sim::{Scenario, SimRun};
+use tokio::sync::watch;
+use tokio::task::JoinHandle;
+
+/// Generates the demo run and the robots it needs that the config does not list (a robot with
+/// hover settings is a drone, every other one a ground robot).
+pub fn generate(cfg: &ServerConfig) -> Result<(SimRun, Vec<RobotConfig>), ServerError> {
+    let mut sc =
+        Scenario::builtin(&cfg.demo.scenario).map_err(|e| ServerError::Demo(e.to_string()))?;
+    sc.mission = cfg.mission.clone();
+    let extra = sc
+        .robots
+        .iter()
+        .filter(|r| !cfg.robots.iter().any(|c| c.id == r.id))
+        .map(|r| RobotConfig {
+            id: r.id.clone(),
+            kind: if r.hover.is_some() {
+                RobotKind::Drone
+            } else {
+                RobotKind::Ground
+            },
+            cameras: vec![],
+        })
+        .collect();
+    let run = sc
+        .generate(cfg.demo.seed)
+        .map_err(|e| ServerError::Demo(e.to_string()))?;
+    Ok((run, extra))
+}
+
+/// Publishes `run` in a loop on `session` until shutdown.
+pub fn spawn(
+    cfg: &ServerConfig,
+    run: SimRun,
+    session: sarmap_bus::zenoh::Session,
+    mut shutdown: watch::Receiver<bool>,
+) -> JoinHandle<()> {
+    let publisher =
+        sarmap_bus::Publisher::new(session, &cfg.mission, sarmap_protocol::Encoding::Cbor);
+    let opts = RealtimeOptions {
+        speed: cfg.demo.speed,
+        looped: true,
+        restamp_to_now: true,
+    };
+    tracing::info!(
+        scenario = %run.scenario,
+        messages = run.messages.len(),
+        "demo mission publishing over zenoh"
+    );
+    tokio::spawn(async move {
+        tokio::select! {
+            _ = crate::stopped(&mut shutdown) => {}
+            r = publish_realtime(&publisher, &run, opts) => {
+                if let Err(e) = r {
+                    tracing::error!("demo publisher stopped: {e}");
+                }
+            }
+        }
+    })
+}

@@ -1,0 +1,337 @@
+//! Prometheus metrics, hand-written in the text exposition format.
+//!
+//! Hand-written rather than `prometheus-client`: the server has a dozen series, two of them
+//! labelled, and the exposition format is a few lines; the histogram here also answers
+//! percentile queries (p50/p99 for the load benchmark), which a Prometheus client library does
+//! not.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// Fine log-spaced buckets: 20 per decade from 1 µs to 100 s.
+const PER_DECADE: usize = 20;
+const DECADES: usize = 8;
+const MIN_S: f64 = 1e-6;
+const BUCKETS: usize = PER_DECADE * DECADES;
+
+/// A latency histogram (seconds) with log-spaced buckets (about 12 % wide).
+pub struct Histogram {
+    counts: Vec<AtomicU64>,
+    overflow: AtomicU64,
+    sum_ns: AtomicU64,
+    count: AtomicU64,
+    max_ns: AtomicU64,
+}
+
+impl Default for Histogram {
+    fn default() -> Self {
+        Histogram {
+            counts: (0..BUCKETS).map(|_| AtomicU64::new(0)).collect(),
+            overflow: AtomicU64::new(0),
+            sum_ns: AtomicU64::new(0),
+            count: AtomicU64::new(0),
+            max_ns: AtomicU64::new(0),
+        }
+    }
+}
+
+fn edge(i: usize) -> f64 {
+    MIN_S * 10f64.powf((i + 1) as f64 / PER_DECADE as f64)
+}
+
+impl Histogram {
+    /// Records one duration in nanoseconds (negative values, from clock skew, count as 0).
+    pub fn observe_ns(&self, ns: i64) {
+        let ns = ns.max(0) as u64;
+        let s = ns as f64 * 1e-9;
+        let idx = if s <= MIN_S {
+            0
+        } else {
+            ((s / MIN_S).log10() * PER_DECADE as f64).floor() as usize
+        };
+        match self.counts.get(idx) {
+            Some(c) => c.fetch_add(1, Ordering::Relaxed),
+            None => self.overflow.fetch_add(1, Ordering::Relaxed),
+        };
+        self.sum_ns.fetch_add(ns, Ordering::Relaxed);
+        self.count.fetch_add(1, Ordering::Relaxed);
+        self.max_ns.fetch_max(ns, Ordering::Relaxed);
+    }
+
+    /// Number of observations.
+    pub fn count(&self) -> u64 {
+        self.count.load(Ordering::Relaxed)
+    }
+
+    /// Largest observation, seconds.
+    pub fn max_s(&self) -> f64 {
+        self.max_ns.load(Ordering::Relaxed) as f64 * 1e-9
+    }
+
+    /// Upper edge of the bucket holding quantile `q` in [0, 1], seconds (`None` when empty).
+    pub fn quantile_s(&self, q: f64) -> Option<f64> {
+        let total = self.count();
+        if total == 0 {
+            return None;
+        }
+        let rank = ((q.clamp(0.0, 1.0) * total as f64).ceil() as u64).max(1);
+        let mut seen = 0;
+        for (i, c) in self.counts.iter().enumerate() {
+            seen += c.load(Ordering::Relaxed);
+            if seen >= rank {
+                return Some(edge(i).min(self.max_s().max(MIN_S)));
+            }
+        }
+        Some(self.max_s())
+    }
+
+    fn expose(&self, out: &mut String, name: &str, help: &str) {
+        let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} histogram");
+        let mut cum = 0;
+        for (i, c) in self.counts.iter().enumerate() {
+            cum += c.load(Ordering::Relaxed);
+            // Every fifth fine edge: four buckets per decade keeps the exposition short.
+            if (i + 1) % 5 == 0 {
+                let _ = writeln!(out, "{name}_bucket{{le=\"{:.6e}\"}} {cum}", edge(i));
+            }
+        }
+        let total = self.count();
+        let _ = writeln!(out, "{name}_bucket{{le=\"+Inf\"}} {total}");
+        let _ = writeln!(
+            out,
+            "{name}_sum {}\n{name}_count {total}",
+            self.sum_ns.load(Ordering::Relaxed) as f64 * 1e-9
+        );
+    }
+}
+
+/// Every metric the server exposes at `/metrics`.
+#[derive(Default)]
+pub struct Metrics {
+    accepted: Mutex<BTreeMap<(String, &'static str), u64>>,
+    rejected: Mutex<BTreeMap<(String, String), u64>>,
+    /// Samples Zenoh handed to the ingest queue.
+    pub queue_received: AtomicU64,
+    /// Samples dropped because the ingest queue was full.
+    pub queue_dropped: AtomicU64,
+    /// Detections in accepted frames.
+    pub detections: AtomicU64,
+    /// Crew actions recorded.
+    pub crew_actions: AtomicU64,
+    /// Entries replayed from the record at start.
+    pub replayed: AtomicU64,
+    /// Store commits that failed (the batch was not applied).
+    pub store_errors: AtomicU64,
+    /// Open live connections (WebSocket + SSE).
+    pub live_clients: AtomicU64,
+    /// Store commit time per batch.
+    pub store_commit: Histogram,
+    /// Receive to applied-in-the-map time per accepted message.
+    pub recv_to_applied: Histogram,
+    /// Capture stamp to applied-in-the-map time per accepted message (includes the network and
+    /// the robot's clock offset).
+    pub stamp_to_applied: Histogram,
+    /// Batch sizes are not latencies, so they are a plain sum/count.
+    pub batches: AtomicU64,
+}
+
+fn esc(s: &str) -> String {
+    s.replace('\\', "\\\\")
+        .replace('"', "\\\"")
+        .replace('\n', "\\n")
+}
+
+impl Metrics {
+    /// Counts an accepted message.
+    pub fn accept(&self, robot: &str, kind: &'static str) {
+        if let Ok(mut m) = self.accepted.lock() {
+            *m.entry((robot.to_string(), kind)).or_default() += 1;
+        }
+    }
+
+    /// Counts a rejected message; returns the new count for that robot and reason.
+    pub fn reject(&self, robot: &str, reason: &str) -> u64 {
+        match self.rejected.lock() {
+            Ok(mut m) => {
+                let c = m
+                    .entry((robot.to_string(), reason.to_string()))
+                    .or_default();
+                *c += 1;
+                *c
+            }
+            Err(_) => 0,
+        }
+    }
+
+    /// Rejections of one robot, all reasons.
+    pub fn rejected_by(&self, robot: &str) -> u64 {
+        self.rejected
+            .lock()
+            .map(|m| {
+                m.iter()
+                    .filter(|((r, _), _)| r == robot)
+                    .map(|(_, c)| c)
+                    .sum()
+            })
+            .unwrap_or(0)
+    }
+
+    /// Total rejections of `reason` over every robot.
+    pub fn rejected_total(&self, reason: &str) -> u64 {
+        self.rejected
+            .lock()
+            .map(|m| {
+                m.iter()
+                    .filter(|((_, why), _)| why == reason)
+                    .map(|(_, c)| c)
+                    .sum()
+            })
+            .unwrap_or(0)
+    }
+
+    /// Total accepted messages.
+    pub fn accepted_total(&self) -> u64 {
+        self.accepted.lock().map(|m| m.values().sum()).unwrap_or(0)
+    }
+
+    /// The text exposition.
+    pub fn render(&self) -> String {
+        let mut out = String::with_capacity(8192);
+        let _ = writeln!(
+            out,
+            "# HELP sarmap_messages_accepted_total Robot messages accepted (durable and applied).\n# TYPE sarmap_messages_accepted_total counter"
+        );
+        if let Ok(m) = self.accepted.lock() {
+            for ((robot, kind), c) in m.iter() {
+                let _ = writeln!(
+                    out,
+                    "sarmap_messages_accepted_total{{robot=\"{}\",kind=\"{kind}\"}} {c}",
+                    esc(robot)
+                );
+            }
+        }
+        let _ = writeln!(
+            out,
+            "# HELP sarmap_messages_rejected_total Robot messages rejected, by robot and reason.\n# TYPE sarmap_messages_rejected_total counter"
+        );
+        if let Ok(m) = self.rejected.lock() {
+            for ((robot, reason), c) in m.iter() {
+                let _ = writeln!(
+                    out,
+                    "sarmap_messages_rejected_total{{robot=\"{}\",reason=\"{}\"}} {c}",
+                    esc(robot),
+                    esc(reason)
+                );
+            }
+        }
+        let counters: [(&str, &str, &AtomicU64); 8] = [
+            (
+                "sarmap_queue_received_total",
+                "Samples handed to the ingest queue by Zenoh.",
+                &self.queue_received,
+            ),
+            (
+                "sarmap_queue_dropped_total",
+                "Samples dropped because the ingest queue was full.",
+                &self.queue_dropped,
+            ),
+            (
+                "sarmap_detections_total",
+                "Detections in accepted detection frames.",
+                &self.detections,
+            ),
+            (
+                "sarmap_crew_actions_total",
+                "Crew actions recorded.",
+                &self.crew_actions,
+            ),
+            (
+                "sarmap_replayed_entries_total",
+                "Record entries replayed at start.",
+                &self.replayed,
+            ),
+            (
+                "sarmap_store_errors_total",
+                "Failed store commits (the batch was not applied).",
+                &self.store_errors,
+            ),
+            (
+                "sarmap_ingest_batches_total",
+                "Batches committed and applied.",
+                &self.batches,
+            ),
+            (
+                "sarmap_live_clients",
+                "Open WebSocket and SSE connections.",
+                &self.live_clients,
+            ),
+        ];
+        for (name, help, v) in counters {
+            let kind = if name.ends_with("_total") {
+                "counter"
+            } else {
+                "gauge"
+            };
+            let _ = writeln!(
+                out,
+                "# HELP {name} {help}\n# TYPE {name} {kind}\n{name} {}",
+                v.load(Ordering::Relaxed)
+            );
+        }
+        self.store_commit.expose(
+            &mut out,
+            "sarmap_store_commit_seconds",
+            "Time to commit one batch to the mission record.",
+        );
+        self.recv_to_applied.expose(
+            &mut out,
+            "sarmap_recv_to_applied_seconds",
+            "Receive to applied-in-the-map time per accepted message.",
+        );
+        self.stamp_to_applied.expose(
+            &mut out,
+            "sarmap_stamp_to_applied_seconds",
+            "Capture stamp to applied-in-the-map time per accepted message.",
+        );
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quantiles_bracket_the_observations() {
+        let h = Histogram::default();
+        for ms in 1..=100 {
+            h.observe_ns(ms * 1_000_000);
+        }
+        let p50 = h.quantile_s(0.5).unwrap_or(0.0);
+        let p99 = h.quantile_s(0.99).unwrap_or(0.0);
+        // Buckets are ~12 % wide: the upper edge is within that of the true value.
+        assert!((0.050..0.050 * 1.13).contains(&p50), "p50 {p50}");
+        assert!((0.099..0.100 * 1.13).contains(&p99), "p99 {p99}");
+        assert!((h.max_s() - 0.1).abs() < 1e-12);
+        assert!(Histogram::default().quantile_s(0.5).is_none());
+    }
+
+    #[test]
+    fn labels_are_escaped_and_counted() {
+        let m = Metrics::default();
+        m.reject("r\"1", "malformed");
+        m.reject("r\"1", "malformed");
+        m.accept("r2", "pose");
+        let text = m.render();
+        assert!(
+            text.contains(
+                "sarmap_messages_rejected_total{robot=\"r\\\"1\",reason=\"malformed\"} 2"
+            ),
+            "{text}"
+        );
+        assert!(text.contains("sarmap_messages_accepted_total{robot=\"r2\",kind=\"pose\"} 1"));
+        assert_eq!(m.rejected_by("r\"1"), 2);
+    }
+}

@@ -1,0 +1,478 @@
+#![allow(clippy::unwrap_used)]
+//! The server end to end over real Zenoh sessions on loopback and real HTTP.
+
+mod common;
+
+use common::*;
+use sarmap_bus::Publisher;
+use sarmap_protocol::{Encoding, Message};
+use sarmap_sim::realtime::{RealtimeOptions, publish_realtime};
+use sarmap_sim::{Scenario, SimRun};
+use std::time::Duration;
+
+/// The CyberZoo run (ball on a 1 m circle at 6 rpm; ground robot at 15 fps and drone at 30 fps
+/// with noise, misses and false positives), cut to `secs`, shifted to start now, with the ground
+/// robot blind (no detection frames) between 3 s and 5 s.
+fn cyberzoo_run(mission: &str, secs: f64, extra_targets: bool) -> SimRun {
+    let mut sc = Scenario::builtin("cyberzoo-1.0").unwrap();
+    sc.mission = mission.into();
+    if extra_targets {
+        let base = sc.targets[0].clone();
+        for (i, (cx, cy)) in [(1.5, 1.5), (-1.5, 1.2)].into_iter().enumerate() {
+            let mut t = base.clone();
+            t.id = format!("ball{}", i + 2);
+            t.motion = sarmap_sim::scenario::Motion::Static {
+                position: [cx, cy, 0.0],
+                yaw_deg: 0.0,
+            };
+            sc.targets.push(t);
+        }
+    }
+    let run = sc.generate(11).unwrap();
+    let mut run = run.shifted(sarmap_bus::now_ns() + 200_000_000 - run.start_ns, 0);
+    let t0 = run.start_ns;
+    let end = t0 + (secs * 1e9) as i64;
+    run.messages.retain(|(t, m)| {
+        let rel = (*t - t0) as f64 / 1e9;
+        let blind =
+            m.robot() == "ugv" && matches!(m, Message::Detections(_)) && (3.0..5.0).contains(&rel);
+        *t < end && !blind
+    });
+    run.end_ns = end;
+    run
+}
+
+async fn play(session: &sarmap_bus::zenoh::Session, mission: &str, run: &SimRun) {
+    let p = Publisher::new(session.clone(), mission, Encoding::Cbor);
+    let opts = RealtimeOptions {
+        speed: 1.0,
+        looped: false,
+        restamp_to_now: false,
+    };
+    publish_realtime(&p, run, opts).await.unwrap();
+}
+
+fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_robots_one_ball_over_zenoh_and_http() {
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let server = start(config("zoo", port, &dir.path().join("m.db"))).await;
+    let pubs = publisher_session(port).await;
+    let run = cyberzoo_run("zoo", 8.0, false);
+    play(&pubs, "zoo", &run).await;
+    tokio::time::sleep(Duration::from_millis(400)).await;
+
+    let v = get_json(server.http_addr, "/api/v1/victims").await;
+    let victims = v["victims"].as_array().unwrap();
+    let balls: Vec<_> = victims
+        .iter()
+        .filter(|v| v["class"] == "sports ball")
+        .collect();
+    assert_eq!(balls.len(), 1, "one ball, one victim: {v}");
+    let b = balls[0];
+    let seen: Vec<&str> = b["seen_by"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s.as_str().unwrap())
+        .collect();
+    assert!(
+        seen.contains(&"ugv") && seen.contains(&"drone"),
+        "seen by both robots: {seen:?}"
+    );
+    let last = b["last_seen_ns"].as_i64().unwrap();
+    let pos: Vec<f64> = b["position_enu"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect();
+    let truth = run.truth.position_at("ball", last).unwrap();
+    let err = dist([pos[0], pos[1], 0.0], truth);
+    println!("victim at {pos:?}, truth {truth:?}, error {err:.3} m");
+    assert!(err < 0.25, "position error {err:.3} m to truth");
+    // Detail with history.
+    let id = b["id"].as_u64().unwrap();
+    let d = get_json(server.http_addr, &format!("/api/v1/victims/{id}")).await;
+    assert!(
+        d["history"].as_array().unwrap().len() > 10,
+        "track history: {d}"
+    );
+    // Robots: both, with counters and poses.
+    let r = get_json(server.http_addr, "/api/v1/robots").await;
+    for robot in r["robots"].as_array().unwrap() {
+        assert!(robot["accepted"].as_u64().unwrap() > 10, "{robot}");
+        assert!(robot["position_enu"].is_array(), "{robot}");
+    }
+    // Metrics show the traffic.
+    let (_, m) = http(server.http_addr, "GET", "/metrics", None).await;
+    assert!(metric(&m, "sarmap_detections_total") > 100.0, "{m}");
+    // The record holds every accepted observation.
+    let mi = get_json(server.http_addr, "/api/v1/mission").await;
+    let accepted: u64 = r["robots"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x["accepted"].as_u64().unwrap())
+        .sum();
+    assert_eq!(
+        mi["record"]["observations"].as_u64().unwrap(),
+        accepted + rejected_by_fusion(&m)
+    );
+    // GeoJSON has the victim.
+    let g = get_json(server.http_addr, "/api/v1/map.geojson").await;
+    assert!(
+        g["features"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|f| f["properties"]["victim_id"] == id)
+    );
+    server.shutdown().await;
+}
+
+/// Messages that decoded but the pipeline refused (late, duplicate, …): recorded, not accepted.
+fn rejected_by_fusion(metrics: &str) -> u64 {
+    let decode = [
+        "malformed",
+        "oversized",
+        "version",
+        "not_finite",
+        "out_of_range",
+        "invalid",
+        "bad_id",
+        "bad_key",
+        "key_mismatch",
+        "wrong_mission",
+    ];
+    metrics
+        .lines()
+        .filter(|l| l.starts_with("sarmap_messages_rejected_total{"))
+        .filter(|l| {
+            !decode
+                .iter()
+                .any(|r| l.contains(&format!("reason=\"{r}\"")))
+        })
+        .filter_map(|l| l.rsplit(' ').next()?.parse::<u64>().ok())
+        .sum()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn three_victims_keep_three_stable_ids() {
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let server = start(config("zoo3", port, &dir.path().join("m.db"))).await;
+    let pubs = publisher_session(port).await;
+    let run = cyberzoo_run("zoo3", 8.0, true);
+    let addr = server.http_addr;
+    let poll = tokio::spawn(async move {
+        tokio::time::sleep(Duration::from_secs(4)).await;
+        get_json(addr, "/api/v1/victims").await
+    });
+    play(&pubs, "zoo3", &run).await;
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    let mid = poll.await.unwrap();
+    let end = get_json(addr, "/api/v1/victims").await;
+    let ids = |v: &serde_json::Value| -> Vec<u64> {
+        let mut ids: Vec<u64> = v["victims"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|v| v["class"] == "sports ball")
+            .map(|v| v["id"].as_u64().unwrap())
+            .collect();
+        ids.sort();
+        ids
+    };
+    assert_eq!(ids(&mid).len(), 3, "three victims mid-run: {mid}");
+    assert_eq!(ids(&mid), ids(&end), "same ids at the end");
+    // Each victim matches a different target.
+    let mut matched = std::collections::BTreeSet::new();
+    for v in end["victims"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|v| v["class"] == "sports ball")
+    {
+        let p: Vec<f64> = v["position_enu"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        let t = v["last_seen_ns"].as_i64().unwrap();
+        let (best, d) = ["ball", "ball2", "ball3"]
+            .iter()
+            .map(|id| {
+                (
+                    *id,
+                    dist([p[0], p[1], 0.0], run.truth.position_at(id, t).unwrap()),
+                )
+            })
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .unwrap();
+        assert!(d < 0.3, "victim {} is {d:.3} m from {best}", v["id"]);
+        matched.insert(best);
+    }
+    assert_eq!(matched.len(), 3);
+    server.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hostile_messages_are_counted_and_change_nothing() {
+    use sarmap_bus::zenoh::qos::CongestionControl::Block;
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let server = start(config("h", port, &dir.path().join("m.db"))).await;
+    let pubs = publisher_session(port).await;
+    let run = cyberzoo_run("h", 3.0, false);
+    play(&pubs, "h", &run).await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let addr = server.http_addr;
+    let before = get_json(addr, "/api/v1/victims").await;
+    let rec_before = get_json(addr, "/api/v1/mission").await["record"]["observations"].clone();
+
+    let p = Publisher::new(pubs.clone(), "h", Encoding::Json);
+    // A valid pose to mutate.
+    let pose = run
+        .messages
+        .iter()
+        .find_map(|(_, m)| match m {
+            Message::Pose(p) if p.robot == "drone" => Some(p.clone()),
+            _ => None,
+        })
+        .unwrap();
+    let mut nan = pose.clone();
+    nan.orientation[0] = f64::NAN;
+    let nan_cbor = sarmap_protocol::encode(&nan, Encoding::Cbor).unwrap();
+    let mut intruder = pose.clone();
+    intruder.robot = "intruder".into();
+    let sends: Vec<(String, Vec<u8>, Encoding)> = vec![
+        (
+            "sarmap/@v1/h/drone/detections/down".into(),
+            b"{not json".to_vec(),
+            Encoding::Json,
+        ),
+        ("sarmap/@v1/h/drone/pose".into(), nan_cbor, Encoding::Cbor),
+        (
+            "sarmap/@v1/h/drone/pose".into(),
+            vec![b' '; 300 * 1024],
+            Encoding::Json,
+        ),
+        (
+            "sarmap/@v1/h/intruder/pose".into(),
+            serde_json::to_vec(&intruder).unwrap(),
+            Encoding::Json,
+        ),
+        // The drone's pose on the ground robot's key: a robot speaking for another.
+        (
+            "sarmap/@v1/h/ugv/pose".into(),
+            serde_json::to_vec(&pose).unwrap(),
+            Encoding::Json,
+        ),
+        (
+            "sarmap/@v1/h/drone/teleport".into(),
+            serde_json::to_vec(&pose).unwrap(),
+            Encoding::Json,
+        ),
+    ];
+    for _ in 0..3 {
+        for (k, b, e) in &sends {
+            p.put_raw(k, b.clone(), *e, Block).await.unwrap();
+        }
+    }
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let (_, m) = http(addr, "GET", "/metrics", None).await;
+    for (robot, reason) in [
+        ("drone", "malformed"),
+        ("drone", "not_finite"),
+        ("drone", "oversized"),
+        ("intruder", "unknown_robot"),
+        ("ugv", "key_mismatch"),
+        ("drone", "bad_key"),
+    ] {
+        let series =
+            format!("sarmap_messages_rejected_total{{robot=\"{robot}\",reason=\"{reason}\"}}");
+        assert_eq!(metric(&m, &series), 3.0, "{series} in\n{m}");
+    }
+    let after = get_json(addr, "/api/v1/victims").await;
+    let summary = |v: &serde_json::Value| -> Vec<(u64, u64)> {
+        v["victims"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| {
+                (
+                    v["id"].as_u64().unwrap(),
+                    v["observations"].as_u64().unwrap(),
+                )
+            })
+            .collect()
+    };
+    assert!(!summary(&before).is_empty());
+    assert_eq!(
+        summary(&before),
+        summary(&after),
+        "hostile traffic changed the map"
+    );
+    let rec_after = get_json(addr, "/api/v1/mission").await["record"]["observations"].clone();
+    // Only the intruder's well-formed pose reaches the record (the pipeline refuses it there).
+    assert_eq!(
+        rec_after.as_u64().unwrap(),
+        rec_before.as_u64().unwrap() + 3
+    );
+    server.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn crew_actions_are_recorded_pushed_and_replayed() {
+    use futures::StreamExt;
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("m.db");
+    let port = free_port();
+    let server = start(config("c", port, &db)).await;
+    let pubs = publisher_session(port).await;
+    let run = cyberzoo_run("c", 3.0, false);
+    play(&pubs, "c", &run).await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let addr = server.http_addr;
+    let v = get_json(addr, "/api/v1/victims").await;
+    let id = v["victims"][0]["id"].as_u64().unwrap();
+
+    // A live client connected before the action gets the snapshot, then the change.
+    let tcp = tokio::net::TcpStream::connect(addr).await.unwrap();
+    let (mut ws, _) = tokio_tungstenite::client_async(format!("ws://{addr}/api/v1/live"), tcp)
+        .await
+        .unwrap();
+    let first = ws.next().await.unwrap().unwrap().into_text().unwrap();
+    let first: serde_json::Value = serde_json::from_str(&first).unwrap();
+    assert_eq!(first["type"], "victims");
+
+    let (st, body) = http(
+        addr,
+        "POST",
+        &format!("/api/v1/victims/{id}/actions"),
+        Some(r#"{"action":"priority","priority":"urgent","author":"medic1"}"#),
+    )
+    .await;
+    assert_eq!(st, 200, "{body}");
+    let (st, _) = http(
+        addr,
+        "POST",
+        &format!("/api/v1/victims/{id}/actions"),
+        Some(r#"{"action":"confirm"}"#),
+    )
+    .await;
+    assert_eq!(st, 200);
+    let (st, _) = http(
+        addr,
+        "POST",
+        &format!("/api/v1/victims/{id}/actions"),
+        Some(r#"{"action":"note","text":"under the table"}"#),
+    )
+    .await;
+    assert_eq!(st, 200);
+    let (st, _) = http(
+        addr,
+        "POST",
+        "/api/v1/victims/999999/actions",
+        Some(r#"{"action":"confirm"}"#),
+    )
+    .await;
+    assert_eq!(st, 404);
+    let (st, _) = http(
+        addr,
+        "POST",
+        &format!("/api/v1/victims/{id}/actions"),
+        Some(r#"{"action":"teleport"}"#),
+    )
+    .await;
+    assert_eq!(st, 422);
+    let (st, _) = http(
+        addr,
+        "POST",
+        &format!("/api/v1/victims/{id}/actions"),
+        Some("nope"),
+    )
+    .await;
+    assert_eq!(st, 400);
+
+    let pushed = tokio::time::timeout(Duration::from_secs(5), async {
+        while let Some(Ok(m)) = ws.next().await {
+            let Ok(t) = m.into_text() else { continue };
+            let j: serde_json::Value = serde_json::from_str(&t).unwrap();
+            if j["type"] == "victims"
+                && let Some(v) = j["data"]["victims"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .find(|v| v["id"] == id)
+                && v["status"] == "confirmed"
+                && v["note"] == "under the table"
+            {
+                return v.clone();
+            }
+        }
+        panic!("live stream closed");
+    })
+    .await
+    .expect("crew action pushed live");
+    assert_eq!(pushed["priority"], "urgent");
+
+    let before = get_json(addr, "/api/v1/victims").await;
+    server.shutdown().await;
+    drop(pubs);
+    // Restart on the same record: same victims, same crew state.
+    let server = start(config("c", free_port(), &db)).await;
+    let after = get_json(server.http_addr, "/api/v1/victims").await;
+    assert_eq!(before["victims"], after["victims"]);
+    let mi = get_json(server.http_addr, "/api/v1/mission").await;
+    assert_eq!(mi["record"]["crew_actions"], 3);
+    server.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn openapi_health_and_static_files() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("hello.txt"), "hi crew").unwrap();
+    let mut cfg = config("o", free_port(), &dir.path().join("m.db"));
+    cfg.http.web_root = dir.path().to_path_buf();
+    let server = start(cfg).await;
+    let addr = server.http_addr;
+    let doc = get_json(addr, "/api/v1/openapi.json").await;
+    for p in [
+        "/api/v1/victims",
+        "/api/v1/victims/{id}",
+        "/api/v1/victims/{id}/actions",
+        "/api/v1/robots",
+        "/api/v1/map.geojson",
+        "/api/v1/live",
+    ] {
+        assert!(
+            doc["paths"][p].is_object(),
+            "{p} missing from the OpenAPI document"
+        );
+    }
+    let victim = &doc["components"]["schemas"]["Victim"];
+    assert!(
+        victim["properties"]["position_enu"].is_object(),
+        "protocol schemas merged: {victim}"
+    );
+    let s = serde_json::to_string(&doc).unwrap();
+    assert!(
+        !s.contains("#/$defs/"),
+        "every reference resolves inside the document"
+    );
+    assert_eq!(get_json(addr, "/healthz").await["status"], "ok");
+    let (st, body) = http(addr, "GET", "/hello.txt", None).await;
+    assert_eq!((st, body.as_str()), (200, "hi crew"));
+    let (st, _) = http(addr, "GET", "/api/v1/victims/12345", None).await;
+    assert_eq!(st, 404);
+    let (st, _) = http(addr, "GET", "/api/v1/terrain", None).await;
+    assert_eq!(st, 404, "no markers, no terrain");
+    server.shutdown().await;
+}
