@@ -1,10 +1,101 @@
-//! `sarmap serve` (being built; see the issue tracker).
+//! `sarmap serve`: the base-station server (logic in `sarmap-server`).
+
+use anyhow::Context;
+use sarmap_server::{Server, ServerConfig};
+use std::path::PathBuf;
 
 /// Arguments of `sarmap serve`.
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Server config (TOML, see config/sarmap.toml). Without one: the embedded demo mission.
+    #[arg(long, short, env = "SARMAP_CONFIG")]
+    config: Option<PathBuf>,
+    /// HTTP bind address (overrides `http.bind`).
+    #[arg(long)]
+    http: Option<String>,
+    /// Mission record database file (overrides `store.path`).
+    #[arg(long)]
+    db: Option<PathBuf>,
+    /// Run the built-in simulated mission (overrides `demo.enabled`).
+    #[arg(long, overrides_with = "no_demo")]
+    demo: bool,
+    /// Do not run the built-in simulated mission.
+    #[arg(long, overrides_with = "demo")]
+    no_demo: bool,
+    /// Zenoh endpoint to listen on (replaces `zenoh.listen`; repeatable).
+    #[arg(long)]
+    listen: Vec<String>,
+    /// Zenoh endpoint to connect to (replaces `zenoh.connect`; repeatable).
+    #[arg(long)]
+    connect: Vec<String>,
+    /// Folder served at `/` (overrides `http.web_root`).
+    #[arg(long)]
+    web_root: Option<PathBuf>,
+}
 
-/// Runs `sarmap serve`.
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`sarmap serve` is not built yet")
+/// Runs `sarmap serve` until Ctrl-C or SIGTERM.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let mut cfg = match &args.config {
+        Some(p) => ServerConfig::load(p)?,
+        None => ServerConfig::embedded_demo(),
+    };
+    if let Some(h) = args.http {
+        cfg.http.bind = h;
+    }
+    if let Some(db) = args.db {
+        cfg.store.path = db;
+    }
+    if args.demo {
+        cfg.demo.enabled = true;
+    }
+    if args.no_demo {
+        cfg.demo.enabled = false;
+    }
+    if !args.listen.is_empty() {
+        cfg.zenoh.listen = args.listen;
+    }
+    if !args.connect.is_empty() {
+        cfg.zenoh.connect = args.connect;
+    }
+    if let Some(w) = args.web_root {
+        cfg.http.web_root = w;
+    }
+    cfg.check()?;
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    rt.block_on(async move {
+        let server = Server::start(cfg).await?;
+        eprintln!(
+            "sarmap serving mission {:?} on http://{} (victims: http://{}/api/v1/victims)",
+            server.shared.cfg.mission, server.http_addr, server.http_addr
+        );
+        wait_for_signal().await;
+        tracing::info!("shutting down");
+        server.shutdown().await;
+        Ok(())
+    })
+}
+
+async fn wait_for_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{SignalKind, signal};
+        match signal(SignalKind::terminate()) {
+            Ok(mut term) => {
+                tokio::select! {
+                    _ = tokio::signal::ctrl_c() => {}
+                    _ = term.recv() => {}
+                }
+            }
+            Err(_) => {
+                let _ = tokio::signal::ctrl_c().await;
+            }
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = tokio::signal::ctrl_c().await;
+    }
 }

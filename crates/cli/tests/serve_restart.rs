@@ -1,0 +1,178 @@
+#![allow(clippy::unwrap_used)]
+//! `sarmap serve` killed with SIGKILL and restarted on the same record loses nothing it accepted.
+
+use std::io::{Read, Write};
+use std::net::{SocketAddr, TcpStream};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn http(addr: SocketAddr, method: &str, path: &str, body: &str) -> Option<(u16, String)> {
+    let mut s = TcpStream::connect_timeout(&addr, Duration::from_secs(2)).ok()?;
+    s.set_read_timeout(Some(Duration::from_secs(10))).ok()?;
+    let req = format!(
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
+        body.len()
+    );
+    s.write_all(req.as_bytes()).ok()?;
+    let mut buf = String::new();
+    s.read_to_string(&mut buf).ok()?;
+    let (head, rest) = buf.split_once("\r\n\r\n")?;
+    let status = head.split_whitespace().nth(1)?.parse().ok()?;
+    Some((status, rest.to_string()))
+}
+
+fn get(addr: SocketAddr, path: &str) -> serde_json::Value {
+    let (st, body) = http(addr, "GET", path, "").unwrap();
+    assert_eq!(st, 200, "{path}: {body}");
+    serde_json::from_str(&body).unwrap()
+}
+
+fn serve(config: &Path) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_sarmap"))
+        .args(["serve", "--config"])
+        .arg(config)
+        .env("SARMAP_LOG", "warn")
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap()
+}
+
+fn wait_until(what: &str, secs: u64, mut f: impl FnMut() -> bool) {
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(secs) {
+        if f() {
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    panic!("timed out waiting for {what}");
+}
+
+fn write_config(path: &Path, db: &Path, http: SocketAddr, demo: bool, tick_ms: u64) {
+    let text = format!(
+        r#"mission = "killtest"
+[[robots]]
+id = "ugv"
+kind = "ground"
+[[robots]]
+id = "drone"
+kind = "drone"
+[zenoh]
+listen = ["tcp/127.0.0.1:{zport}"]
+[http]
+bind = "{http}"
+[store]
+path = "{db}"
+[ingest]
+tick_ms = {tick_ms}
+[demo]
+enabled = {demo}
+scenario = "cyberzoo-1.0"
+"#,
+        zport = free_port(),
+        db = db.display().to_string().replace('\\', "\\\\"),
+    );
+    std::fs::write(path, text).unwrap();
+}
+
+fn ids_and_counts(v: &serde_json::Value) -> Vec<(u64, u64)> {
+    v["victims"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| {
+            (
+                v["id"].as_u64().unwrap(),
+                v["observations"].as_u64().unwrap(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn sigkill_then_restart_yields_the_same_victims() {
+    // A fresh folder without a tempfile dependency (the CLI manifest is shared).
+    let dir = std::env::temp_dir().join(format!(
+        "sarmap-serve-kill-{}-{}",
+        std::process::id(),
+        free_port()
+    ));
+    std::fs::create_dir_all(&dir).unwrap();
+    let db = dir.join("var/mission.db");
+    let cfg = dir.join("sarmap.toml");
+    let addr: SocketAddr = format!("127.0.0.1:{}", free_port()).parse().unwrap();
+    write_config(&cfg, &db, addr, true, 100);
+
+    let mut child = serve(&cfg);
+    wait_until("victims from the demo mission", 60, || {
+        http(addr, "GET", "/api/v1/victims", "")
+            .and_then(|(_, b)| serde_json::from_str::<serde_json::Value>(&b).ok())
+            .is_some_and(|v| v["victims"].as_array().is_some_and(|a| !a.is_empty()))
+    });
+    let before = get(addr, "/api/v1/victims");
+    let id = before["victims"][0]["id"].as_u64().unwrap();
+    let (st, body) = http(
+        addr,
+        "POST",
+        &format!("/api/v1/victims/{id}/actions"),
+        r#"{"action":"confirm","author":"medic1"}"#,
+    )
+    .unwrap();
+    assert_eq!(st, 200, "{body}");
+    // SIGKILL right after the action was acknowledged: no shutdown code runs.
+    child.kill().unwrap();
+    child.wait().unwrap();
+
+    // Restart without the demo and without idle ticks, so nothing changes the map after replay.
+    write_config(&cfg, &db, addr, false, 3_600_000);
+    let mut child = serve(&cfg);
+    wait_until("restart", 60, || {
+        http(addr, "GET", "/healthz", "").is_some()
+    });
+    let after = get(addr, "/api/v1/victims");
+    let confirmed = after["victims"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|v| v["id"] == id)
+        .unwrap();
+    assert_eq!(
+        confirmed["status"], "confirmed",
+        "the acknowledged crew action survived SIGKILL"
+    );
+    // Everything accepted before the first read is still there (more may have come after).
+    let a: std::collections::BTreeMap<u64, u64> = ids_and_counts(&after).into_iter().collect();
+    for (vid, n) in ids_and_counts(&before) {
+        let m = a
+            .get(&vid)
+            .copied()
+            .unwrap_or_else(|| panic!("victim {vid} lost: {after}"));
+        assert!(
+            m >= n,
+            "victim {vid}: {m} observations after restart, {n} before"
+        );
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+
+    // A second SIGKILL/restart rebuilds exactly the same map (the replay is deterministic).
+    let mut child = serve(&cfg);
+    wait_until("second restart", 60, || {
+        http(addr, "GET", "/healthz", "").is_some()
+    });
+    let again = get(addr, "/api/v1/victims");
+    assert_eq!(after["victims"], again["victims"]);
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+}
