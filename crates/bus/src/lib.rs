@@ -104,7 +104,11 @@ impl BusConfig {
         };
         let json = |v: &Vec<String>| serde_json::to_string(v).unwrap_or_else(|_| "[]".into());
         set(&mut c, "mode", format!("\"{}\"", self.mode))?;
-        set(&mut c, "scouting/multicast/enabled", self.multicast_scouting.to_string())?;
+        set(
+            &mut c,
+            "scouting/multicast/enabled",
+            self.multicast_scouting.to_string(),
+        )?;
         set(&mut c, "listen/endpoints", json(&self.listen))?;
         set(&mut c, "connect/endpoints", json(&self.connect))?;
         Ok(c)
@@ -175,7 +179,8 @@ impl Publisher {
     /// Publishes any serialisable value (server snapshots) on `key`.
     pub async fn publish_value<T: Serialize>(&self, key: &str, value: &T) -> Result<(), BusError> {
         let payload = encode(value, self.encoding)?;
-        self.put_raw(key, payload, self.encoding, CongestionControl::Drop).await
+        self.put_raw(key, payload, self.encoding, CongestionControl::Drop)
+            .await
     }
 
     /// Publishes raw bytes (replay of recordings keeps the exact payload).
@@ -191,7 +196,11 @@ impl Publisher {
             .encoding(zenoh_encoding(encoding))
             .congestion_control(cc)
             .await
-            .map_err(|e| BusError::Zenoh { op: "put", key: key.to_string(), detail: e.to_string() })
+            .map_err(|e| BusError::Zenoh {
+                op: "put",
+                key: key.to_string(),
+                detail: e.to_string(),
+            })
     }
 }
 
@@ -267,5 +276,9 @@ pub async fn subscribe(
             key: selector.to_string(),
             detail: e.to_string(),
         })?;
-    Ok(Subscription { rx, stats, _sub: sub })
+    Ok(Subscription {
+        rx,
+        stats,
+        _sub: sub,
+    })
 }

@@ -7,7 +7,11 @@ use std::sync::atomic::Ordering;
 use std::time::Duration;
 
 fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
 }
 
 fn pose(i: i64) -> Message {
@@ -40,12 +44,17 @@ async fn wait_connected() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn messages_cross_between_two_peers_in_both_encodings() {
     let (server, robot) = pair().await;
-    let mut sub = subscribe(&server, &keys::mission_selector("m1"), 64).await.unwrap();
+    let mut sub = subscribe(&server, &keys::mission_selector("m1"), 64)
+        .await
+        .unwrap();
     wait_connected().await;
     for (i, enc) in [Encoding::Json, Encoding::Cbor].into_iter().enumerate() {
         let publisher = Publisher::new(robot.clone(), "m1", enc);
         publisher.publish(&pose(i as i64)).await.unwrap();
-        let s = tokio::time::timeout(Duration::from_secs(5), sub.rx.recv()).await.unwrap().unwrap();
+        let s = tokio::time::timeout(Duration::from_secs(5), sub.rx.recv())
+            .await
+            .unwrap()
+            .unwrap();
         assert_eq!(s.key, "sarmap/@v1/m1/ugv1/pose");
         assert_eq!(s.encoding, Some(enc));
         let (_, msg) = decode_message(&s.key, &s.payload, s.encoding).unwrap();
@@ -56,21 +65,34 @@ async fn messages_cross_between_two_peers_in_both_encodings() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn server_output_is_invisible_to_the_robot_selector() {
     let (server, robot) = pair().await;
-    let mut sub = subscribe(&server, &keys::mission_selector("m1"), 64).await.unwrap();
-    wait_connected().await;
-    let p = Publisher::new(robot.clone(), "m1", Encoding::Json);
-    p.publish_value(&keys::server_key("m1", keys::ServerTopic::Victims), &serde_json::json!({"v": 1}))
+    let mut sub = subscribe(&server, &keys::mission_selector("m1"), 64)
         .await
         .unwrap();
+    wait_connected().await;
+    let p = Publisher::new(robot.clone(), "m1", Encoding::Json);
+    p.publish_value(
+        &keys::server_key("m1", keys::ServerTopic::Victims),
+        &serde_json::json!({"v": 1}),
+    )
+    .await
+    .unwrap();
     p.publish(&pose(7)).await.unwrap();
-    let s = tokio::time::timeout(Duration::from_secs(5), sub.rx.recv()).await.unwrap().unwrap();
-    assert_eq!(s.key, "sarmap/@v1/m1/ugv1/pose", "the @server key must not match the ** selector");
+    let s = tokio::time::timeout(Duration::from_secs(5), sub.rx.recv())
+        .await
+        .unwrap()
+        .unwrap();
+    assert_eq!(
+        s.key, "sarmap/@v1/m1/ugv1/pose",
+        "the @server key must not match the ** selector"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_slow_consumer_drops_and_counts_instead_of_blocking() {
     let (server, robot) = pair().await;
-    let sub = subscribe(&server, &keys::mission_selector("m1"), 4).await.unwrap();
+    let sub = subscribe(&server, &keys::mission_selector("m1"), 4)
+        .await
+        .unwrap();
     wait_connected().await;
     let p = Publisher::new(robot.clone(), "m1", Encoding::Cbor);
     for i in 0..50 {
@@ -78,7 +100,8 @@ async fn a_slow_consumer_drops_and_counts_instead_of_blocking() {
     }
     // Never read: the queue holds 4, the rest are counted as dropped, and publishing never stalled.
     let deadline = tokio::time::Instant::now() + Duration::from_secs(5);
-    while sub.stats.received.load(Ordering::Relaxed) < 50 && tokio::time::Instant::now() < deadline {
+    while sub.stats.received.load(Ordering::Relaxed) < 50 && tokio::time::Instant::now() < deadline
+    {
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     assert_eq!(sub.stats.received.load(Ordering::Relaxed), 50);

@@ -27,12 +27,29 @@ fn python() -> Option<String> {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn python_example_publisher_is_understood() {
     let Some(py) = python() else { return };
-    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
     let session = open(&BusConfig::loopback(port, &[])).await.unwrap();
-    let mut sub = subscribe(&session, &keys::mission_selector("demo"), 1024).await.unwrap();
-    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../../examples/python/robot_publisher.py");
+    let mut sub = subscribe(&session, &keys::mission_selector("demo"), 1024)
+        .await
+        .unwrap();
+    let script = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../examples/python/robot_publisher.py"
+    );
     let status = tokio::process::Command::new(&py)
-        .args([script, "--connect", &format!("tcp/127.0.0.1:{port}"), "--frames", "20", "--fps", "50"])
+        .args([
+            script,
+            "--connect",
+            &format!("tcp/127.0.0.1:{port}"),
+            "--frames",
+            "20",
+            "--fps",
+            "50",
+        ])
         .status()
         .await
         .unwrap();
@@ -56,5 +73,9 @@ async fn python_example_publisher_is_understood() {
         }
     }
     assert_eq!(cameras, 1);
-    assert_eq!((poses, frames), (20, 20), "every pose and frame must arrive and validate");
+    assert_eq!(
+        (poses, frames),
+        (20, 20),
+        "every pose and frame must arrive and validate"
+    );
 }

@@ -52,25 +52,42 @@ struct Extra {
 }
 
 fn load_camera(path: &PathBuf) -> anyhow::Result<PinholeCamera> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     if text.trim_start().starts_with('{') {
-        let ci: sarmap_protocol::CameraInfo =
-            sarmap_protocol::decode(text.as_bytes(), Some(sarmap_protocol::Encoding::Json), "CameraInfo")
-                .with_context(|| format!("{} is not a valid CameraInfo", path.display()))?;
+        let ci: sarmap_protocol::CameraInfo = sarmap_protocol::decode(
+            text.as_bytes(),
+            Some(sarmap_protocol::Encoding::Json),
+            "CameraInfo",
+        )
+        .with_context(|| format!("{} is not a valid CameraInfo", path.display()))?;
         let k = ci.intrinsics;
         let d = ci.distortion;
         return PinholeCamera::new(
             ci.width,
             ci.height,
-            sarmap_geometry::camera::Intrinsics { fx: k.fx, fy: k.fy, cx: k.cx, cy: k.cy, skew: k.skew },
-            sarmap_geometry::camera::Distortion { k1: d.k1, k2: d.k2, p1: d.p1, p2: d.p2, k3: d.k3 },
+            sarmap_geometry::camera::Intrinsics {
+                fx: k.fx,
+                fy: k.fy,
+                cx: k.cx,
+                cy: k.cy,
+                skew: k.skew,
+            },
+            sarmap_geometry::camera::Distortion {
+                k1: d.k1,
+                k2: d.k2,
+                p1: d.p1,
+                p2: d.p2,
+                k3: d.k3,
+            },
         )
         .with_context(|| format!("camera model in {}", path.display()));
     }
     sarmap_geometry::calib::from_ros_yaml(&text)
         .or_else(|ros| {
-            sarmap_geometry::calib::from_opencv_yaml(&text)
-                .map_err(|cv| anyhow::anyhow!("neither ROS camera_info ({ros}) nor OpenCV YAML ({cv})"))
+            sarmap_geometry::calib::from_opencv_yaml(&text).map_err(|cv| {
+                anyhow::anyhow!("neither ROS camera_info ({ros}) nor OpenCV YAML ({cv})")
+            })
         })
         .with_context(|| format!("camera model in {}", path.display()))
 }
@@ -89,10 +106,14 @@ fn read_frames(path: &PathBuf) -> anyhow::Result<Vec<AltitudeFrame>> {
         if line.trim().is_empty() {
             continue;
         }
-        let f: DetectionFrame =
-            sarmap_protocol::decode(line.as_bytes(), Some(sarmap_protocol::Encoding::Json), "DetectionFrame")
-                .with_context(|| format!("line {}", n + 1))?;
-        let extra: Extra = serde_json::from_str(&line).with_context(|| format!("line {}", n + 1))?;
+        let f: DetectionFrame = sarmap_protocol::decode(
+            line.as_bytes(),
+            Some(sarmap_protocol::Encoding::Json),
+            "DetectionFrame",
+        )
+        .with_context(|| format!("line {}", n + 1))?;
+        let extra: Extra =
+            serde_json::from_str(&line).with_context(|| format!("line {}", n + 1))?;
         let boxes = f
             .detections
             .iter()
@@ -112,9 +133,10 @@ fn read_frames(path: &PathBuf) -> anyhow::Result<Vec<AltitudeFrame>> {
             frame: f.frame,
             stamp_ns: f.stamp_ns,
             boxes,
-            attitude: extra
-                .pitch_from_nadir_deg
-                .map(|p| CameraAttitude { pitch_from_nadir_rad: p.to_radians(), roll_rad: 0.0 }),
+            attitude: extra.pitch_from_nadir_deg.map(|p| CameraAttitude {
+                pitch_from_nadir_rad: p.to_radians(),
+                roll_rad: 0.0,
+            }),
             known_height_m: extra.known_height_m,
         });
     }
@@ -140,17 +162,36 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             }
         }
     }
-    let attitude = CameraAttitude { pitch_from_nadir_rad: args.pitch_from_nadir_deg.to_radians(), roll_rad: 0.0 };
+    let attitude = CameraAttitude {
+        pitch_from_nadir_rad: args.pitch_from_nadir_deg.to_radians(),
+        roll_rad: 0.0,
+    };
     if args.fit_focal {
         let fit = fit_focal(&frames, &cam, &attitude, &cfg).context("fitting the focal length")?;
         if args.json {
             println!("{}", serde_json::to_string_pretty(&fit)?);
         } else {
-            println!("focal {:.1} ± {:.1} px from {} frames (initial {:.1} px)", fit.focal_px, fit.sigma_px, fit.used, cam.focal_px());
-            println!("residual RMS {:.3} m ({:.2} %)", fit.rms_residual_m, 100.0 * fit.rms_relative);
-            println!("{:>8} {:>10} {:>10} {:>9}", "frame", "known m", "est. m", "resid m");
+            println!(
+                "focal {:.1} ± {:.1} px from {} frames (initial {:.1} px)",
+                fit.focal_px,
+                fit.sigma_px,
+                fit.used,
+                cam.focal_px()
+            );
+            println!(
+                "residual RMS {:.3} m ({:.2} %)",
+                fit.rms_residual_m,
+                100.0 * fit.rms_relative
+            );
+            println!(
+                "{:>8} {:>10} {:>10} {:>9}",
+                "frame", "known m", "est. m", "resid m"
+            );
             for r in &fit.residuals {
-                println!("{:>8} {:>10.2} {:>10.2} {:>9.3}", r.frame, r.known_height_m, r.estimated_height_m, r.residual_m);
+                println!(
+                    "{:>8} {:>10.2} {:>10.2} {:>9.3}",
+                    r.frame, r.known_height_m, r.estimated_height_m, r.residual_m
+                );
             }
         }
         return Ok(());
@@ -162,7 +203,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         return Ok(());
     }
-    println!("{:>8} {:>20} {:>10} {:>8} {:>5} {:>5}  note", "frame", "stamp_ns", "height m", "±1σ m", "used", "rej");
+    println!(
+        "{:>8} {:>20} {:>10} {:>8} {:>5} {:>5}  note",
+        "frame", "stamp_ns", "height m", "±1σ m", "used", "rej"
+    );
     for r in &results {
         match &r.estimate {
             Some(e) => println!(
@@ -173,9 +217,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 e.sigma_m,
                 e.used,
                 e.rejected,
-                r.error_m.map(|d| format!("error {d:+.2} m")).unwrap_or_default()
+                r.error_m
+                    .map(|d| format!("error {d:+.2} m"))
+                    .unwrap_or_default()
             ),
-            None => println!("{:>8} {:>20} {:>10} {:>8} {:>5} {:>5}  {}", r.frame, r.stamp_ns, "-", "-", 0, 0, r.error.as_deref().unwrap_or("")),
+            None => println!(
+                "{:>8} {:>20} {:>10} {:>8} {:>5} {:>5}  {}",
+                r.frame,
+                r.stamp_ns,
+                "-",
+                "-",
+                0,
+                0,
+                r.error.as_deref().unwrap_or("")
+            ),
         }
     }
     Ok(())

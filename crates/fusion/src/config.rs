@@ -218,7 +218,7 @@ impl Default for FusionConfig {
             max_future_s: 5.0,
             ground_z: 0.0,
             raised_point: RaisedPoint::CentreCorrected,
-            min_position_sigma_m: 0.02,
+            min_position_sigma_m: 0.10,
             keep_lost_victims: true,
             terrain_grid: TerrainGridConfig::default(),
             localization_log: 4096,
