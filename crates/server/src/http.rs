@@ -31,6 +31,7 @@ pub fn router(shared: AppState) -> Router {
         .route("/victims/{id}/actions", post(action))
         .route("/terrain", get(terrain))
         .route("/map.geojson", get(map_geojson))
+        .route("/map.kml", get(map_kml))
         .route("/live", get(live_ws))
         .route("/events", get(live_sse))
         .route("/openapi.json", get(openapi));
@@ -253,6 +254,37 @@ pub(crate) async fn map_geojson(State(s): State<AppState>) -> impl IntoResponse 
     let r = s.robots_snapshot();
     let body = crate::geojson::map(s.cfg.origin, &v, &r);
     ([(header::CONTENT_TYPE, "application/geo+json")], Json(body))
+}
+
+#[utoipa::path(get, path = "/api/v1/map.kml", tag = "export", responses((status = 200, description = "KML document of victims and robots in WGS84 (Google Earth, ATAK; the target of `sarmap export --format kml-link`)", content_type = "application/vnd.google-earth.kml+xml", body = String), (status = 409, description = "the mission has no WGS84 origin, and KML is WGS84 only", body = ApiError)))]
+pub(crate) async fn map_kml(State(s): State<AppState>) -> Response {
+    // Refuse by configuration, not by content: a network link polling an empty map would
+    // otherwise get 200 until the first victim appears and 409 after.
+    let Some(o) = s.cfg.origin else {
+        return ApiError::new(
+            StatusCode::CONFLICT,
+            "KML is WGS84 only and this mission has no origin: set `origin` in the server config",
+        )
+        .into_response();
+    };
+    let v = s.victims_snapshot();
+    let r = s.robots_snapshot();
+    let frame = sarmap_geometry::geodesy::EnuFrame::new(sarmap_geometry::geodesy::Geodetic {
+        lat_deg: o.lat_deg,
+        lon_deg: o.lon_deg,
+        alt_m: o.alt_m,
+    });
+    let view = sarmap_export::MapView::new(&v)
+        .with_robots(&r)
+        .with_origin(&frame);
+    match sarmap_export::kml(&view) {
+        Ok(body) => (
+            [(header::CONTENT_TYPE, "application/vnd.google-earth.kml+xml")],
+            body,
+        )
+            .into_response(),
+        Err(e) => ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()).into_response(),
+    }
 }
 
 /// The current map as live messages (sent first on every live connection).

@@ -53,6 +53,7 @@ protocol_schema!(GeoJsonDoc, "FeatureCollection");
         crate::http::action,
         crate::http::terrain,
         crate::http::map_geojson,
+        crate::http::map_kml,
         crate::http::live_ws,
         crate::http::live_sse,
         crate::http::healthz,

@@ -450,6 +450,7 @@ async fn openapi_health_and_static_files() {
         "/api/v1/victims/{id}/actions",
         "/api/v1/robots",
         "/api/v1/map.geojson",
+        "/api/v1/map.kml",
         "/api/v1/live",
     ] {
         assert!(
@@ -474,5 +475,53 @@ async fn openapi_health_and_static_files() {
     assert_eq!(st, 404);
     let (st, _) = http(addr, "GET", "/api/v1/terrain", None).await;
     assert_eq!(st, 404, "no markers, no terrain");
+    server.shutdown().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn map_kml_needs_an_origin_and_places_every_victim() {
+    let dir = tempfile::tempdir().unwrap();
+    // Without a WGS84 origin KML cannot be written: a clear 409, not an empty document.
+    let server = start(config("k0", free_port(), &dir.path().join("a.db"))).await;
+    let (status, body) = http(server.http_addr, "GET", "/api/v1/map.kml", None).await;
+    assert_eq!(status, 409, "{body}");
+    assert!(body.contains("origin"), "{body}");
+    server.shutdown().await;
+
+    let port = free_port();
+    let mut cfg = config("k1", port, &dir.path().join("b.db"));
+    cfg.origin = Some(sarmap_protocol::GeoPoint {
+        lat_deg: 51.99,
+        lon_deg: 4.37,
+        alt_m: 0.0,
+    });
+    let server = start(cfg).await;
+    let pubs = publisher_session(port).await;
+    let run = cyberzoo_run("k1", 3.0, false);
+    play(&pubs, "k1", &run).await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let victims = get_json(server.http_addr, "/api/v1/victims").await;
+    let n = victims["victims"].as_array().unwrap().len();
+    assert!(n >= 1, "{victims}");
+    let (status, kml) = http(server.http_addr, "GET", "/api/v1/map.kml", None).await;
+    assert_eq!(status, 200, "{kml}");
+    assert!(kml.starts_with("<?xml") && kml.contains("<kml"), "{kml}");
+    // A ball near the ENU origin lies within ~20 m of the configured latitude/longitude.
+    let placemark_coords: Vec<(f64, f64)> = kml
+        .split("<coordinates>")
+        .skip(1)
+        .filter_map(|c| {
+            let c = c.split("</coordinates>").next()?;
+            let mut it = c.trim().split(',');
+            Some((it.next()?.parse().ok()?, it.next()?.parse().ok()?))
+        })
+        .collect();
+    assert!(placemark_coords.len() >= n, "{kml}");
+    for (lon, lat) in placemark_coords {
+        assert!(
+            (lat - 51.99).abs() < 2e-4 && (lon - 4.37).abs() < 3e-4,
+            "({lat}, {lon})"
+        );
+    }
     server.shutdown().await;
 }
