@@ -30,6 +30,7 @@ pub fn router(shared: AppState) -> Router {
         .route("/victims/{id}", get(victim))
         .route("/victims/{id}/actions", post(action))
         .route("/terrain", get(terrain))
+        .route("/terrain.geojson", get(terrain_geojson))
         .route("/map.geojson", get(map_geojson))
         .route("/map.kml", get(map_kml))
         .route("/live", get(live_ws))
@@ -254,6 +255,20 @@ pub(crate) async fn map_geojson(State(s): State<AppState>) -> impl IntoResponse 
     let r = s.robots_snapshot();
     let body = crate::geojson::map(s.cfg.origin, &v, &r);
     ([(header::CONTENT_TYPE, "application/geo+json")], Json(body))
+}
+
+#[utoipa::path(get, path = "/api/v1/terrain.geojson", tag = "map", responses((status = 200, description = "Terrain cells with data as GeoJSON polygons with elevation and sigma (WGS84 with a mission origin, else ENU metres: see `sarmap:frame`)", content_type = "application/geo+json", body = crate::openapi::GeoJsonDoc), (status = 404, description = "No terrain mapped yet", body = ApiError)))]
+pub(crate) async fn terrain_geojson(
+    State(s): State<AppState>,
+) -> Result<impl IntoResponse, ApiError> {
+    let t = s.terrain_snapshot().ok_or_else(|| {
+        ApiError::new(
+            StatusCode::NOT_FOUND,
+            "no terrain mapped yet (no marker sightings)",
+        )
+    })?;
+    let body = crate::geojson::terrain_cells(s.cfg.origin, &t);
+    Ok(([(header::CONTENT_TYPE, "application/geo+json")], Json(body)))
 }
 
 #[utoipa::path(get, path = "/api/v1/map.kml", tag = "export", responses((status = 200, description = "KML document of victims and robots in WGS84 (Google Earth, ATAK; the target of `sarmap export --format kml-link`)", content_type = "application/vnd.google-earth.kml+xml", body = String), (status = 409, description = "the mission has no WGS84 origin, and KML is WGS84 only", body = ApiError)))]

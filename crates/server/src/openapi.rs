@@ -52,6 +52,7 @@ protocol_schema!(GeoJsonDoc, "FeatureCollection");
         crate::http::victim,
         crate::http::action,
         crate::http::terrain,
+        crate::http::terrain_geojson,
         crate::http::map_geojson,
         crate::http::map_kml,
         crate::http::live_ws,
