@@ -4,11 +4,10 @@
 
 use anyhow::{Context, bail};
 use sarmap_export::{CotOptions, MapView};
-use sarmap_fusion::{CrewAction, Fusion};
+use sarmap_fusion::Fusion;
 use sarmap_geometry::geodesy::{EnuFrame, Geodetic};
-use sarmap_protocol::{PROTOCOL_VERSION, RobotsSnapshot, VictimsSnapshot, decode_message};
+use sarmap_protocol::{PROTOCOL_VERSION, RobotsSnapshot, VictimsSnapshot};
 use sarmap_server::config::ServerConfig;
-use sarmap_store::{Durability, Entry, Store};
 use std::io::Write;
 use std::path::PathBuf;
 
@@ -63,43 +62,8 @@ pub struct Args {
 
 /// Replays a mission record into a fresh fusion engine, stopping after `until_ns` if given.
 pub fn rebuild(cfg: &ServerConfig, until_ns: Option<i64>) -> anyhow::Result<Fusion> {
-    let mut fcfg = sarmap_server::fusion_config(cfg);
-    // Everything in the record was accepted once; robots the demo added at run time are not in
-    // the config file.
-    fcfg.accept_unknown_robots = true;
-    let mut fusion = Fusion::new(fcfg).context("fusion config")?;
-    let store = Store::open(&cfg.store.path, Durability::Normal)
-        .with_context(|| format!("opening mission record {}", cfg.store.path.display()))?;
-    let mut skipped = 0u64;
-    store.replay(|rec| match rec.entry {
-        Entry::Observation(o) => {
-            if until_ns.is_some_and(|t| o.recv_ns > t) {
-                return;
-            }
-            match decode_message(&o.key, &o.payload, o.encoding) {
-                Ok((_, msg)) => {
-                    let _ = fusion.ingest(&msg, o.recv_ns);
-                }
-                Err(_) => skipped += 1,
-            }
-        }
-        Entry::CrewAction { json, .. } => match serde_json::from_str::<CrewAction>(&json) {
-            Ok(a) if until_ns.is_none_or(|t| a.stamp_ns <= t) => {
-                let _ = fusion.apply_crew_action(&a);
-            }
-            Ok(_) => {}
-            Err(_) => skipped += 1,
-        },
-        Entry::Tick { now_ns } => {
-            if until_ns.is_none_or(|t| now_ns <= t) {
-                fusion.advance(now_ns);
-            }
-        }
-    })?;
-    if skipped > 0 {
-        eprintln!("warning: {skipped} record entries could not be read and were skipped");
-    }
-    Ok(fusion)
+    sarmap_server::rebuild_from_record(cfg, until_ns)
+        .with_context(|| format!("rebuilding the map from {}", cfg.store.path.display()))
 }
 
 /// Runs `sarmap export`.

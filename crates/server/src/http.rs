@@ -3,7 +3,7 @@
 
 use crate::{ActionError, LiveMessage, Shared};
 use axum::extract::ws::{Message as WsMessage, WebSocket, WebSocketUpgrade};
-use axum::extract::{Path, State};
+use axum::extract::{Path, Query, State};
 use axum::http::{StatusCode, header};
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
@@ -33,6 +33,7 @@ pub fn router(shared: AppState) -> Router {
         .route("/terrain.geojson", get(terrain_geojson))
         .route("/map.geojson", get(map_geojson))
         .route("/map.kml", get(map_kml))
+        .route("/timeline", get(timeline))
         .route("/live", get(live_ws))
         .route("/events", get(live_sse))
         .route("/openapi.json", get(openapi));
@@ -269,6 +270,55 @@ pub(crate) async fn terrain_geojson(
     })?;
     let body = crate::geojson::terrain_cells(s.cfg.origin, &t);
     Ok(([(header::CONTENT_TYPE, "application/geo+json")], Json(body)))
+}
+
+/// Query of `GET /api/v1/timeline`.
+#[derive(Debug, Deserialize, utoipa::IntoParams)]
+pub(crate) struct TimelineQuery {
+    /// Instant to rebuild the map at, ns since the Unix epoch; absent: the record's time span.
+    at: Option<i64>,
+}
+
+#[utoipa::path(get, path = "/api/v1/timeline", tag = "map", params(TimelineQuery), responses((status = 200, description = "Without `at`: `{start_ns, end_ns}` of the mission record. With `at`: `{at_ns, victims: VictimsSnapshot, robots: RobotsSnapshot}`, the map rebuilt from the record as it stood then (cost grows with the record)", body = Object)))]
+pub(crate) async fn timeline(
+    State(s): State<AppState>,
+    Query(q): Query<TimelineQuery>,
+) -> Result<Json<serde_json::Value>, ApiError> {
+    let cfg = s.cfg.clone();
+    // Replaying the record is CPU and disk work: keep it off the async workers.
+    let result = tokio::task::spawn_blocking(move || -> Result<serde_json::Value, String> {
+        match q.at {
+            None => {
+                let store = sarmap_store::Store::open(&cfg.store.path, cfg.store.durability)
+                    .map_err(|e| e.to_string())?;
+                let first = store.read_after(0, 1).map_err(|e| e.to_string())?;
+                let start_ns = first.first().and_then(|r| match &r.entry {
+                    sarmap_store::Entry::Observation(o) => Some(o.recv_ns),
+                    sarmap_store::Entry::Tick { now_ns } => Some(*now_ns),
+                    sarmap_store::Entry::CrewAction { .. } => None,
+                });
+                let end_ns = sarmap_bus::now_ns();
+                Ok(serde_json::json!({ "start_ns": start_ns.unwrap_or(end_ns), "end_ns": end_ns }))
+            }
+            Some(at) => {
+                let f = crate::rebuild_from_record(&cfg, Some(at)).map_err(|e| e.to_string())?;
+                let metrics = crate::metrics::Metrics::default();
+                Ok(serde_json::json!({
+                    "at_ns": at,
+                    "victims": crate::snapshot_victims(&cfg.mission, &f),
+                    "robots": crate::snapshot_robots(&cfg, &metrics, &f),
+                }))
+            }
+        }
+    })
+    .await
+    .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?;
+    result.map(Json).map_err(|e| {
+        ApiError::new(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            format!("rebuilding from the record: {e}"),
+        )
+    })
 }
 
 #[utoipa::path(get, path = "/api/v1/map.kml", tag = "export", responses((status = 200, description = "KML document of victims and robots in WGS84 (Google Earth, ATAK; the target of `sarmap export --format kml-link`)", content_type = "application/vnd.google-earth.kml+xml", body = String), (status = 409, description = "the mission has no WGS84 origin, and KML is WGS84 only", body = ApiError)))]

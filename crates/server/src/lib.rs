@@ -183,7 +183,7 @@ fn stamp_or_zero(f: &Fusion) -> i64 {
     f.newest_stamp_ns().max(0)
 }
 
-fn snapshot_victims(mission: &str, f: &Fusion) -> VictimsSnapshot {
+pub(crate) fn snapshot_victims(mission: &str, f: &Fusion) -> VictimsSnapshot {
     VictimsSnapshot {
         v: PROTOCOL_VERSION,
         mission: mission.to_string(),
@@ -192,7 +192,7 @@ fn snapshot_victims(mission: &str, f: &Fusion) -> VictimsSnapshot {
     }
 }
 
-fn snapshot_robots(cfg: &ServerConfig, metrics: &Metrics, f: &Fusion) -> RobotsSnapshot {
+pub(crate) fn snapshot_robots(cfg: &ServerConfig, metrics: &Metrics, f: &Fusion) -> RobotsSnapshot {
     let mut robots: Vec<RobotState> = f.robots();
     for r in &mut robots {
         r.rejected += metrics.rejected_by(&r.robot);
@@ -419,13 +419,24 @@ impl Core {
 }
 
 /// Rebuilds the map from the record: the same calls, in the same order, as when it was live.
-fn replay(store: &Store, fusion: &mut Fusion, metrics: &Metrics) -> Result<u64, ServerError> {
+/// With `until_ns`, entries after that instant (receive time, crew-action stamp, tick time) are
+/// left out, which gives the map as it stood then (the UI timeline, `sarmap export --at-ns`).
+/// `on_accept(robot, kind)` sees every observation the pipeline accepts again. Returns the
+/// number of entries read.
+pub fn replay_record(
+    store: &Store,
+    fusion: &mut Fusion,
+    until_ns: Option<i64>,
+    mut on_accept: impl FnMut(&str, &'static str),
+) -> Result<u64, ServerError> {
     let mut problems = 0u64;
+    let after = |t: i64| until_ns.is_some_and(|u| t > u);
     let n = store.replay(|rec| match rec.entry {
+        Entry::Observation(o) if after(o.recv_ns) => {}
         Entry::Observation(o) => match decode_message(&o.key, &o.payload, o.encoding) {
             Ok((_, msg)) => {
                 if let Ok(outcome) = fusion.ingest(&msg, o.recv_ns) {
-                    metrics.accept(msg.robot(), outcome.kind);
+                    on_accept(msg.robot(), outcome.kind);
                 }
             }
             Err(e) => {
@@ -435,6 +446,7 @@ fn replay(store: &Store, fusion: &mut Fusion, metrics: &Metrics) -> Result<u64, 
         },
         Entry::CrewAction { json, .. } => {
             match serde_json::from_str::<CrewAction>(&json).map_err(|e| e.to_string()) {
+                Ok(a) if after(a.stamp_ns) => {}
                 Ok(a) => {
                     if let Err(e) = fusion.apply_crew_action(&a) {
                         tracing::debug!(seq = rec.seq, "recorded crew action refused again: {e}");
@@ -446,6 +458,7 @@ fn replay(store: &Store, fusion: &mut Fusion, metrics: &Metrics) -> Result<u64, 
                 }
             }
         }
+        Entry::Tick { now_ns } if after(now_ns) => {}
         Entry::Tick { now_ns } => {
             fusion.advance(now_ns);
         }
@@ -454,6 +467,21 @@ fn replay(store: &Store, fusion: &mut Fusion, metrics: &Metrics) -> Result<u64, 
         tracing::warn!(problems, "replay skipped unreadable entries");
     }
     Ok(n)
+}
+
+/// A fresh pipeline with the map rebuilt from the record at `cfg.store.path` up to `until_ns`
+/// (all of it with `None`). Robots added at run time are accepted: everything in the record was
+/// accepted once.
+pub fn rebuild_from_record(
+    cfg: &ServerConfig,
+    until_ns: Option<i64>,
+) -> Result<Fusion, ServerError> {
+    let mut fcfg = fusion_config(cfg);
+    fcfg.accept_unknown_robots = true;
+    let mut fusion = Fusion::new(fcfg)?;
+    let store = Store::open(&cfg.store.path, cfg.store.durability)?;
+    replay_record(&store, &mut fusion, until_ns, |_, _| {})?;
+    Ok(fusion)
 }
 
 /// Builds the fusion configuration from the server's (top-level keys win over `[fusion]`).
@@ -502,7 +530,9 @@ impl Server {
             let mut fusion = Fusion::new(fcfg)?;
             let metrics = Metrics::default();
             let t0 = Instant::now();
-            let n = replay(&store, &mut fusion, &metrics)?;
+            let n = replay_record(&store, &mut fusion, None, |robot, kind| {
+                metrics.accept(robot, kind)
+            })?;
             let stats = store.stats()?;
             tracing::info!(
                 entries = n,

@@ -55,6 +55,7 @@ protocol_schema!(GeoJsonDoc, "FeatureCollection");
         crate::http::terrain_geojson,
         crate::http::map_geojson,
         crate::http::map_kml,
+        crate::http::timeline,
         crate::http::live_ws,
         crate::http::live_sse,
         crate::http::healthz,

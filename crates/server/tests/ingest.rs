@@ -525,3 +525,51 @@ async fn map_kml_needs_an_origin_and_places_every_victim() {
     }
     server.shutdown().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn timeline_rebuilds_the_map_as_it_stood() {
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let server = start(config("tl", port, &dir.path().join("m.db"))).await;
+    let pubs = publisher_session(port).await;
+    let run = cyberzoo_run("tl", 4.0, false);
+    play(&pubs, "tl", &run).await;
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    let addr = server.http_addr;
+    let span = get_json(addr, "/api/v1/timeline").await;
+    let (t0, t1) = (
+        span["start_ns"].as_i64().unwrap(),
+        span["end_ns"].as_i64().unwrap(),
+    );
+    assert!(t0 < t1, "{span}");
+    let live = get_json(addr, "/api/v1/victims").await;
+    let ids = |v: &serde_json::Value| -> Vec<u64> {
+        v["victims"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v["id"].as_u64().unwrap())
+            .collect()
+    };
+    assert!(!ids(&live).is_empty(), "{live}");
+    // Before anything was recorded the map was empty; at the end it is the live map.
+    let before = get_json(addr, &format!("/api/v1/timeline?at={}", t0 - 1)).await;
+    assert_eq!(ids(&before["victims"]), Vec::<u64>::new());
+    let end = get_json(addr, &format!("/api/v1/timeline?at={t1}")).await;
+    assert_eq!(ids(&end["victims"]), ids(&live));
+    assert_eq!(end["at_ns"].as_i64().unwrap(), t1);
+    // Half-way the ball was already a victim, with fewer observations than at the end.
+    let mid = get_json(addr, &format!("/api/v1/timeline?at={}", t0 + (t1 - t0) / 2)).await;
+    let obs = |v: &serde_json::Value| {
+        v["victims"]["victims"][0]["observations"]
+            .as_u64()
+            .unwrap_or(0)
+    };
+    assert!(
+        obs(&mid) > 0 && obs(&mid) < obs(&end),
+        "mid {} end {}",
+        obs(&mid),
+        obs(&end)
+    );
+    server.shutdown().await;
+}
