@@ -18,8 +18,10 @@ echo "==> cargo fmt --check"
 cargo fmt --all -- --check
 echo "==> cargo test"
 cargo test --workspace --locked
-echo "==> cargo build (release-mode binaries are not needed; the debug sarmap binary serves the browser tests)"
-cargo build --locked --bin sarmap
+# `cargo test` built target/debug/sarmap for the CLI's integration tests; the browser tests use
+# that binary (a separate `cargo build --bin sarmap` would resolve features differently and
+# rebuild half the dependency tree).
+test -x target/debug/sarmap || { echo "target/debug/sarmap missing after cargo test" >&2; exit 1; }
 if compgen -G "tests/python/test_*.py" >/dev/null; then
   echo "==> pytest"
   .venv/bin/python -m pytest -q tests/python
