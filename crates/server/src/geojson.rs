@@ -10,6 +10,15 @@ use sarmap_geometry::geodesy::{EnuFrame, Geodetic};
 use sarmap_protocol::{GeoPoint, RobotsSnapshot, VictimsSnapshot};
 use serde_json::{Value, json};
 
+/// The mission's ENU frame anchored at its WGS84 origin.
+pub(crate) fn enu_frame(o: GeoPoint) -> EnuFrame {
+    EnuFrame::new(Geodetic {
+        lat_deg: o.lat_deg,
+        lon_deg: o.lon_deg,
+        alt_m: o.alt_m,
+    })
+}
+
 fn coords(enu: &EnuFrame, p: [f64; 3]) -> Value {
     let g = enu.to_geodetic(&nalgebra::Vector3::new(p[0], p[1], p[2]));
     json!([g.lon_deg, g.lat_deg, g.alt_m])
@@ -17,13 +26,7 @@ fn coords(enu: &EnuFrame, p: [f64; 3]) -> Value {
 
 /// Builds the FeatureCollection.
 pub fn map(origin: Option<GeoPoint>, victims: &VictimsSnapshot, robots: &RobotsSnapshot) -> Value {
-    let enu = origin.map(|o| {
-        EnuFrame::new(Geodetic {
-            lat_deg: o.lat_deg,
-            lon_deg: o.lon_deg,
-            alt_m: o.alt_m,
-        })
-    });
+    let enu = origin.map(enu_frame);
     let point = |p: [f64; 3]| match &enu {
         Some(f) => coords(f, p),
         None => json!([p[0], p[1], p[2]]),
@@ -85,13 +88,7 @@ pub fn map(origin: Option<GeoPoint>, victims: &VictimsSnapshot, robots: &RobotsS
 /// the cell's elevation), with elevation and one-sigma uncertainty as properties. Same frame
 /// rule as [`map`].
 pub fn terrain_cells(origin: Option<GeoPoint>, t: &sarmap_protocol::TerrainSnapshot) -> Value {
-    let enu = origin.map(|o| {
-        EnuFrame::new(Geodetic {
-            lat_deg: o.lat_deg,
-            lon_deg: o.lon_deg,
-            alt_m: o.alt_m,
-        })
-    });
+    let enu = origin.map(enu_frame);
     let point = |p: [f64; 3]| match &enu {
         Some(f) => coords(f, p),
         None => json!([p[0], p[1], p[2]]),

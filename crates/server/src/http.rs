@@ -334,11 +334,7 @@ pub(crate) async fn map_kml(State(s): State<AppState>) -> Response {
     };
     let v = s.victims_snapshot();
     let r = s.robots_snapshot();
-    let frame = sarmap_geometry::geodesy::EnuFrame::new(sarmap_geometry::geodesy::Geodetic {
-        lat_deg: o.lat_deg,
-        lon_deg: o.lon_deg,
-        alt_m: o.alt_m,
-    });
+    let frame = crate::geojson::enu_frame(o);
     let view = sarmap_export::MapView::new(&v)
         .with_robots(&r)
         .with_origin(&frame);
