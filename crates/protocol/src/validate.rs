@@ -198,8 +198,11 @@ impl Validate for CameraInfo {
             let det = h[0][0] * (h[1][1] * h[2][2] - h[1][2] * h[2][1])
                 - h[0][1] * (h[1][0] * h[2][2] - h[1][2] * h[2][0])
                 + h[0][2] * (h[1][0] * h[2][1] - h[1][1] * h[2][0]);
-            let scale = h.iter().flatten().map(|v| v.abs()).fold(0.0_f64, f64::max);
-            if scale == 0.0 || (det / scale.powi(3)).abs() < 1e-15 {
+            // Only exact singularity is refused here: pixel→metre homographies legitimately mix
+            // entries of 1e-3 (scale) and 1e3 (offsets), so any scale-relative threshold would
+            // refuse valid calibrations far from the mission origin. Conditioning is checked
+            // where the matrix is used (sarmap-geometry), and counted there.
+            if det == 0.0 || !det.is_finite() {
                 return Err(ProtocolError::Invalid {
                     field: "ground_homography".into(),
                     reason: format!("matrix is singular (det = {det:e})"),

@@ -291,6 +291,17 @@ fn wrong_units_are_caught() {
 }
 
 #[test]
+fn homographies_far_from_the_origin_are_valid_and_singular_ones_are_not() {
+    let mut c = camera();
+    // 0.01 m/px with the camera 5 km east of the mission origin.
+    c.ground_homography = Some([[0.01, 0.0, 4990.4], [0.0, -0.01, 5.4], [0.0, 0.0, 1.0]]);
+    c.validate().unwrap();
+    c.ground_homography = Some([[0.01, 0.02, 1.0], [0.02, 0.04, 2.0], [0.0, 0.0, 1.0]]);
+    let e = c.validate().unwrap_err();
+    assert!(e.to_string().contains("singular"), "{e}");
+}
+
+#[test]
 fn oversized_payloads_are_rejected_before_parsing() {
     let big = vec![b' '; MAX_PAYLOAD_BYTES + 1];
     let e = decode_message(&key(Topic::Pose, "uav1"), &big, None).unwrap_err();

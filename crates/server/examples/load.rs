@@ -47,6 +47,8 @@ fn cpu_s() -> f64 {
 fn camera(robot: &str, template: &CameraInfo, dx: f64) -> CameraInfo {
     let mut c = template.clone();
     c.robot = robot.into();
+    // Stamped now, like the detection frames, so the latency histogram measures the server.
+    c.stamp_ns = sarmap_bus::now_ns();
     if let Some(h) = c.ground_homography.as_mut() {
         // Pre-multiplying by a translation moves the whole ground plane: x' = x + dx.
         let last = h[2];
@@ -126,7 +128,10 @@ async fn main() {
             let detections = (0..k)
                 .map(|j| {
                     // People standing in a row across the image, a little jitter per frame.
-                    let cx = w * (j as f64 + 0.5) / k as f64 + ((frame + j as u64) % 3) as f64;
+                    // Keep the row 5 % clear of the edges: the jitter must never push a box
+                    // out of the image (the server rightly rejects the whole frame then).
+                    let cx = w * (0.05 + 0.9 * (j as f64 + 0.5) / k as f64)
+                        + ((frame + j as u64) % 3) as f64;
                     let bh = h * 0.25;
                     Detection {
                         class: "person".into(),
