@@ -61,27 +61,8 @@ fn load_camera(path: &PathBuf) -> anyhow::Result<PinholeCamera> {
             "CameraInfo",
         )
         .with_context(|| format!("{} is not a valid CameraInfo", path.display()))?;
-        let k = ci.intrinsics;
-        let d = ci.distortion;
-        return PinholeCamera::new(
-            ci.width,
-            ci.height,
-            sarmap_geometry::camera::Intrinsics {
-                fx: k.fx,
-                fy: k.fy,
-                cx: k.cx,
-                cy: k.cy,
-                skew: k.skew,
-            },
-            sarmap_geometry::camera::Distortion {
-                k1: d.k1,
-                k2: d.k2,
-                p1: d.p1,
-                p2: d.p2,
-                k3: d.k3,
-            },
-        )
-        .with_context(|| format!("camera model in {}", path.display()));
+        return sarmap_fusion::pinhole_from_camera_info(&ci)
+            .with_context(|| format!("camera model in {}", path.display()));
     }
     sarmap_geometry::calib::from_ros_yaml(&text)
         .or_else(|ros| {

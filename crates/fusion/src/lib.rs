@@ -353,10 +353,13 @@ fn cfg_err(field: &str, value: impl std::fmt::Display, reason: impl Into<String>
     }
 }
 
-fn camera_entry(info: &CameraInfo) -> Result<CameraEntry, String> {
+/// The geometry crate's camera model of a protocol `CameraInfo` (intrinsics and distortion).
+pub fn pinhole_from_camera_info(
+    info: &CameraInfo,
+) -> Result<PinholeCamera, sarmap_geometry::GeometryError> {
     let i = &info.intrinsics;
     let d = &info.distortion;
-    let model = PinholeCamera::new(
+    PinholeCamera::new(
         info.width,
         info.height,
         Intrinsics {
@@ -374,7 +377,10 @@ fn camera_entry(info: &CameraInfo) -> Result<CameraEntry, String> {
             k3: d.k3,
         },
     )
-    .map_err(|e| format!("camera model: {e}"))?;
+}
+
+fn camera_entry(info: &CameraInfo) -> Result<CameraEntry, String> {
+    let model = pinhole_from_camera_info(info).map_err(|e| format!("camera model: {e}"))?;
     let cam_to_body = localize::isometry(
         info.camera_to_body.translation,
         info.camera_to_body.rotation,
