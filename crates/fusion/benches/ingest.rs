@@ -1,5 +1,6 @@
-//! Ingest + localize + track throughput: one drone frame of K ball detections (homography) and
-//! one ground-robot frame (homography + pinhole), advanced after each frame.
+//! Ingest + localize + track throughput: one drone frame of K ball detections (homography),
+//! advanced after each frame; and the server load benchmark's shape without the transport: 100
+//! fixed cameras 50 m apart, 20 people each (2000 confirmed tracks), one frame per robot per round.
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
@@ -93,6 +94,98 @@ fn bench(c: &mut Criterion) {
             });
         });
     }
+    g.finish();
+    many_robots(c);
+}
+
+/// The drone camera moved `dx` metres east (pre-multiplying the homography by a translation).
+fn shifted_camera(robot: &str, dx: f64) -> CameraInfo {
+    let mut c = drone_camera();
+    c.robot = robot.into();
+    if let Some(h) = c.ground_homography.as_mut() {
+        let last = h[2];
+        for (x, w) in h[0].iter_mut().zip(last) {
+            *x += dx * w;
+        }
+    }
+    c
+}
+
+fn people_frame(robot: &str, k: u64, n: usize, stamp_ns: i64) -> Message {
+    let detections = (0..n)
+        .map(|j| {
+            let cx =
+                1920.0 * (0.05 + 0.9 * (j as f64 + 0.5) / n as f64) + ((k + j as u64) % 3) as f64;
+            Detection {
+                class: "person".into(),
+                class_id: Some(0),
+                score: 0.9,
+                bbox: BBox {
+                    x_min: cx - 40.0,
+                    y_min: 300.0,
+                    x_max: cx + 40.0,
+                    y_max: 570.0,
+                },
+                obb: None,
+                keypoints: None,
+            }
+        })
+        .collect();
+    Message::Detections(DetectionFrame {
+        v: PROTOCOL_VERSION,
+        robot: robot.into(),
+        camera: "cam0".into(),
+        stamp_ns,
+        frame: k,
+        image_width: 1920,
+        image_height: 1080,
+        detections,
+    })
+}
+
+fn many_robots(c: &mut Criterion) {
+    const ROBOTS: usize = 100;
+    const PEOPLE: usize = 20;
+    let ids: Vec<String> = (0..ROBOTS).map(|i| format!("r{i}")).collect();
+    let cfg = FusionConfig {
+        robots: ids
+            .iter()
+            .enumerate()
+            .map(|(i, id)| RobotConfig {
+                id: id.clone(),
+                kind: RobotKind::Fixed,
+                cameras: vec![shifted_camera(id, 50.0 * i as f64)],
+            })
+            .collect(),
+        ..FusionConfig::default()
+    };
+    let mut f = Fusion::new(cfg).unwrap();
+    let mut k = 0u64;
+    // One round = every robot's frame at 30 fps, stamps staggered by 10 µs inside the round as
+    // they are when published one after the other; advanced after every frame like a busy server.
+    let round = |f: &mut Fusion, k: &mut u64| {
+        *k += 1;
+        for (i, id) in ids.iter().enumerate() {
+            let stamp = T0 + *k as i64 * 33_333_333 + i as i64 * 10_000;
+            let m = people_frame(id, *k, PEOPLE, stamp);
+            f.ingest(&m, stamp).unwrap();
+            f.advance(stamp);
+        }
+    };
+    for _ in 0..30 {
+        round(&mut f, &mut k);
+    }
+    assert!(
+        f.victims().len() >= ROBOTS * PEOPLE * 9 / 10,
+        "the load shape must have its victims confirmed before timing, got {}",
+        f.victims().len()
+    );
+    let mut g = c.benchmark_group("fusion_load_shape");
+    g.throughput(Throughput::Elements((ROBOTS * PEOPLE) as u64));
+    g.sample_size(10);
+    g.bench_function("round_100_robots_x_20_people", |b| {
+        b.iter(|| round(&mut f, &mut k))
+    });
     g.finish();
 }
 

@@ -1,6 +1,6 @@
 //! Multi-target tracker: reordering, gating, global-nearest-neighbour assignment and life cycle.
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
 
 use nalgebra::Vector2;
 use pathfinding::kuhn_munkres::kuhn_munkres_min;
@@ -98,10 +98,63 @@ impl TrackState {
     }
 }
 
+/// What ruling a track in or out for a scan needs, packed densely: with thousands of tracks,
+/// walking the map of full track states for every scan was dominated by cache misses.
+#[derive(Debug, Clone, Copy)]
+struct Bound {
+    id: TrackId,
+    /// Filter time (s).
+    t: f64,
+    /// `[x, y, vx, vy]`.
+    x: [f64; 4],
+    /// `[P_xx, P_x,vx, P_vx,vx, P_yy, P_y,vy, P_vy,vy]`.
+    p: [f64; 6],
+    last_seen: f64,
+}
+
+impl Bound {
+    fn of(id: TrackId, s: &TrackState) -> Self {
+        let kf = &s.kf;
+        let (pos, vel, c) = (kf.position(), kf.velocity(), kf.covariance());
+        Self {
+            id,
+            t: kf.time(),
+            x: [pos.x, pos.y, vel.x, vel.y],
+            p: [
+                c[(0, 0)],
+                c[(0, 2)],
+                c[(2, 2)],
+                c[(1, 1)],
+                c[(1, 3)],
+                c[(3, 3)],
+            ],
+            last_seen: s.snap.last_seen,
+        }
+    }
+
+    /// Position and x / y variances predicted to `t`, the diagonal of [`CvKalman::predict_to`].
+    fn peek(&self, t: f64, q: f64) -> (f64, f64, f64, f64) {
+        let dt = (t - self.t).max(0.0);
+        let grow = q * dt * dt * dt / 3.0;
+        let p = &self.p;
+        (
+            self.x[0] + dt * self.x[2],
+            self.x[1] + dt * self.x[3],
+            p[0] + 2.0 * dt * p[1] + dt * dt * p[2] + grow,
+            p[3] + 2.0 * dt * p[4] + dt * dt * p[5] + grow,
+        )
+    }
+}
+
 /// Cost scale from squared Mahalanobis distance to the integer weights the Hungarian solver needs.
 const COST_SCALE: f64 = 1.0e6;
 /// Weight of a forbidden pairing; far above any gated cost so the solver never picks it.
 const FORBIDDEN: i64 = 1_000_000_000_000;
+/// Tracks not seen for this long (s) are predicted to the horizon after each batch, so a
+/// coasting track's covariance grows in what readers see. Tracks seen more recently are
+/// predicted when a scan may concern them: prediction is exact in any number of steps, so this
+/// only saves work (with thousands of tracks, predicting every track for every scan dominated).
+const COAST_REFRESH_S: f64 = 0.05;
 
 /// Multi-target tracker on the ground plane. Feed it with [`Tracker::push`], drive it with
 /// [`Tracker::advance_to`], read it with [`Tracker::tracks`].
@@ -111,6 +164,11 @@ pub struct Tracker {
     gate: f64,
     buffer: ReorderBuffer,
     tracks: BTreeMap<TrackId, TrackState>,
+    // Tracks each source has a hit/miss window for: a scan's bookkeeping touches these and the
+    // tracks near its measurements, not every track.
+    by_source: BTreeMap<SourceId, BTreeSet<TrackId>>,
+    // One per track, sorted by id (ids only grow, so births append), kept in step with `tracks`.
+    bounds: Vec<Bound>,
     next_id: u64,
     counters: Counters,
 }
@@ -126,6 +184,8 @@ impl Tracker {
             gate,
             buffer,
             tracks: BTreeMap::new(),
+            by_source: BTreeMap::new(),
+            bounds: Vec::new(),
             next_id: 1,
             counters: Counters::default(),
         })
@@ -196,7 +256,8 @@ impl Tracker {
     }
 
     /// Processes every scan captured at or before `t_now - reorder_window_s` in capture-time order,
-    /// then predicts all tracks to that horizon and applies the coasting limits.
+    /// then applies the coasting limits at that horizon and predicts the tracks that have not been
+    /// updated for a while to it (recently updated ones are predicted when next concerned).
     pub fn advance_to(&mut self, t_now: f64) -> Result<Vec<TrackEvent>, TrackingError> {
         check_time(t_now)?;
         let scans = self.buffer.release_until(t_now);
@@ -224,6 +285,17 @@ impl Tracker {
 
     fn delete(&mut self, id: TrackId, t: f64, reason: DeleteReason, events: &mut Vec<TrackEvent>) {
         if let Some(s) = self.tracks.remove(&id) {
+            if let Ok(i) = self.bounds.binary_search_by_key(&id, |b| b.id) {
+                self.bounds.remove(i);
+            }
+            for src in s.windows.keys() {
+                if let Some(set) = self.by_source.get_mut(src) {
+                    set.remove(&id);
+                    if set.is_empty() {
+                        self.by_source.remove(src);
+                    }
+                }
+            }
             self.counters.deletions += 1;
             events.push(TrackEvent::Deleted {
                 id,
@@ -234,25 +306,42 @@ impl Tracker {
         }
     }
 
-    fn predict_all(&mut self, t: f64, events: &mut Vec<TrackEvent>) {
+    /// Predicts the tracks `ids` to `t`; those whose prediction fails are deleted and left out of
+    /// the returned list.
+    fn predict(&mut self, ids: Vec<TrackId>, t: f64, events: &mut Vec<TrackEvent>) -> Vec<TrackId> {
         let q = self.cfg.process_noise_psd;
         let mut failed = Vec::new();
-        for (id, s) in &mut self.tracks {
-            if s.kf.time() < t {
+        for id in &ids {
+            if let Some(s) = self.tracks.get_mut(id)
+                && s.kf.time() < t
+            {
                 match s.kf.predict_to(t, q) {
-                    Ok(()) => s.refresh_state(),
+                    Ok(()) => {
+                        s.refresh_state();
+                        sync_bound(&mut self.bounds, *id, s);
+                    }
                     Err(_) => failed.push(*id),
                 }
             }
         }
-        for id in failed {
+        if failed.is_empty() {
+            return ids;
+        }
+        for &id in &failed {
             self.counters.numerical_failures += 1;
             self.delete(id, t, DeleteReason::Numerical, events);
         }
+        ids.into_iter().filter(|id| !failed.contains(id)).collect()
     }
 
     fn age_to(&mut self, t: f64, events: &mut Vec<TrackEvent>) {
-        self.predict_all(t, events);
+        let stale: Vec<TrackId> = self
+            .bounds
+            .iter()
+            .filter(|b| b.last_seen < t - COAST_REFRESH_S && b.t < t)
+            .map(|b| b.id)
+            .collect();
+        self.predict(stale, t, events);
         let coasted: Vec<TrackId> = self
             .tracks
             .iter()
@@ -269,6 +358,40 @@ impl Tracker {
         for id in coasted {
             self.delete(id, t, DeleteReason::Coasted, events);
         }
+    }
+
+    /// Tracks that may gate one of the scan's measurements, by id: a conservative per-axis test
+    /// on the position predicted to the scan time (yᵀS⁻¹y ≥ y_x² / S_xx for any positive
+    /// definite S, and likewise for y), with the scan's largest measurement variances. Cheap
+    /// scalars per track, so only the few near tracks are predicted and gated in full.
+    fn near(&self, scan: &Scan) -> Vec<TrackId> {
+        let ms = &scan.measurements;
+        if ms.is_empty() {
+            return Vec::new();
+        }
+        let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+        let (mut rxx, mut ryy) = (0.0f64, 0.0f64);
+        for m in ms {
+            x0 = x0.min(m.position.x);
+            x1 = x1.max(m.position.x);
+            y0 = y0.min(m.position.y);
+            y1 = y1.max(m.position.y);
+            rxx = rxx.max(m.covariance[(0, 0)]);
+            ryy = ryy.max(m.covariance[(1, 1)]);
+        }
+        let q = self.cfg.process_noise_psd;
+        // A hair of slack so rounding in this shortcut never drops a track the full test keeps.
+        let g = self.gate * (1.0 + 1e-9);
+        self.bounds
+            .iter()
+            .filter(|b| {
+                let (px, py, pxx, pyy) = b.peek(scan.t, q);
+                let dx = (x0 - px).max(px - x1).max(0.0);
+                let dy = (y0 - py).max(py - y1).max(0.0);
+                dx * dx <= g * (pxx + rxx) + 1e-12 && dy * dy <= g * (pyy + ryy) + 1e-12
+            })
+            .map(|b| b.id)
+            .collect()
     }
 
     /// Gated pairs (track index, measurement index, squared Mahalanobis distance).
@@ -398,23 +521,17 @@ impl Tracker {
         let t = scan.t;
         self.counters.scans += 1;
         self.counters.processed += scan.measurements.len() as u64;
-        self.predict_all(t, events);
+        let near = self.near(&scan);
+        let near = self.predict(near, t, events);
 
         // Confirmed tracks choose first; tentative tracks only compete for what is left. Otherwise
         // a tentative track born from an outlier next to a victim, with its larger covariance, can
         // win that victim's measurements and be confirmed as a duplicate.
-        let confirmed: Vec<TrackId> = self
-            .tracks
-            .iter()
-            .filter(|(_, s)| s.snap.is_confirmed())
-            .map(|(id, _)| *id)
-            .collect();
-        let tentative: Vec<TrackId> = self
-            .tracks
-            .iter()
-            .filter(|(_, s)| !s.snap.is_confirmed())
-            .map(|(id, _)| *id)
-            .collect();
+        let is_confirmed = |tracks: &BTreeMap<TrackId, TrackState>, id: &TrackId| {
+            tracks.get(id).is_some_and(|s| s.snap.is_confirmed())
+        };
+        let (confirmed, tentative): (Vec<TrackId>, Vec<TrackId>) =
+            near.iter().partition(|id| is_confirmed(&self.tracks, id));
         let ms = &scan.measurements;
         let mut in_some_gate = vec![false; ms.len()];
         let mut assigned: Vec<Option<usize>> = vec![None; ms.len()];
@@ -445,10 +562,10 @@ impl Tracker {
                 assigned[mj] = Some(off + ti);
             }
         }
-        let mut ids = confirmed;
-        ids.extend(tentative);
+        let mut ids = confirmed.clone();
+        ids.extend(tentative.iter().copied());
 
-        let mut hit = vec![false; ids.len()];
+        let mut hits = BTreeSet::new();
         let history_len = self.cfg.history_len;
         for (mj, a) in assigned.iter().enumerate() {
             let Some(ti) = *a else { continue };
@@ -459,12 +576,33 @@ impl Tracker {
             match s.kf.update(&m.position, &m.covariance) {
                 Ok(_) => {
                     s.record(m, history_len);
-                    hit[ti] = true;
+                    sync_bound(&mut self.bounds, ids[ti], s);
+                    hits.insert(ids[ti]);
                     self.counters.associated += 1;
                 }
                 Err(_) => self.counters.numerical_failures += 1,
             }
         }
+
+        // The bookkeeping covers the near tracks and every track this source has seen before (a
+        // miss each when far), in the order confirmed then tentative, each by id: the same order
+        // as if every track had been considered, so events do not depend on which were near.
+        let (mut book_c, mut book_t) = (confirmed, tentative);
+        if let Some(seen) = self.by_source.get(&scan.source) {
+            let near: BTreeSet<TrackId> = ids.iter().copied().collect();
+            for id in seen.iter().filter(|id| !near.contains(id)) {
+                if is_confirmed(&self.tracks, id) {
+                    book_c.push(*id);
+                } else {
+                    book_t.push(*id);
+                }
+            }
+            book_c.sort_unstable();
+            book_t.sort_unstable();
+        }
+        let mut ids = book_c;
+        ids.extend(book_t);
+        let hit: Vec<bool> = ids.iter().map(|id| hits.contains(id)).collect();
 
         // Hit/miss bookkeeping only for sources that have seen the track: a camera that never looked
         // at a target says nothing about it.
@@ -481,6 +619,10 @@ impl Tracker {
                     let mut w = Window::default();
                     w.push(true);
                     s.windows.insert(scan.source.clone(), w);
+                    self.by_source
+                        .entry(scan.source.clone())
+                        .or_default()
+                        .insert(*id);
                 }
                 None => continue,
             }
@@ -597,6 +739,10 @@ impl Tracker {
         };
         s.record(m, self.cfg.history_len);
         s.windows.entry(m.source.clone()).or_default().push(true);
+        self.by_source
+            .entry(m.source.clone())
+            .or_default()
+            .insert(id);
         self.counters.births += 1;
         events.push(TrackEvent::Born {
             id,
@@ -608,7 +754,14 @@ impl Tracker {
             self.counters.confirmations += 1;
             events.push(TrackEvent::Confirmed { id, t: m.t });
         }
+        self.bounds.push(Bound::of(id, &s));
         self.tracks.insert(id, s);
+    }
+}
+
+fn sync_bound(bounds: &mut [Bound], id: TrackId, s: &TrackState) {
+    if let Ok(i) = bounds.binary_search_by_key(&id, |b| b.id) {
+        bounds[i] = Bound::of(id, s);
     }
 }
 
@@ -631,6 +784,88 @@ mod tests {
     }
 
     /// The x-sweep must find exactly the pairs the all-pairs chi-square test finds.
+    #[test]
+    fn near_keeps_every_track_that_gates_a_measurement() {
+        let mut tr = Tracker::new(TrackerConfig {
+            reorder_window_s: 0.0,
+            ..TrackerConfig::default()
+        })
+        .unwrap();
+        let mut seed = 777u64;
+        let mut next = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        // Moving targets, each last seen at a different time, so the tracks' covariances,
+        // velocities and prediction intervals differ when probed.
+        let targets: Vec<(f64, f64, f64, f64, u32, f64)> = (0..40)
+            .map(|_| {
+                let stop = 8 + (next() * 50.0) as u32;
+                (
+                    next() * 30.0,
+                    next() * 30.0,
+                    next() - 0.5,
+                    next() - 0.5,
+                    stop,
+                    0.01 + next() * 0.2,
+                )
+            })
+            .collect();
+        for k in 0..60u32 {
+            let t = f64::from(k) / 30.0;
+            for &(x, y, vx, vy, stop, var) in &targets {
+                if k < stop {
+                    tr.push(m(t, x + vx * t, y + vy * t, var, 0.3)).unwrap();
+                }
+            }
+            tr.advance_to(t).unwrap();
+        }
+        let mut kept_by_gate = 0;
+        for probe in 0..40 {
+            let t = 2.0 + f64::from(probe) * 0.05;
+            // A scan sees one part of the site: five measurements within a few metres.
+            let (cx, cy) = (next() * 30.0, next() * 30.0);
+            let ms: Vec<Measurement> = (0..5)
+                .map(|_| {
+                    let (x, y) = (cx + next() * 4.0 - 2.0, cy + next() * 4.0 - 2.0);
+                    m(t, x, y, 0.005 + next() * 0.4, 0.2)
+                })
+                .collect();
+            let scan = Scan {
+                t,
+                source: SourceId("probe".into()),
+                measurements: ms.clone(),
+            };
+            let near = tr.near(&scan);
+            for (id, s) in &tr.tracks {
+                let mut kf = s.kf.clone();
+                kf.predict_to(t, tr.cfg.process_noise_psd).unwrap();
+                let gates = ms
+                    .iter()
+                    .any(|mm| kf.innovation(&mm.position, &mm.covariance).mahalanobis2 <= tr.gate);
+                if gates {
+                    kept_by_gate += 1;
+                    assert!(
+                        near.contains(id),
+                        "track {id:?} gates at t={t} but is not near"
+                    );
+                }
+            }
+            assert!(
+                near.len() < tr.tracks.len(),
+                "the shortcut rules some tracks out ({} of {})",
+                near.len(),
+                tr.tracks.len()
+            );
+        }
+        assert!(
+            kept_by_gate > 10,
+            "the case exercises gating: {kept_by_gate}"
+        );
+    }
+
     #[test]
     fn sweep_gating_equals_all_pairs() {
         let cfg = TrackerConfig {
