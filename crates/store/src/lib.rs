@@ -177,7 +177,31 @@ pub struct RecordStats {
 pub struct Store {
     conn: Connection,
     path: PathBuf,
+    checkpointer: Option<Checkpointer>,
 }
+
+/// Copies the WAL back into the database on its own connection and thread, so the writer's
+/// commits never wait for it. SQLite's automatic checkpoint runs inside the commit that crosses
+/// the threshold: under a sustained 6 MB/s of observations that was a 40 ms stall every second.
+struct Checkpointer {
+    stop: std::sync::mpsc::Sender<()>,
+    thread: Option<std::thread::JoinHandle<()>>,
+    // Set when passive checkpoints cannot keep the WAL below the limit (a writer that never
+    // pauses): the writer then restarts the WAL itself once, which bounds the file.
+    overgrown: std::sync::Arc<std::sync::atomic::AtomicBool>,
+}
+
+impl Drop for Checkpointer {
+    fn drop(&mut self) {
+        let _ = self.stop.send(());
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// WAL size (pages of 4 KiB) above which the writer restarts the WAL itself.
+const WAL_LIMIT_PAGES: i64 = 16_384;
 
 fn encoding_label(e: Option<Encoding>) -> Option<&'static str> {
     e.map(|e| match e {
@@ -279,7 +303,55 @@ impl Store {
                 });
             }
         }
-        Ok(Store { conn, path })
+        Ok(Store {
+            conn,
+            path,
+            checkpointer: None,
+        })
+    }
+
+    /// Moves WAL checkpoints off the commit path: the writer's automatic checkpoint is turned
+    /// off and a thread with its own connection runs a passive checkpoint every `every`. For the
+    /// long-lived writer (the server); short-lived readers need not call it.
+    pub fn checkpoint_in_background(&mut self, every: Duration) -> Result<(), StoreError> {
+        if self.checkpointer.is_some() {
+            return Ok(());
+        }
+        let bg = Connection::open(&self.path).map_err(self.err("open checkpointer"))?;
+        bg.busy_timeout(Duration::from_secs(5))
+            .map_err(self.err("checkpointer busy_timeout"))?;
+        self.conn
+            .execute_batch("PRAGMA wal_autocheckpoint=0")
+            .map_err(self.err("wal_autocheckpoint"))?;
+        let (stop, rx) = std::sync::mpsc::channel::<()>();
+        let overgrown = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let flag = overgrown.clone();
+        let path = self.path.clone();
+        let thread = std::thread::Builder::new()
+            .name("sarmap-checkpoint".into())
+            .spawn(move || {
+                while let Err(std::sync::mpsc::RecvTimeoutError::Timeout) = rx.recv_timeout(every) {
+                    match bg.query_row("PRAGMA wal_checkpoint(PASSIVE)", [], |r| {
+                        Ok((r.get::<_, i64>(1)?, r.get::<_, i64>(2)?))
+                    }) {
+                        Ok((log, _)) if log > WAL_LIMIT_PAGES => {
+                            flag.store(true, std::sync::atomic::Ordering::Relaxed);
+                        }
+                        Ok(_) => {}
+                        Err(e) => tracing::warn!(path = %path.display(), "WAL checkpoint: {e}"),
+                    }
+                }
+            })
+            .map_err(|source| StoreError::Io {
+                path: self.path.clone(),
+                source,
+            })?;
+        self.checkpointer = Some(Checkpointer {
+            stop,
+            thread: Some(thread),
+            overgrown,
+        });
+        Ok(())
     }
 
     /// Database file.
@@ -400,6 +472,19 @@ impl Store {
             }
         }
         tx.commit().map_err(e("commit"))?;
+        if let Some(c) = &self.checkpointer
+            && c.overgrown
+                .swap(false, std::sync::atomic::Ordering::Relaxed)
+        {
+            // Rare by design: one blocking restart bounds the WAL when passive checkpoints
+            // never caught up with a writer that never pauses. The commit above stands either way.
+            if let Err(err) = self
+                .conn
+                .query_row("PRAGMA wal_checkpoint(RESTART)", [], |_| Ok(()))
+            {
+                tracing::warn!(path = %self.path.display(), "WAL restart: {err}");
+            }
+        }
         Ok(seqs)
     }
 

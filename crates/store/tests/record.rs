@@ -188,3 +188,72 @@ proptest! {
         prop_assert_eq!(back, entries);
     }
 }
+
+#[test]
+fn background_checkpoints_move_the_wal_into_the_database_and_lose_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("m.db");
+    let mut s = Store::open(&path, Durability::Normal).unwrap();
+    s.checkpoint_in_background(std::time::Duration::from_millis(5))
+        .unwrap();
+    let payload = vec![7u8; 2048];
+    let mut n = 0i64;
+    for _ in 0..100 {
+        let batch: Vec<Entry> = (0..50)
+            .map(|_| {
+                n += 1;
+                obs(n, payload.clone(), Some(Encoding::Cbor))
+            })
+            .collect();
+        s.append(&batch).unwrap();
+    }
+    // ~10 MB went through the WAL. The writer's own automatic checkpoint is off, so only the
+    // background thread can have copied it into the main file.
+    let main_len = || std::fs::metadata(&path).unwrap().len();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    while main_len() < 8_000_000 && std::time::Instant::now() < deadline {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    assert!(
+        main_len() >= 8_000_000,
+        "checkpointed into the database file: {} bytes",
+        main_len()
+    );
+    drop(s);
+    let s = Store::open(&path, Durability::Normal).unwrap();
+    let mut count = 0i64;
+    s.replay(|r| {
+        count += 1;
+        match r.entry {
+            Entry::Observation(o) => assert_eq!(o.recv_ns, 1_000 + count),
+            other => panic!("unexpected {other:?}"),
+        }
+    })
+    .unwrap();
+    assert_eq!(count, n);
+}
+
+#[test]
+fn with_background_checkpoints_commits_never_checkpoint_themselves() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("m.db");
+    let mut s = Store::open(&path, Durability::Normal).unwrap();
+    // A checkpointer that never gets to run during the test.
+    s.checkpoint_in_background(std::time::Duration::from_secs(3600))
+        .unwrap();
+    let payload = vec![7u8; 2048];
+    for b in 0..100i64 {
+        let batch: Vec<Entry> = (0..50)
+            .map(|i| obs(b * 50 + i, payload.clone(), None))
+            .collect();
+        s.append(&batch).unwrap();
+    }
+    // SQLite's own automatic checkpoint (every 1000 pages, inside a commit) would have copied
+    // most of these 10 MB into the main file by now.
+    let main = std::fs::metadata(&path).unwrap().len();
+    let wal = std::fs::metadata(dir.path().join("m.db-wal"))
+        .unwrap()
+        .len();
+    assert!(main < 1_000_000, "main file {main} bytes");
+    assert!(wal > 8_000_000, "WAL {wal} bytes");
+}
