@@ -9,6 +9,7 @@ use sarmap_bus::BusConfig;
 use sarmap_geometry::PinholeCamera;
 use sarmap_protocol::{CameraInfo, PROTOCOL_VERSION, Transform};
 
+use crate::altitude::AltitudeSection;
 use crate::model::ModelConfig;
 use crate::pose::PoseConfig;
 use crate::source::SourceConfig;
@@ -97,6 +98,9 @@ pub struct AgentConfig {
     /// Robot pose.
     #[serde(default)]
     pub pose: PoseConfig,
+    /// Known-size altitude from the model's own vehicle OBBs (fused into the NMEA pose).
+    #[serde(default)]
+    pub altitude: AltitudeSection,
 }
 
 fn default_camera() -> String {
@@ -194,6 +198,11 @@ impl AgentConfig {
             )));
         }
         self.wire_encoding()?;
+        if let PoseConfig::Nmea(n) = &self.pose {
+            n.validate()
+                .map_err(|e| ConfigError::Invalid(e.to_string()))?;
+        }
+        self.altitude.validate()?;
         Ok(())
     }
 
@@ -303,6 +312,14 @@ mod tests {
         assert_eq!(c.detect.classes, vec!["person"]);
         assert!(matches!(c.source, SourceConfig::Ffmpeg { .. }));
         assert!(matches!(c.pose, PoseConfig::Nmea { .. }));
+        // Every documented [altitude] key is set in the example, to its default.
+        assert_eq!(c.altitude, AltitudeSection::default());
+        let PoseConfig::Nmea(n) = &c.pose else {
+            unreachable!()
+        };
+        let mut d = crate::pose::NmeaPoseConfig::new(&n.path);
+        d.pace = n.pace;
+        assert_eq!(*n, d, "example [pose] keys are the defaults");
     }
 
     #[test]
@@ -311,5 +328,13 @@ mod tests {
             include_str!("../../../config/agent.example.toml").replace("conf = 0.5", "conf = 1.5");
         let e = AgentConfig::from_toml(&text, "x").unwrap_err().to_string();
         assert!(e.contains("1.5"), "{e}");
+        let text = include_str!("../../../config/agent.example.toml")
+            .replace("hold_growth_mps = 2.0", "hold_growth_mps = -3.0");
+        let e = AgentConfig::from_toml(&text, "x").unwrap_err().to_string();
+        assert!(e.contains("hold_growth_mps") && e.contains("-3"), "{e}");
+        let text = include_str!("../../../config/agent.example.toml")
+            .replace("width_m = 1.85", "width_m = 0.0");
+        let e = AgentConfig::from_toml(&text, "x").unwrap_err().to_string();
+        assert!(e.contains("width_m") && e.contains('0'), "{e}");
     }
 }

@@ -3,8 +3,9 @@
 //! Pipeline: a [`source`] thread captures frames into a single-slot mailbox (newest wins, drops
 //! counted); the inference loop letterboxes ([`preprocess`]), runs the [`model`], decodes and
 //! suppresses ([`decode`]), and [`run`] publishes `DetectionFrame`s plus the camera model and
-//! robot pose ([`pose`]) through `sarmap_bus`.
+//! robot pose ([`pose`], with the known-size altitude of [`altitude`]) through `sarmap_bus`.
 
+pub mod altitude;
 pub mod config;
 pub mod decode;
 pub mod model;

@@ -8,11 +8,12 @@ use sarmap_bus::Publisher;
 use sarmap_protocol::{CameraInfo, DetectionFrame, Message, RobotPose};
 use tokio::sync::{mpsc, watch};
 
+use crate::altitude::KnownSizeAltitude;
 use crate::config::{self, AgentConfig};
 use crate::decode::DecodeConfig;
 use crate::model::Model;
 use crate::pipeline::{Pipeline, PipelineConfig, Timings};
-use crate::pose::{self, PoseConfig};
+use crate::pose::{self, NmeaPoseState, PoseConfig, PoseUpdate};
 use crate::source;
 
 /// What a run did.
@@ -34,6 +35,10 @@ pub struct RunStats {
     pub total: Timings,
     /// Wall time of the run.
     pub wall: Duration,
+    /// Known-size altitude: frames tried, estimates, frames without usable vehicles, refusals.
+    pub altitude: crate::altitude::AltitudeStats,
+    /// NMEA pose: poses from fixes, held poses in dropouts, withheld (no estimate) and so on.
+    pub pose: crate::pose::PoseStats,
 }
 
 impl RunStats {
@@ -67,11 +72,16 @@ fn class_ids(names: &[String], wanted: &[String]) -> anyhow::Result<Option<Vec<u
         .map(Some)
 }
 
+/// The shared NMEA pose state and its clock (seconds since `t0`).
+type NmeaShared = Arc<std::sync::Mutex<NmeaPoseState>>;
+
 fn spawn_pose(
     cfg: &AgentConfig,
     session: &sarmap_bus::zenoh::Session,
     tx: watch::Sender<Option<RobotPose>>,
-) -> anyhow::Result<()> {
+    t0: Instant,
+    altitude: bool,
+) -> anyhow::Result<Option<NmeaShared>> {
     let robot = cfg.robot.clone();
     match &cfg.pose {
         PoseConfig::None => {}
@@ -79,14 +89,29 @@ fn spawn_pose(
             let p = pose::static_pose(&cfg.pose, &robot, sarmap_bus::now_ns())?;
             let _ = tx.send(p);
         }
-        PoseConfig::Nmea { path, orientation } => {
-            let reader = pose::open_nmea(path)?;
-            let q = *orientation;
+        PoseConfig::Nmea(n) => {
+            n.validate()?;
+            let reader = pose::open_nmea(&n.path)?;
+            let pace = n.pace.unwrap_or_else(|| n.path.is_file());
+            let mut st = NmeaPoseState::new(n, &robot, pace);
+            if altitude {
+                let a = &cfg.altitude;
+                st = st.with_altitude(a.filter_config(), a.max_age_s, a.ground_alt_m);
+            }
+            let state = Arc::new(std::sync::Mutex::new(st));
+            let shared = state.clone();
             std::thread::Builder::new()
                 .name("sarmap-nmea".into())
                 .spawn(move || {
-                    pose::read_nmea(reader, &robot, q, |p| tx.send(Some(p)).is_ok());
+                    pose::run_nmea(
+                        reader,
+                        &state,
+                        pace,
+                        || t0.elapsed().as_secs_f64(),
+                        |p| tx.send(Some(p)).is_ok(),
+                    );
                 })?;
+            return Ok(Some(shared));
         }
         PoseConfig::Zenoh { key } => {
             let session = session.clone();
@@ -116,7 +141,7 @@ fn spawn_pose(
             });
         }
     }
-    Ok(())
+    Ok(None)
 }
 
 /// Runs the agent until the source ends or `shutdown` resolves.
@@ -152,8 +177,35 @@ pub async fn run(
         undistort: None,
     };
 
+    let is_obb = model.info.task == crate::decode::Task::Obb;
+    let altitude_on = cfg.altitude.active_for(is_obb, &model.info.names)?;
+    let mut known_size =
+        altitude_on.then(|| KnownSizeAltitude::new(&cfg.altitude, cfg.camera_model.camera_to_body));
+    if altitude_on {
+        let wanted = &cfg.detect.classes;
+        let vehicles: Vec<&String> = cfg.altitude.classes.iter().map(|c| &c.name).collect();
+        if !wanted.is_empty() && !vehicles.iter().any(|v| wanted.contains(v)) {
+            tracing::warn!(?vehicles, detect_classes = ?wanted, "known-size altitude is on but detect.classes drops every vehicle class: it will see no cars");
+        }
+        if !matches!(cfg.pose, PoseConfig::Nmea(_)) {
+            tracing::warn!(
+                "known-size altitude is on but pose.kind is not nmea: estimates are counted, not published (only the NMEA pose fuses them)"
+            );
+        }
+        tracing::info!(?vehicles, "known-size altitude on");
+    }
+
+    let clock = Instant::now();
     let (pose_tx, mut pose_rx) = watch::channel(None);
-    spawn_pose(&cfg, &session, pose_tx)?;
+    let nmea = spawn_pose(&cfg, &session, pose_tx, clock, altitude_on)?;
+    let hold_period = match &cfg.pose {
+        PoseConfig::Nmea(n) => n.hold_period_s,
+        _ => 3600.0,
+    };
+    let mut hold_tick = tokio::time::interval(Duration::from_secs_f64(hold_period));
+    hold_tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let mut latest_pose: Option<RobotPose> = None;
+    let mut pinhole: Option<sarmap_geometry::PinholeCamera> = None;
 
     let capture = source::start(&cfg.source)?;
     let mailbox = capture.mailbox.clone();
@@ -202,7 +254,9 @@ pub async fn run(
             biased;
             _ = &mut shutdown => break,
             Some((w, h)) = cam_rx.recv() => {
-                match config::camera_model(&cfg.camera_model, w, h)? {
+                let model = config::camera_model(&cfg.camera_model, w, h)?;
+                pinhole.clone_from(&model);
+                match model {
                     Some(cam) => {
                         let ci = config::camera_info(&cfg.robot, &cfg.camera, &cam, &cfg.camera_model, sarmap_bus::now_ns());
                         publish(&publisher, &Message::Camera(ci.clone()), &mut stats).await;
@@ -213,6 +267,19 @@ pub async fn run(
             }
             r = rx.recv() => {
                 let Some((df, mut t)) = r else { break };
+                if let (Some(k), Some(cam)) = (known_size.as_mut(), pinhole.as_ref()) {
+                    let q = match (&nmea, &latest_pose) {
+                        (Some(n), _) => n.lock().map(|s| s.orientation()).unwrap_or([0.0, 0.0, 0.0, 1.0]),
+                        (None, Some(p)) => p.orientation,
+                        (None, None) => [0.0, 0.0, 0.0, 1.0],
+                    };
+                    if let Some(e) = k.estimate(&df, cam, q)
+                        && let Some(n) = &nmea
+                        && let Ok(mut s) = n.lock()
+                    {
+                        s.push_altitude(clock.elapsed().as_secs_f64(), &e);
+                    }
+                }
                 let t0 = Instant::now();
                 if publish(&publisher, &Message::Detections(df), &mut stats).await {
                     stats.published += 1;
@@ -224,13 +291,27 @@ pub async fn run(
             c = pose_rx.changed(), if pose_open => {
                 if c.is_err() { pose_open = false; continue; }
                 let p = pose_rx.borrow_and_update().clone();
-                if let Some(p) = p { publish(&publisher, &Message::Pose(p), &mut stats).await; }
+                if let Some(p) = p {
+                    publish(&publisher, &Message::Pose(p.clone()), &mut stats).await;
+                    latest_pose = Some(p);
+                }
+            }
+            _ = hold_tick.tick(), if nmea.is_some() => {
+                // Held poses in a GPS dropout (fresh fixes come from the NMEA thread).
+                let u = match &nmea {
+                    Some(n) => n.lock().map(|mut s| s.poll(clock.elapsed().as_secs_f64())).unwrap_or(PoseUpdate::Idle),
+                    None => PoseUpdate::Idle,
+                };
+                if let PoseUpdate::Pose(p) = u {
+                    publish(&publisher, &Message::Pose((*p).clone()), &mut stats).await;
+                    latest_pose = Some(*p);
+                }
             }
             _ = tick.tick() => {
                 // Nothing is queued while the link is down; the latest camera model and pose go
                 // out again on this period so a reconnected server has them.
                 if let Some(ci) = &camera { let m = Message::Camera(ci.clone()); publish(&publisher, &m, &mut stats).await; }
-                let p = pose_rx.borrow().clone();
+                let p = latest_pose.clone().or_else(|| pose_rx.borrow().clone());
                 if let Some(mut p) = p {
                     if matches!(cfg.pose, PoseConfig::Static { .. }) { p.stamp_ns = sarmap_bus::now_ns(); }
                     publish(&publisher, &Message::Pose(p), &mut stats).await;
@@ -248,6 +329,14 @@ pub async fn run(
         .map_err(|_| anyhow::anyhow!("inference thread panicked"))?;
     stats.frame_errors = frame_errors.load(std::sync::atomic::Ordering::Relaxed);
     stats.wall = started.elapsed();
+    if let Some(k) = &known_size {
+        stats.altitude = k.stats();
+    }
+    if let Some(n) = &nmea
+        && let Ok(s) = n.lock()
+    {
+        stats.pose = s.stats();
+    }
     cap?;
     inf?;
     let _ = session.close().await;
