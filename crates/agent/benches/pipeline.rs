@@ -73,7 +73,10 @@ fn main() {
             undistort: None,
         },
     );
-    let rt = tokio::runtime::Builder::new_current_thread()
+    // Zenoh needs the multi-thread scheduler (it panics on a current-thread runtime); one
+    // worker, as the agent binary uses.
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
         .enable_all()
         .build()
         .unwrap();
