@@ -943,6 +943,13 @@ impl Fusion {
                 }
             }
         }
+        // The frame is complete, whatever it held: no tracker needs to wait for this robot
+        // before its stamp any more (this is what lets the reordering release early).
+        let source = sarmap_tracking::SourceId::from(f.robot.as_str());
+        let t = to_s(f.stamp_ns);
+        for tr in self.trackers.values_mut() {
+            tr.note_source(&source, t);
+        }
         Ok(out)
     }
 
@@ -1454,6 +1461,15 @@ impl Fusion {
         all
     }
 
+    /// Capture stamps of the scans (one robot, one class, one capture time) that the last
+    /// [`Fusion::advance`] or [`Fusion::flush`] applied to the tracks: from then on they show
+    /// in the map.
+    pub fn last_applied_stamps(&self) -> impl Iterator<Item = i64> + '_ {
+        self.trackers
+            .values()
+            .flat_map(|tr| tr.last_released().iter().map(|&t| to_ns(t)))
+    }
+
     /// Processes everything still buffered (end of a recording).
     pub fn flush(&mut self) -> Vec<FusionEvent> {
         self.refresh_terrain();
@@ -1525,7 +1541,10 @@ impl Fusion {
                         let z = self.height(position.x, position.y);
                         let cap = self.cfg.tracker.history_len;
                         if let Some(v) = self.victims.get_mut(&vid) {
-                            v.history.push_back((to_ns(t), [position.x, position.y, z]));
+                            // In time order even for an out-of-sequence update.
+                            let ns = to_ns(t);
+                            let at = v.history.partition_point(|h| h.0 <= ns);
+                            v.history.insert(at, (ns, [position.x, position.y, z]));
                             while v.history.len() > cap {
                                 v.history.pop_front();
                             }

@@ -120,10 +120,18 @@ async fn main() {
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
     let mut frame = 0u64;
     let mut sent = 0u64;
+    // Resident memory every 10 s, to tell a steady state from a leak over a long run.
+    let rss_every = Duration::from_secs(10);
+    let mut next_rss = t0 + rss_every;
+    let mut rss: Vec<(f64, u64)> = vec![(0.0, status_kb("VmRSS:"))];
     let (w, h) = (template.width as f64, template.height as f64);
     while t0.elapsed().as_secs_f64() < secs {
         tick.tick().await;
         frame += 1;
+        if Instant::now() >= next_rss {
+            next_rss += rss_every;
+            rss.push((t0.elapsed().as_secs_f64(), status_kb("VmRSS:")));
+        }
         for i in 0..robots {
             let detections = (0..k)
                 .map(|j| {
@@ -173,6 +181,15 @@ async fn main() {
         .unwrap_or("0")
         .to_string();
     let ms = |q: f64| m.stamp_to_applied.quantile_s(q).unwrap_or(f64::NAN) * 1e3;
+    let vis = |q: f64| m.stamp_to_visible.quantile_s(q).unwrap_or(f64::NAN) * 1e3;
+    let stage = |h: &sarmap_server::metrics::Histogram| {
+        format!(
+            "p50 {:.2} ms p99 {:.2} ms max {:.2} ms",
+            h.quantile_s(0.5).unwrap_or(0.0) * 1e3,
+            h.quantile_s(0.99).unwrap_or(0.0) * 1e3,
+            h.max_s() * 1e3
+        )
+    };
     println!("robots {robots} x {fps} fps x {k} detections for {wall:.1} s");
     println!(
         "offered   {:.0} detections/s ({sent} sent)",
@@ -190,10 +207,20 @@ async fn main() {
         m.stamp_to_applied.count()
     );
     println!(
-        "store commit p50 {:.3} ms p99 {:.3} ms",
-        m.store_commit.quantile_s(0.5).unwrap_or(0.0) * 1e3,
-        m.store_commit.quantile_s(0.99).unwrap_or(0.0) * 1e3
+        "latency publish->visible p50 {:.2} ms  p99 {:.2} ms  max {:.2} ms  ({} scans)",
+        vis(0.5),
+        vis(0.99),
+        m.stamp_to_visible.max_s() * 1e3,
+        m.stamp_to_visible.count()
     );
+    let batches = m.batches.load(Ordering::Relaxed).max(1);
+    println!(
+        "batches {batches} (mean {:.1} messages)",
+        m.stamp_to_applied.count() as f64 / batches as f64
+    );
+    println!("per batch: decode {}", stage(&m.decode));
+    println!("per batch: commit {}", stage(&m.store_commit));
+    println!("per batch: fusion {}", stage(&m.fusion));
     println!(
         "cpu {:.1} s over {wall:.1} s ({:.0} % of one core, publisher included)",
         cpu,
@@ -204,6 +231,23 @@ async fn main() {
         status_kb("VmHWM:") / 1024,
         status_kb("VmRSS:") / 1024
     );
+    let series: Vec<String> = rss
+        .iter()
+        .map(|(t, kb)| format!("{t:.0}s:{}", kb / 1024))
+        .collect();
+    println!("VmRSS MiB every 10 s: {}", series.join(" "));
+    if rss.len() >= 4 {
+        // Second half against the end: a steady state has no trend there.
+        let half = &rss[rss.len() / 2..];
+        let (a, b) = (half[0], half[half.len() - 1]);
+        println!(
+            "VmRSS second half: {} -> {} MiB over {:.0} s ({:+.2} MiB/min)",
+            a.1 / 1024,
+            b.1 / 1024,
+            b.0 - a.0,
+            (b.1 as f64 - a.1 as f64) / 1024.0 / ((b.0 - a.0) / 60.0)
+        );
+    }
     println!("victims {}", server.shared.victims_snapshot().victims.len());
     let rejected: Vec<&str> = metrics_text
         .lines()

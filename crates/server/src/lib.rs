@@ -274,6 +274,7 @@ impl Core {
         let mission = self.shared.cfg.mission.clone();
         let mut entries = Vec::with_capacity(batch.len() + 1);
         let mut msgs = Vec::with_capacity(batch.len());
+        let t_decode = Instant::now();
         for s in batch {
             match decode_message(&s.key, &s.payload, s.encoding) {
                 Err(e) => {
@@ -299,10 +300,15 @@ impl Core {
             }
         }
         entries.push(Entry::Tick { now_ns });
+        self.shared
+            .metrics
+            .decode
+            .observe_ns(t_decode.elapsed().as_nanos() as i64);
         if !self.commit(&entries) {
             return;
         }
         let m = &self.shared.metrics;
+        let t_fusion = Instant::now();
         let mut fusion = self.shared.fusion();
         let mut rejected = Vec::new();
         let mut applied_stamps = Vec::with_capacity(msgs.len());
@@ -320,11 +326,16 @@ impl Core {
             }
         }
         fusion.advance(now_ns);
+        let visible: Vec<i64> = fusion.last_applied_stamps().collect();
         drop(fusion);
         let done = sarmap_bus::now_ns();
+        m.fusion.observe_ns((t_fusion.elapsed().as_nanos()) as i64);
         for (stamp, recv) in applied_stamps {
             m.recv_to_applied.observe_ns(done - recv);
             m.stamp_to_applied.observe_ns(done - stamp);
+        }
+        for stamp in visible {
+            m.stamp_to_visible.observe_ns(done - stamp);
         }
         m.batches.fetch_add(1, Ordering::Relaxed);
         for r in rejected {
@@ -372,7 +383,17 @@ impl Core {
 
     fn process_tick(&mut self, now_ns: i64) {
         if self.commit(&[Entry::Tick { now_ns }]) {
-            self.shared.fusion().advance(now_ns);
+            let mut fusion = self.shared.fusion();
+            fusion.advance(now_ns);
+            let visible: Vec<i64> = fusion.last_applied_stamps().collect();
+            drop(fusion);
+            let done = sarmap_bus::now_ns();
+            for stamp in visible {
+                self.shared
+                    .metrics
+                    .stamp_to_visible
+                    .observe_ns(done - stamp);
+            }
         }
     }
 
@@ -527,6 +548,8 @@ impl Server {
         let opened = tokio::task::spawn_blocking(move || -> Result<_, ServerError> {
             let mut store = Store::open(&store_cfg.path, store_cfg.durability)?;
             store.ensure_mission(&mission)?;
+            // The server is the one long-lived writer: keep WAL checkpoints out of its commits.
+            store.checkpoint_in_background(Duration::from_millis(250))?;
             let mut fusion = Fusion::new(fcfg)?;
             let metrics = Metrics::default();
             let t0 = Instant::now();
@@ -622,6 +645,13 @@ impl Server {
         }));
         if let Some(run) = demo_run {
             tasks.push(demo::spawn(&cfg, run, session.clone(), shutdown_rx.clone()));
+        }
+        // The engineers' Rerun view only reads the bus. A sink that cannot start (unwritable
+        // file, no `rerun` binary) must not keep the crews' server down: logged, served without.
+        match sarmap_rerun::spawn(&session, &cfg.mission, &cfg.rerun, shutdown_rx.clone()).await {
+            Ok(Some(bridge)) => tasks.push(bridge.task),
+            Ok(None) => {}
+            Err(e) => tracing::error!("Rerun view not started, serving without it: {e}"),
         }
         tracing::info!(
             mission = %cfg.mission,

@@ -133,6 +133,13 @@ pub struct Metrics {
     /// Capture stamp to applied-in-the-map time per accepted message (includes the network and
     /// the robot's clock offset).
     pub stamp_to_applied: Histogram,
+    /// Capture stamp to visible-in-the-tracks time per scan (one robot, class and capture time):
+    /// `stamp_to_applied` plus the wait in the tracker's reordering.
+    pub stamp_to_visible: Histogram,
+    /// Decode and validation time per batch (off the sequencer).
+    pub decode: Histogram,
+    /// Fusion time per batch (ingest and advance).
+    pub fusion: Histogram,
     /// Batch sizes are not latencies, so they are a plain sum/count.
     pub batches: AtomicU64,
 }
@@ -294,6 +301,21 @@ impl Metrics {
             &mut out,
             "sarmap_stamp_to_applied_seconds",
             "Capture stamp to applied-in-the-map time per accepted message.",
+        );
+        self.stamp_to_visible.expose(
+            &mut out,
+            "sarmap_stamp_to_visible_seconds",
+            "Capture stamp to in-the-tracks time per scan (robot, class, capture time).",
+        );
+        self.decode.expose(
+            &mut out,
+            "sarmap_decode_seconds",
+            "Decode and validation time per batch.",
+        );
+        self.fusion.expose(
+            &mut out,
+            "sarmap_fusion_seconds",
+            "Fusion (ingest and advance) time per batch.",
         );
         out
     }

@@ -58,7 +58,7 @@ impl TrackState {
     fn record(&mut self, m: &Measurement, history_len: usize) {
         let p = self.kf.position();
         self.snap.smoothed_position = self.ema.push(p);
-        self.snap.last_seen = m.t;
+        self.snap.last_seen = self.snap.last_seen.max(m.t);
         self.snap.hits += 1;
         // get_mut first: the keys are Strings and this runs for every associated measurement.
         match self.snap.sources.get_mut(&m.source) {
@@ -93,7 +93,9 @@ impl TrackState {
         if self.snap.history.len() >= history_len {
             self.snap.history.pop_front();
         }
-        self.snap.history.push_back((m.t, p.x, p.y));
+        // Out-of-sequence measurements go where their time says, so the history stays in order.
+        let at = self.snap.history.partition_point(|h| h.0 <= m.t);
+        self.snap.history.insert(at, (m.t, p.x, p.y));
         self.refresh_state();
     }
 }
@@ -167,6 +169,8 @@ pub struct Tracker {
     // Tracks each source has a hit/miss window for: a scan's bookkeeping touches these and the
     // tracks near its measurements, not every track.
     by_source: BTreeMap<SourceId, BTreeSet<TrackId>>,
+    // Capture times of the scans the latest advance or flush processed.
+    released: Vec<f64>,
     // One per track, sorted by id (ids only grow, so births append), kept in step with `tracks`.
     bounds: Vec<Bound>,
     next_id: u64,
@@ -178,13 +182,19 @@ impl Tracker {
     pub fn new(cfg: TrackerConfig) -> Result<Self, TrackingError> {
         cfg.validate()?;
         let gate = chi2_gate_2dof(cfg.gate_probability)?;
-        let buffer = ReorderBuffer::new(cfg.reorder_window_s, cfg.max_buffered);
+        let buffer = ReorderBuffer::new(
+            cfg.reorder_window_s,
+            cfg.source_timeout_s,
+            cfg.independence_margin_m,
+            cfg.max_buffered,
+        );
         Ok(Self {
             cfg,
             gate,
             buffer,
             tracks: BTreeMap::new(),
             by_source: BTreeMap::new(),
+            released: Vec::new(),
             bounds: Vec::new(),
             next_id: 1,
             counters: Counters::default(),
@@ -231,6 +241,12 @@ impl Tracker {
         self.tracks.get(&id).map(|s| &s.snap)
     }
 
+    /// Records that `source` delivered a frame captured at `t` even if it held nothing for this
+    /// tracker, so the reordering does not wait for it before `t` (see [`ReorderBuffer`]).
+    pub fn note_source(&mut self, source: &SourceId, t: f64) {
+        self.buffer.note_source(source, t);
+    }
+
     /// Offers a measurement. Invalid, late, duplicate and overflowing ones are rejected with the
     /// reason and counted; accepted ones wait in the reordering buffer.
     pub fn push(&mut self, m: Measurement) -> Result<(), TrackingError> {
@@ -271,8 +287,16 @@ impl Tracker {
         self.process(scans)
     }
 
+    /// Capture times of the scans the latest [`Tracker::advance_to`] or [`Tracker::flush`]
+    /// processed, in order (for latency figures).
+    pub fn last_released(&self) -> &[f64] {
+        &self.released
+    }
+
     fn process(&mut self, scans: Vec<Scan>) -> Vec<TrackEvent> {
         let mut events = Vec::new();
+        self.released.clear();
+        self.released.extend(scans.iter().map(|s| s.t));
         for scan in scans {
             self.process_scan(scan, &mut events);
         }
@@ -573,6 +597,9 @@ impl Tracker {
                 continue;
             };
             let m = &ms[mj];
+            if s.kf.time() > m.t {
+                self.counters.out_of_sequence += 1;
+            }
             match s.kf.update(&m.position, &m.covariance) {
                 Ok(_) => {
                     s.record(m, history_len);

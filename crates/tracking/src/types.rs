@@ -222,14 +222,23 @@ pub struct Counters {
     pub deletions: u64,
     /// Filter steps that failed numerically.
     pub numerical_failures: u64,
+    /// Measurements applied to a track already ahead of them (released behind a newer scan of
+    /// the same track); applied at the track's time, an error of about speed × delay.
+    pub out_of_sequence: u64,
 }
 
 /// Tracker parameters; see docs/tracking.md for why each default is what it is.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TrackerConfig {
-    /// Reordering window (s): measurements are held this long past the newest `advance_to` time.
+    /// Reordering window (s): measurements are held at most this long past the newest
+    /// `advance_to` time (less once every live source has delivered past them).
     pub reorder_window_s: f64,
+    /// A source not heard from for this long (s) is no longer waited for by the reordering.
+    pub source_timeout_s: f64,
+    /// Scans wait only for sources whose recent measurements (over `source_timeout_s`) came
+    /// within this distance (m) of theirs: far-apart robots do not hold each other back.
+    pub independence_margin_m: f64,
     /// White-acceleration spectral density per axis (m²/s³).
     pub process_noise_psd: f64,
     /// Prior velocity standard deviation of a new track per axis (m/s).
@@ -260,6 +269,8 @@ impl Default for TrackerConfig {
     fn default() -> Self {
         Self {
             reorder_window_s: 0.1,
+            source_timeout_s: 2.0,
+            independence_margin_m: 5.0,
             process_noise_psd: 0.5,
             initial_velocity_std: 1.0,
             ema_alpha: 0.5,
@@ -305,6 +316,8 @@ impl TrackerConfig {
             }
         };
         nonneg("reorder_window_s", self.reorder_window_s)?;
+        pos("source_timeout_s", self.source_timeout_s)?;
+        nonneg("independence_margin_m", self.independence_margin_m)?;
         nonneg("process_noise_psd", self.process_noise_psd)?;
         pos("initial_velocity_std", self.initial_velocity_std)?;
         pos("max_coast_s", self.max_coast_s)?;

@@ -537,3 +537,169 @@ fn majority_class_and_scores_are_kept_per_track() {
     assert_eq!(t.hits, 10);
     assert_eq!(t.history.len(), 10);
 }
+
+/// Feeds `ms` frame by frame (one source, one capture time), calling `note_source` after each
+/// frame unless `silent(source, t)`, and `advance_to` at each capture time. Returns the tracker,
+/// events, and the mean wait (capture time minus horizon) right after each frame.
+#[allow(clippy::unwrap_used)] // a test helper: a failed unwrap is a failed test
+fn run_with_completion(
+    ms: &[sarmap_tracking::Measurement],
+    silent: &dyn Fn(&str, f64) -> bool,
+) -> (Tracker, Vec<TrackEvent>, f64) {
+    let mut tr = Tracker::new(TrackerConfig::default()).unwrap();
+    let mut events = Vec::new();
+    let (mut wait, mut n) = (0.0, 0.0);
+    let mut i = 0;
+    while i < ms.len() {
+        let (t, src) = (ms[i].t, ms[i].source.clone());
+        while i < ms.len() && ms[i].t == t && ms[i].source == src {
+            tr.push(ms[i].clone()).unwrap();
+            i += 1;
+        }
+        if !silent(&src.0, t) {
+            tr.note_source(&src, t);
+        }
+        events.extend(tr.advance_to(t).unwrap());
+        wait += t - tr.horizon();
+        n += 1.0;
+    }
+    events.extend(tr.flush());
+    (tr, events, wait / n)
+}
+
+#[test]
+fn completed_frames_are_released_before_the_window_with_the_in_order_result() {
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let truth = |k: usize, t: f64| circle(t, 1.0 + k as f64 * 2.0, 6.0);
+    let ms = simulate(
+        &[drone(), ground()],
+        &truth,
+        2,
+        10.0,
+        &|_, _| true,
+        &mut rng,
+    );
+    let (a, ev_a) = run(TrackerConfig::default(), &ms);
+    let (b, ev_b, wait) = run_with_completion(&ms, &|_, _| false);
+    assert_eq!(b.counters().late, 0);
+    // In capture order either way, so the same filter steps: identical tracks.
+    let (ta, tb): (Vec<_>, Vec<_>) = (a.tracks().collect(), b.tracks().collect());
+    assert_eq!(ta.len(), tb.len());
+    for (x, y) in ta.iter().zip(&tb) {
+        assert_eq!((x.id, x.hits), (y.id, y.hits));
+        assert!((x.position - y.position).norm() < 1e-9);
+    }
+    assert_eq!(updates(&ev_a).len(), updates(&ev_b).len());
+    // The window alone holds every scan 100 ms; with completion a drone scan waits only for the
+    // 15 fps robot's next frame (at most 67 ms, 33 ms on average), a ground scan for nothing.
+    assert!(wait < 0.05, "mean wait {wait} s");
+}
+
+#[test]
+fn a_silent_source_is_waited_for_only_until_its_timeout() {
+    let mut rng = ChaCha8Rng::seed_from_u64(22);
+    let truth = |_: usize, t: f64| circle(t, 1.0, 6.0);
+    // The ground robot's link is down from 3 s to 7 s: it sends nothing.
+    let link_down = |s: &str, t: f64| s == "ugv" && (3.0..7.0).contains(&t);
+    let ms = simulate(
+        &[drone(), ground()],
+        &truth,
+        1,
+        10.0,
+        &|s, t| !link_down(s, t),
+        &mut rng,
+    );
+    let mut tr = Tracker::new(TrackerConfig::default()).unwrap();
+    let mut waits = Vec::new();
+    let mut i = 0;
+    while i < ms.len() {
+        let (t, src) = (ms[i].t, ms[i].source.clone());
+        while i < ms.len() && ms[i].t == t && ms[i].source == src {
+            // The first ground frame after the outage may be behind the drone's newest: late.
+            let _ = tr.push(ms[i].clone());
+            i += 1;
+        }
+        tr.note_source(&src, t);
+        tr.advance_to(t).unwrap();
+        waits.push((t, t - tr.horizon()));
+    }
+    let wait_in = |a: f64, b: f64| {
+        let w: Vec<f64> = waits
+            .iter()
+            .filter(|(t, _)| (a..b).contains(t))
+            .map(|x| x.1)
+            .collect();
+        w.iter().sum::<f64>() / w.len() as f64
+    };
+    // Within the 2 s timeout the silent robot holds the release to the full window...
+    assert!(
+        (wait_in(3.2, 4.9) - 0.1).abs() < 1e-6,
+        "{}",
+        wait_in(3.2, 4.9)
+    );
+    // ...after it, the drone alone sets the pace (its own frames are complete on arrival).
+    assert!(wait_in(5.1, 7.0) < 1e-6, "{}", wait_in(5.1, 7.0));
+    // The robot is waited for again once back, and at most its first frame was lost.
+    assert!(wait_in(7.2, 10.0) < 0.05);
+    assert!(tr.counters().late <= 1, "late {}", tr.counters().late);
+}
+
+#[test]
+fn robots_watching_far_apart_areas_do_not_wait_for_each_other() {
+    let mut rng = ChaCha8Rng::seed_from_u64(23);
+    // Target 0 near the origin seen by the drone only, target 1 100 m east seen by the UGV only.
+    let truth = |k: usize, t: f64| circle(t, 1.0, 6.0) + Vector2::new(100.0 * k as f64, 0.0);
+    let drone_ms = simulate(
+        &[drone()],
+        &|_, t| truth(0, t),
+        1,
+        6.0,
+        &|_, _| true,
+        &mut rng,
+    );
+    let ugv_ms = simulate(
+        &[ground()],
+        &|_, t| truth(1, t),
+        1,
+        6.0,
+        &|_, _| true,
+        &mut rng,
+    );
+    let mut ms: Vec<_> = drone_ms.into_iter().chain(ugv_ms).collect();
+    ms.sort_by(|a, b| a.t.total_cmp(&b.t).then(a.source.cmp(&b.source)));
+    let (a, _) = run(TrackerConfig::default(), &ms);
+
+    let mut tr = Tracker::new(TrackerConfig::default()).unwrap();
+    let mut i = 0;
+    let mut waiting_after_frames = 0;
+    while i < ms.len() {
+        let (t, src) = (ms[i].t, ms[i].source.clone());
+        while i < ms.len() && ms[i].t == t && ms[i].source == src {
+            tr.push(ms[i].clone()).unwrap();
+            i += 1;
+        }
+        tr.note_source(&src, t);
+        tr.advance_to(t).unwrap();
+        waiting_after_frames += tr.buffered();
+    }
+    tr.flush();
+    // Every completed frame is applied at once: neither robot's data concerns the other's.
+    assert_eq!(waiting_after_frames, 0);
+    assert_eq!(tr.counters().out_of_sequence, 0);
+    let (ta, tb): (Vec<_>, Vec<_>) = (a.tracks().collect(), tr.tracks().collect());
+    assert_eq!(ta.len(), 2);
+    assert_eq!(ta.len(), tb.len());
+    for (x, y) in ta.iter().zip(&tb) {
+        assert_eq!(x.hits, y.hits);
+        assert!(
+            (x.position - y.position).norm() < 1e-9,
+            "{} {} vs {} {} at {} / {}",
+            x.position,
+            x.t,
+            y.position,
+            y.t,
+            x.last_seen,
+            y.last_seen
+        );
+    }
+}
