@@ -285,6 +285,8 @@ struct PoseSample {
     stamp_ns: i64,
     pose: Isometry3<f64>,
     cov: Option<[f64; 36]>,
+    /// Ground height below the robot (pose z − measured height above ground), when measured.
+    ground_below: Option<f64>,
 }
 
 #[derive(Debug, Clone, Default)]
@@ -770,6 +772,7 @@ impl Fusion {
                 stamp_ns: p.stamp_ns,
                 pose: iso,
                 cov,
+                ground_below: p.height_agl_m.map(|h| iso.translation.z - h),
             },
         );
         let newest = robot.poses.back().map_or(p.stamp_ns, |s| s.stamp_ns);
@@ -955,6 +958,23 @@ impl Fusion {
 
     /// Robot body pose at `stamp_ns`: interpolated between samples (linear position, slerp
     /// rotation, nearest covariance), held up to `max_pose_extrapolation_s` beyond the ends.
+    /// Ground height below the robot from its pose sample nearest to `stamp_ns` (within the
+    /// extrapolation limit) that measured its height above ground (rangefinder, known-size
+    /// altitude): a drone without a terrain map knows the ground under it better than the
+    /// configured flat `ground_z` does.
+    fn ground_below(&self, robot: &str, stamp_ns: i64) -> Option<f64> {
+        let poses = &self.robots.get(robot)?.poses;
+        let max_ns = (self.cfg.max_pose_extrapolation_s * 1e9) as i64;
+        let i = poses.partition_point(|s| s.stamp_ns <= stamp_ns);
+        [i.checked_sub(1), Some(i)]
+            .into_iter()
+            .flatten()
+            .filter_map(|j| poses.get(j))
+            .filter(|s| (s.stamp_ns - stamp_ns).abs() <= max_ns)
+            .min_by_key(|s| (s.stamp_ns - stamp_ns).abs())
+            .and_then(|s| s.ground_below)
+    }
+
     fn pose_at(&self, robot: &str, stamp_ns: i64) -> Option<(Isometry3<f64>, Option<[f64; 36]>)> {
         let poses = &self.robots.get(robot)?.poses;
         let max_ns = (self.cfg.max_pose_extrapolation_s * 1e9) as i64;
@@ -1238,7 +1258,10 @@ impl Fusion {
             est = e;
         } else if let Some((pose, cov)) = body {
             method = Method::RayCast;
-            let prior = self.grid.config().prior_z;
+            // Flat ground at the configured height, or at the ground the robot measured below it.
+            let prior = self
+                .ground_below(&f.robot, f.stamp_ns)
+                .unwrap_or(self.grid.config().prior_z);
             // March the ray over the terrain map (where it has data; the flat prior elsewhere).
             // A point r above the ground meets terrain + r: march from an origin lowered by r.
             let mut z = prior;
@@ -1252,11 +1275,10 @@ impl Fusion {
                     );
                     if let Ok(Some((_, hs))) =
                         self.grid.intersect_ray(&origin, &dir, MAX_RAY_RANGE_M)
+                        && hs.source == sarmap_terrain::HeightSource::Map
                     {
                         z = hs.z;
-                        if hs.source == sarmap_terrain::HeightSource::Map {
-                            zsig = hs.sigma;
-                        }
+                        zsig = hs.sigma;
                     }
                 }
             }
