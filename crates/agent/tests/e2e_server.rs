@@ -5,6 +5,8 @@
 
 mod common;
 
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant, SystemTime};
 
 use sarmap_server::config::{RobotConfig, RobotKind};
@@ -130,11 +132,6 @@ async fn folder_of_frames_to_victim_over_http() {
     cfg.store.path = dir.path().join("mission.db");
     cfg.ingest.tick_ms = 20;
     cfg.ingest.publish_interval_ms = 50;
-    // The drone hovers at one static pose. Frame stamps start at the first file's mtime (set
-    // just before the agent starts) while its first pose sample is stamped after it loaded the
-    // model, so on a loaded machine the early frames predate the pose history by seconds: let
-    // the server hold the pose that long instead of dropping them as `no_pose`.
-    cfg.fusion.max_pose_extrapolation_s = 30.0;
     assert!(!cfg.demo.enabled);
     let server = Server::start(cfg).await.unwrap();
 
@@ -146,13 +143,25 @@ async fn folder_of_frames_to_victim_over_http() {
     for i in 0..FRAMES {
         img.save(frames.join(format!("{i:03}.png"))).unwrap();
     }
-    // Stamps are first file's mtime + i / fps: start the clock now, just before the agent.
-    std::fs::File::options()
-        .write(true)
-        .open(frames.join("000.png"))
-        .unwrap()
-        .set_modified(SystemTime::now())
-        .unwrap();
+    // Frame stamps are the first file's mtime (read when the capture starts) + i / fps, and the
+    // live server's tracker runs on the wall clock (a measurement older than its reordering
+    // window is late). Keep touching the first file until the agent is done, so its capture
+    // starts the clock at "now", as frames arriving from a camera would.
+    let touching = Arc::new(AtomicBool::new(true));
+    let toucher = {
+        let (touching, first) = (touching.clone(), frames.join("000.png"));
+        std::thread::spawn(move || {
+            while touching.load(Ordering::Relaxed) {
+                std::fs::File::options()
+                    .write(true)
+                    .open(&first)
+                    .unwrap()
+                    .set_modified(SystemTime::now())
+                    .unwrap();
+                std::thread::sleep(Duration::from_millis(10));
+            }
+        })
+    };
 
     let (hs, hc) = (YAW_DEG.to_radians() / 2.0).sin_cos();
     let h = std::f64::consts::FRAC_1_SQRT_2;
@@ -248,11 +257,13 @@ orientation = {}
         }
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
+    touching.store(false, Ordering::Relaxed);
+    toucher.join().unwrap();
     let (_, robots) = http_get(server.http_addr, "/api/v1/robots").await;
-    let (_, metrics) = http_get(server.http_addr, "/metrics").await;
+    let counters = format!("{:?}", server.shared.fusion().counters());
     let v = found.unwrap_or_else(|| {
         panic!(
-            "no settled person victim after {:?}: {last}\nrobots: {robots}\nmetrics: {metrics}",
+            "no settled person victim after {:?}: {last}\nrobots: {robots}\nfusion counters: {counters}",
             t0.elapsed()
         )
     });
