@@ -156,6 +156,9 @@ fn make_stream(cfg: &RerunConfig, mission: &str) -> Result<RecordingStream, Reru
 
 /// Starts the bridge for `mission` on `session` when `cfg.mode` is not `off` (then `None`).
 ///
+/// `cameras` are static camera models from the server configuration (`[[robots]] cameras`),
+/// drawn from the start until a robot publishes its own `CameraInfo`.
+///
 /// Subscriptions are declared before this returns, so nothing published afterwards is missed.
 /// On `shutdown` the bridge drains its queues, logs the latest snapshots the rate limits held
 /// back, flushes the recording (a `.rrd` is complete when the task ends) and stops.
@@ -163,6 +166,7 @@ pub async fn spawn(
     session: &sarmap_bus::zenoh::Session,
     mission: &str,
     cfg: &RerunConfig,
+    cameras: &[CameraInfo],
     shutdown: watch::Receiver<bool>,
 ) -> Result<Option<RerunBridge>, RerunError> {
     if cfg.mode == RerunMode::Off {
@@ -189,7 +193,16 @@ pub async fn spawn(
             detail: format!("sink task: {e}"),
         })??;
     let stats = Arc::new(BridgeStats::default());
-    let bridge = Bridge::new(rec, mission, cfg.clone(), stats.clone());
+    let mut bridge = Bridge::new(rec, mission, cfg.clone(), stats.clone());
+    // Temporal, not static: in Rerun static data always wins, which would hide the model the
+    // robot publishes later. Logged at start time so the timeline does not reach back to the
+    // configuration's stamp.
+    let now = sarmap_bus::now_ns();
+    for c in cameras {
+        bridge.at(now, now);
+        bridge.robot_seen(&c.robot);
+        bridge.camera(c);
+    }
     tracing::info!(
         mode = cfg.mode.as_str(),
         path = %cfg.path.display(),

@@ -188,7 +188,7 @@ async fn published_mission_is_read_back_from_the_rrd() {
         ..RerunConfig::default()
     };
     let (stop, stop_rx) = tokio::sync::watch::channel(false);
-    let bridge = sarmap_rerun::spawn(&bridge_session, MISSION, &cfg, stop_rx)
+    let bridge = sarmap_rerun::spawn(&bridge_session, MISSION, &cfg, &[], stop_rx)
         .await
         .unwrap()
         .expect("mode save starts a bridge");

@@ -160,6 +160,9 @@ pub struct ServerConfig {
     pub fusion: sarmap_fusion::FusionConfig,
     /// Built-in simulated mission.
     pub demo: DemoConfig,
+    /// Rerun view / `.rrd` recording (off by default; see `sarmap_rerun::RerunConfig`).
+    #[serde(default)]
+    pub rerun: sarmap_rerun::RerunConfig,
 }
 
 impl Default for ServerConfig {
@@ -174,6 +177,7 @@ impl Default for ServerConfig {
             ingest: IngestConfig::default(),
             fusion: sarmap_fusion::FusionConfig::default(),
             demo: DemoConfig::default(),
+            rerun: sarmap_rerun::RerunConfig::default(),
         }
     }
 }
@@ -261,6 +265,11 @@ impl ServerConfig {
                 reason: "must be at least 1",
             });
         }
+        self.rerun.check().map_err(|e| ConfigError::Invalid {
+            key: e.key,
+            value: e.value,
+            reason: e.reason,
+        })?;
         if self.http.bind.parse::<std::net::SocketAddr>().is_err() {
             return Err(ConfigError::Invalid {
                 key: "http.bind",

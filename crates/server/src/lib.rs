@@ -648,7 +648,15 @@ impl Server {
         }
         // The engineers' Rerun view only reads the bus. A sink that cannot start (unwritable
         // file, no `rerun` binary) must not keep the crews' server down: logged, served without.
-        match sarmap_rerun::spawn(&session, &cfg.mission, &cfg.rerun, shutdown_rx.clone()).await {
+        let cams: Vec<_> = cfg.robots.iter().flat_map(|r| r.cameras.clone()).collect();
+        let rerun = sarmap_rerun::spawn(
+            &session,
+            &cfg.mission,
+            &cfg.rerun,
+            &cams,
+            shutdown_rx.clone(),
+        );
+        match rerun.await {
             Ok(Some(bridge)) => tasks.push(bridge.task),
             Ok(None) => {}
             Err(e) => tracing::error!("Rerun view not started, serving without it: {e}"),
