@@ -76,10 +76,98 @@ fn in_range(
 }
 
 fn all_finite(field: &str, values: &[f64]) -> Result<(), ProtocolError> {
-    for (i, v) in values.iter().enumerate() {
-        finite(&format!("{field}[{i}]"), *v)?;
+    // The field name is only built for the error: this runs for every box of every frame.
+    match values.iter().position(|v| !v.is_finite()) {
+        Some(i) => finite(&format!("{field}[{i}]"), values[i]),
+        None => Ok(()),
+    }
+}
+
+/// The detailed checks of one detection, naming the field at fault.
+fn check_detection(
+    i: usize,
+    d: &crate::Detection,
+    width: u32,
+    height: u32,
+) -> Result<(), ProtocolError> {
+    let f = |s: &str| format!("detections[{i}].{s}");
+    if d.class.is_empty() || d.class.len() > 64 {
+        return Err(ProtocolError::Invalid {
+            field: f("class"),
+            reason: "class name must be 1-64 bytes".into(),
+        });
+    }
+    check_score(&f("score"), d.score)?;
+    check_bbox(&f("bbox"), &d.bbox, width, height)?;
+    if let Some(o) = &d.obb {
+        all_finite(&f("obb"), &[o.cx, o.cy, o.width, o.height, o.angle_rad])?;
+        if o.width <= 0.0 || o.height <= 0.0 {
+            return Err(ProtocolError::Invalid {
+                field: f("obb"),
+                reason: format!("sides must be positive, got {} × {}", o.width, o.height),
+            });
+        }
+    }
+    if let Some(kps) = &d.keypoints {
+        if kps.len() != COCO_KEYPOINTS {
+            return Err(ProtocolError::Invalid {
+                field: f("keypoints"),
+                reason: format!(
+                    "needs exactly {COCO_KEYPOINTS} entries (COCO order), got {}",
+                    kps.len()
+                ),
+            });
+        }
+        let (w, h) = (f64::from(width), f64::from(height));
+        for (j, kp) in kps.iter().enumerate() {
+            let Some(kp) = kp else { continue };
+            let kf = format!("detections[{i}].keypoints[{j}]");
+            all_finite(&kf, &[kp.0, kp.1, kp.2])?;
+            check_score(&format!("{kf}.confidence"), kp.2)?;
+            let t = BOX_TOLERANCE_PX;
+            if kp.0 < -t || kp.1 < -t || kp.0 > w + t || kp.1 > h + t {
+                return Err(ProtocolError::Invalid {
+                    field: kf,
+                    reason: format!("point ({}, {}) lies outside the image", kp.0, kp.1),
+                });
+            }
+        }
     }
     Ok(())
+}
+
+/// Whether a detection passes every check below, without building any field name: the common
+/// case at tens of thousands of detections per second. When it does not, the detailed checks
+/// run to say exactly what is wrong; the two must agree (a proptest checks they do).
+fn detection_ok(d: &crate::Detection, width: u32, height: u32) -> bool {
+    let (w, h) = (f64::from(width), f64::from(height));
+    let t = BOX_TOLERANCE_PX;
+    let unit = |v: f64| v.is_finite() && (0.0..=1.0).contains(&v);
+    let b = &d.bbox;
+    let inside = |x: f64, y: f64| x >= -t && y >= -t && x <= w + t && y <= h + t;
+    !d.class.is_empty()
+        && d.class.len() <= 64
+        && unit(d.score)
+        && [b.x_min, b.y_min, b.x_max, b.y_max]
+            .iter()
+            .all(|v| v.is_finite())
+        && b.x_min < b.x_max
+        && b.y_min < b.y_max
+        && inside(b.x_min, b.y_min)
+        && inside(b.x_max, b.y_max)
+        && d.obb.as_ref().is_none_or(|o| {
+            [o.cx, o.cy, o.width, o.height, o.angle_rad]
+                .iter()
+                .all(|v| v.is_finite())
+                && o.width > 0.0
+                && o.height > 0.0
+        })
+        && d.keypoints.as_ref().is_none_or(|kps| {
+            kps.len() == COCO_KEYPOINTS
+                && kps.iter().flatten().all(|kp| {
+                    kp.0.is_finite() && kp.1.is_finite() && unit(kp.2) && inside(kp.0, kp.1)
+                })
+        })
 }
 
 fn check_stamp(stamp_ns: i64) -> Result<(), ProtocolError> {
@@ -279,48 +367,8 @@ impl Validate for DetectionFrame {
             });
         }
         for (i, d) in self.detections.iter().enumerate() {
-            let f = |s: &str| format!("detections[{i}].{s}");
-            if d.class.is_empty() || d.class.len() > 64 {
-                return Err(ProtocolError::Invalid {
-                    field: f("class"),
-                    reason: "class name must be 1-64 bytes".into(),
-                });
-            }
-            check_score(&f("score"), d.score)?;
-            check_bbox(&f("bbox"), &d.bbox, self.image_width, self.image_height)?;
-            if let Some(o) = &d.obb {
-                all_finite(&f("obb"), &[o.cx, o.cy, o.width, o.height, o.angle_rad])?;
-                if o.width <= 0.0 || o.height <= 0.0 {
-                    return Err(ProtocolError::Invalid {
-                        field: f("obb"),
-                        reason: format!("sides must be positive, got {} × {}", o.width, o.height),
-                    });
-                }
-            }
-            if let Some(kps) = &d.keypoints {
-                if kps.len() != COCO_KEYPOINTS {
-                    return Err(ProtocolError::Invalid {
-                        field: f("keypoints"),
-                        reason: format!(
-                            "needs exactly {COCO_KEYPOINTS} entries (COCO order), got {}",
-                            kps.len()
-                        ),
-                    });
-                }
-                let (w, h) = (f64::from(self.image_width), f64::from(self.image_height));
-                for (j, kp) in kps.iter().enumerate() {
-                    let Some(kp) = kp else { continue };
-                    let kf = format!("detections[{i}].keypoints[{j}]");
-                    all_finite(&kf, &[kp.0, kp.1, kp.2])?;
-                    check_score(&format!("{kf}.confidence"), kp.2)?;
-                    let t = BOX_TOLERANCE_PX;
-                    if kp.0 < -t || kp.1 < -t || kp.0 > w + t || kp.1 > h + t {
-                        return Err(ProtocolError::Invalid {
-                            field: kf,
-                            reason: format!("point ({}, {}) lies outside the image", kp.0, kp.1),
-                        });
-                    }
-                }
+            if !detection_ok(d, self.image_width, self.image_height) {
+                check_detection(i, d, self.image_width, self.image_height)?;
             }
         }
         Ok(())
@@ -381,6 +429,86 @@ impl Validate for Message {
             Message::MarkerDrop(m) => m.validate(),
             Message::MarkerSighting(m) => m.validate(),
             Message::MarkerRange(m) => m.validate(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{BBox, Detection, DetectionFrame, Keypoint, OrientedBox, PROTOCOL_VERSION};
+    use proptest::prelude::*;
+
+    /// Values around every boundary the checks use (image 640×480, tolerance, [0, 1]).
+    fn edgy() -> impl Strategy<Value = f64> {
+        prop_oneof![
+            Just(f64::NAN),
+            Just(f64::INFINITY),
+            Just(f64::NEG_INFINITY),
+            Just(-BOX_TOLERANCE_PX - 0.01),
+            Just(-BOX_TOLERANCE_PX),
+            Just(0.0),
+            Just(1.0),
+            Just(1.0001),
+            Just(480.0 + BOX_TOLERANCE_PX),
+            Just(640.0 + BOX_TOLERANCE_PX + 0.01),
+            -20.0..700.0f64,
+        ]
+    }
+
+    fn detection() -> impl Strategy<Value = Detection> {
+        let kp =
+            proptest::option::of((edgy(), edgy(), edgy()).prop_map(|(x, y, c)| Keypoint(x, y, c)));
+        (
+            prop_oneof![
+                Just(String::new()),
+                Just("person".to_string()),
+                Just("x".repeat(65))
+            ],
+            edgy(),
+            (edgy(), edgy(), edgy(), edgy()),
+            proptest::option::of((edgy(), edgy(), edgy(), edgy(), edgy())),
+            proptest::option::of(proptest::collection::vec(kp, 16..=17)),
+        )
+            .prop_map(|(class, score, (a, b, c, d), obb, keypoints)| Detection {
+                class,
+                class_id: None,
+                score,
+                bbox: BBox {
+                    x_min: a,
+                    y_min: b,
+                    x_max: c,
+                    y_max: d,
+                },
+                obb: obb.map(|(cx, cy, width, height, angle_rad)| OrientedBox {
+                    cx,
+                    cy,
+                    width,
+                    height,
+                    angle_rad,
+                }),
+                keypoints,
+            })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(4000))]
+        #[test]
+        fn fast_path_agrees_with_the_detailed_checks(d in detection()) {
+            let fast = detection_ok(&d, 640, 480);
+            let frame = DetectionFrame {
+                v: PROTOCOL_VERSION,
+                robot: "r1".into(),
+                camera: "c".into(),
+                stamp_ns: 1,
+                frame: 1,
+                image_width: 640,
+                image_height: 480,
+                detections: vec![d],
+            };
+            let detailed = check_detection(0, &frame.detections[0], 640, 480).is_ok();
+            prop_assert_eq!(fast, detailed);
+            prop_assert_eq!(frame.validate().is_ok(), detailed);
         }
     }
 }
