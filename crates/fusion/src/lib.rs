@@ -1518,6 +1518,8 @@ impl Fusion {
 
     fn apply_events(&mut self, key: &str, events: Vec<TrackEvent>, out: &mut Vec<FusionEvent>) {
         let mut touched = BTreeSet::new();
+        // One owned lookup key for the whole batch of events (was one String per event).
+        let mut lookup = (key.to_owned(), TrackId(0));
         for ev in events {
             match ev {
                 TrackEvent::Born { .. } => {}
@@ -1559,14 +1561,20 @@ impl Fusion {
                     position,
                     ..
                 } => {
-                    if let Some(&vid) = self.ids.get(&(key.to_owned(), id)) {
+                    lookup.1 = id;
+                    if let Some(&vid) = self.ids.get(&lookup) {
                         let z = self.height(position.x, position.y);
                         let cap = self.cfg.tracker.history_len;
                         if let Some(v) = self.victims.get_mut(&vid) {
                             // In time order even for an out-of-sequence update.
                             let ns = to_ns(t);
-                            let at = v.history.partition_point(|h| h.0 <= ns);
-                            v.history.insert(at, (ns, [position.x, position.y, z]));
+                            let point = (ns, [position.x, position.y, z]);
+                            if v.history.back().is_none_or(|h| h.0 <= ns) {
+                                v.history.push_back(point);
+                            } else {
+                                let at = v.history.partition_point(|h| h.0 <= ns);
+                                v.history.insert(at, point);
+                            }
                             while v.history.len() > cap {
                                 v.history.pop_front();
                             }
@@ -1580,7 +1588,8 @@ impl Fusion {
                     }
                 }
                 TrackEvent::Deleted { id, t, reason, .. } => {
-                    if let Some(vid) = self.ids.remove(&(key.to_owned(), id)) {
+                    lookup.1 = id;
+                    if let Some(vid) = self.ids.remove(&lookup) {
                         if let Some(v) = self.victims.get_mut(&vid) {
                             v.live = false;
                         }

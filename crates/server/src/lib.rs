@@ -263,47 +263,69 @@ fn claimed_robot(key: &str) -> String {
     }
 }
 
+/// One batch of samples decoded and validated, ready for the sequencer.
+struct Decoded {
+    entries: Vec<Entry>,
+    msgs: Vec<(sarmap_protocol::Message, i64)>,
+    /// (robot, reason, detail) of each sample refused before the record.
+    rejects: Vec<(String, &'static str, String)>,
+    decode_ns: i64,
+}
+
+/// Decodes and validates a batch; runs beside the sequencer (it needs no state), so the
+/// sequencer's time goes to the record and the map only.
+fn decode_batch(mission: &str, batch: Vec<RawSample>) -> Decoded {
+    let t0 = Instant::now();
+    let mut entries = Vec::with_capacity(batch.len() + 1);
+    let mut msgs = Vec::with_capacity(batch.len());
+    let mut rejects = Vec::new();
+    for s in batch {
+        match decode_message(&s.key, &s.payload, s.encoding) {
+            Err(e) => rejects.push((claimed_robot(&s.key), e.reason_label(), e.to_string())),
+            Ok((k, _)) if k.mission != mission => {
+                rejects.push((k.robot.clone(), "wrong_mission", format!("key {}", s.key)));
+            }
+            Ok((_, msg)) => {
+                entries.push(Entry::Observation(Observation {
+                    key: s.key,
+                    payload: s.payload,
+                    encoding: s.encoding,
+                    recv_ns: s.recv_ns,
+                    stamp_ns: msg.stamp_ns(),
+                    robot: msg.robot().to_string(),
+                    kind: msg.kind().to_string(),
+                }));
+                msgs.push((msg, s.recv_ns));
+            }
+        }
+    }
+    Decoded {
+        entries,
+        msgs,
+        rejects,
+        decode_ns: t0.elapsed().as_nanos() as i64,
+    }
+}
+
 impl Core {
     fn reject(&mut self, robot: &str, reason: &str, detail: &dyn std::fmt::Display) {
         self.shared.metrics.reject(robot, reason);
         self.rejects.note(robot, reason, detail);
     }
 
-    /// Decodes, records, then applies one batch of samples followed by a tick at `now_ns`.
-    fn process_samples(&mut self, batch: Vec<RawSample>, now_ns: i64) {
-        let mission = self.shared.cfg.mission.clone();
-        let mut entries = Vec::with_capacity(batch.len() + 1);
-        let mut msgs = Vec::with_capacity(batch.len());
-        let t_decode = Instant::now();
-        for s in batch {
-            match decode_message(&s.key, &s.payload, s.encoding) {
-                Err(e) => {
-                    let robot = claimed_robot(&s.key);
-                    self.reject(&robot, e.reason_label(), &e);
-                }
-                Ok((k, _)) if k.mission != mission => {
-                    let robot = k.robot.clone();
-                    self.reject(&robot, "wrong_mission", &format!("key {}", s.key));
-                }
-                Ok((_, msg)) => {
-                    entries.push(Entry::Observation(Observation {
-                        key: s.key,
-                        payload: s.payload,
-                        encoding: s.encoding,
-                        recv_ns: s.recv_ns,
-                        stamp_ns: msg.stamp_ns(),
-                        robot: msg.robot().to_string(),
-                        kind: msg.kind().to_string(),
-                    }));
-                    msgs.push((msg, s.recv_ns));
-                }
-            }
+    /// Records, then applies one decoded batch followed by a tick at `now_ns`.
+    fn process_decoded(&mut self, batch: Decoded, now_ns: i64) {
+        let Decoded {
+            mut entries,
+            msgs,
+            rejects,
+            decode_ns,
+        } = batch;
+        for (robot, reason, detail) in rejects {
+            self.reject(&robot, reason, &detail);
         }
+        self.shared.metrics.decode.observe_ns(decode_ns);
         entries.push(Entry::Tick { now_ns });
-        self.shared
-            .metrics
-            .decode
-            .observe_ns(t_decode.elapsed().as_nanos() as i64);
         if !self.commit(&entries) {
             return;
         }
@@ -618,9 +640,17 @@ impl Server {
             },
         };
         let mut tasks = Vec::new();
+        let (decoded_tx, decoded_rx) = mpsc::channel(2);
+        tasks.push(tokio::spawn(decoder(
+            cfg.mission.clone(),
+            cfg.store.batch_max,
+            sub,
+            decoded_tx,
+            shutdown_rx.clone(),
+        )));
         tasks.push(tokio::spawn(sequencer(
             core,
-            sub,
+            decoded_rx,
             cmd_rx,
             dirty_tx,
             shutdown_rx.clone(),
@@ -706,14 +736,49 @@ async fn blocking<R: Send + 'static>(
     .ok()
 }
 
+/// Batches what the subscription queued and decodes it on the blocking pool, in arrival order,
+/// one batch ahead of the sequencer. The hand-over queue is short: when the sequencer lags, the
+/// decoder waits and the subscription's bounded queue takes the backlog (and counts its drops).
+async fn decoder(
+    mission: String,
+    batch_max: usize,
+    mut sub: sarmap_bus::Subscription,
+    out: mpsc::Sender<Decoded>,
+    mut shutdown: watch::Receiver<bool>,
+) {
+    loop {
+        let first = tokio::select! {
+            biased;
+            _ = stopped(&mut shutdown) => return,
+            s = sub.rx.recv() => match s {
+                Some(s) => s,
+                None => return,
+            },
+        };
+        let mut batch = vec![first];
+        while batch.len() < batch_max {
+            match sub.rx.try_recv() {
+                Ok(s) => batch.push(s),
+                Err(_) => break,
+            }
+        }
+        let m = mission.clone();
+        let Ok(decoded) = tokio::task::spawn_blocking(move || decode_batch(&m, batch)).await else {
+            return;
+        };
+        if out.send(decoded).await.is_err() {
+            return;
+        }
+    }
+}
+
 async fn sequencer(
     mut core: Core,
-    mut sub: sarmap_bus::Subscription,
+    mut decoded: mpsc::Receiver<Decoded>,
     mut cmds: mpsc::Receiver<Command>,
     dirty: watch::Sender<u64>,
     mut shutdown: watch::Receiver<bool>,
 ) {
-    let batch_max = core.shared.cfg.store.batch_max;
     let tick_every = Duration::from_millis(core.shared.cfg.ingest.tick_ms);
     let mut tick = tokio::time::interval(tick_every);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
@@ -731,16 +796,9 @@ async fn sequencer(
                 generation += 1;
                 let _ = dirty.send(generation);
             }
-            Some(first) = sub.rx.recv() => {
-                let mut batch = vec![first];
-                while batch.len() < batch_max {
-                    match sub.rx.try_recv() {
-                        Ok(s) => batch.push(s),
-                        Err(_) => break,
-                    }
-                }
+            Some(batch) = decoded.recv() => {
                 let now = sarmap_bus::now_ns();
-                let Some((c, ())) = blocking(core, move |c| c.process_samples(batch, now)).await else { return };
+                let Some((c, ())) = blocking(core, move |c| c.process_decoded(batch, now)).await else { return };
                 core = c;
                 last_advance = Instant::now();
                 generation += 1;

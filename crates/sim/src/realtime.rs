@@ -33,7 +33,8 @@ pub async fn publish_realtime(
     run: &SimRun,
     opts: RealtimeOptions,
 ) -> Result<u64, SimError> {
-    if !(opts.speed > 0.0) {
+    // Also refuses NaN, which compares false with everything.
+    if opts.speed.is_nan() || opts.speed <= 0.0 {
         return Err(SimError::Invalid {
             field: "speed".into(),
             reason: format!("{} must be > 0", opts.speed),

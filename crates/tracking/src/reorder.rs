@@ -41,8 +41,10 @@ pub struct Scan {
 struct SourceClock {
     newest: f64,
     disorder: f64,
-    // Where the source's recent measurements were: (capture time, [x0, x1, y0, y1]) per scan.
+    // Where the source's recent measurements were: (capture time, [x0, x1, y0, y1]) per scan,
+    // and their union (what the release test reads, once per source instead of per scan).
     coverage: VecDeque<(f64, [f64; 4])>,
+    covered: Option<[f64; 4]>,
 }
 
 impl SourceClock {
@@ -51,7 +53,19 @@ impl SourceClock {
             newest: f64::NEG_INFINITY,
             disorder: 0.0,
             coverage: VecDeque::new(),
+            covered: None,
         }
+    }
+
+    fn union(&self) -> Option<[f64; 4]> {
+        self.coverage.iter().map(|(_, b)| *b).reduce(|a, b| {
+            [
+                a[0].min(b[0]),
+                a[1].max(b[1]),
+                a[2].min(b[2]),
+                a[3].max(b[3]),
+            ]
+        })
     }
 
     fn watermark(&self) -> f64 {
@@ -209,9 +223,15 @@ impl ReorderBuffer {
             _ => c.coverage.push_back((m.t, [p.x, p.x, p.y, p.y])),
         }
         let keep_after = m.t - self.source_timeout;
+        let mut expired = false;
         while c.coverage.front().is_some_and(|(t, _)| *t < keep_after) {
             c.coverage.pop_front();
+            expired = true;
         }
+        c.covered = match (expired, c.covered) {
+            (false, Some(u)) => Some([u[0].min(p.x), u[1].max(p.x), u[2].min(p.y), u[3].max(p.y)]),
+            _ => c.union(),
+        };
         scan.push(m);
         self.len += 1;
         Ok(())
@@ -283,7 +303,7 @@ impl ReorderBuffer {
                     other != source
                         && c.newest >= live_after
                         && c.watermark() < t.0
-                        && c.coverage.iter().any(|(_, cb)| near(cb, &b, self.margin))
+                        && c.covered.is_some_and(|cb| near(&cb, &b, self.margin))
                 });
             if blocked {
                 held.push(b);

@@ -94,8 +94,13 @@ impl TrackState {
             self.snap.history.pop_front();
         }
         // Out-of-sequence measurements go where their time says, so the history stays in order.
-        let at = self.snap.history.partition_point(|h| h.0 <= m.t);
-        self.snap.history.insert(at, (m.t, p.x, p.y));
+        // (The in-order case first: a binary search over a cold history costs cache misses.)
+        if self.snap.history.back().is_none_or(|h| h.0 <= m.t) {
+            self.snap.history.push_back((m.t, p.x, p.y));
+        } else {
+            let at = self.snap.history.partition_point(|h| h.0 <= m.t);
+            self.snap.history.insert(at, (m.t, p.x, p.y));
+        }
         self.refresh_state();
     }
 }
