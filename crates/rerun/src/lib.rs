@@ -144,7 +144,15 @@ fn make_stream(cfg: &RerunConfig, mission: &str) -> Result<RecordingStream, Reru
                     detail: format!("creating {}: {e}", dir.display()),
                 })?;
             }
-            b.save(&cfg.path)
+            // At these rates each entity gets about one row per default 200 ms batch, so
+            // every chunk held one row and its Arrow schema: 1 s batches make the file several
+            // times smaller, at the cost of up to 1 s lost on kill -9 (Ctrl-C flushes).
+            let batching = re_sdk::log::ChunkBatcherConfig {
+                flush_tick: Duration::from_secs(1),
+                ..re_sdk::log::ChunkBatcherConfig::DEFAULT
+            };
+            b.batcher_config(batching)
+                .save(&cfg.path)
                 .map_err(sink_err("save", cfg.path.display().to_string()))
         }
         RerunMode::Connect => b
