@@ -280,20 +280,29 @@ async fn run(mut b: Bridge, mut subs: Subs, mut shutdown: watch::Receiver<bool>)
     b.finish();
     let stats = b.stats.clone();
     let rec = b.rec;
-    let flushed = tokio::time::timeout(
-        FLUSH_TIMEOUT + Duration::from_secs(1),
-        tokio::task::spawn_blocking(move || {
+    // A plain thread, not the blocking pool: dropping a gRPC stream whose viewer is gone
+    // blocks forever inside the SDK, and the runtime would wait for a pool thread at exit
+    // (`sarmap serve` hung on Ctrl-C). Left behind on timeout, it dies with the process.
+    let (done_tx, done_rx) = tokio::sync::oneshot::channel();
+    let spawned = std::thread::Builder::new()
+        .name("rerun-flush".into())
+        .spawn(move || {
             let r = rec.flush_with_timeout(FLUSH_TIMEOUT);
             // Dropping the last handle finishes the sink (the .rrd footer is written here).
             drop(rec);
-            r
-        }),
-    )
-    .await;
-    match flushed {
-        Ok(Ok(Ok(()))) => {}
-        Ok(Ok(Err(e))) => tracing::warn!("rerun flush: {e}"),
-        _ => tracing::warn!("rerun flush did not finish in {FLUSH_TIMEOUT:?}"),
+            let _ = done_tx.send(r);
+        });
+    match spawned {
+        Err(e) => tracing::warn!("rerun flush thread: {e}"),
+        Ok(_) => {
+            match tokio::time::timeout(FLUSH_TIMEOUT + Duration::from_secs(1), done_rx).await {
+                Ok(Ok(Ok(()))) => {}
+                Ok(Ok(Err(e))) => tracing::warn!("rerun flush: {e}"),
+                _ => tracing::warn!(
+                    "rerun stream did not finish in {FLUSH_TIMEOUT:?}; data not yet sent is lost"
+                ),
+            }
+        }
     }
     let s = &stats;
     tracing::info!(
