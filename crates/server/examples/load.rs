@@ -1,8 +1,9 @@
 //! Load benchmark: N simulated fixed robots at R fps with K person detections each, published
 //! over loopback Zenoh from a second session into a real server (record, fusion, HTTP).
 //!
-//! `cargo run --release -p sarmap-server --example load -- [robots] [fps] [detections] [seconds]`
-//! (defaults 100 30 20 20). Reports sustained detections/s, publish-to-applied latency
+//! `cargo run --release -p sarmap-server --example load -- [robots] [fps] [detections] [seconds]
+//! [sync]` (defaults 100 30 20 20; cameras unsynchronised, robot i capturing at i/N of the frame
+//! period; `sync`: all robots capture at once). Reports sustained detections/s, publish-to-applied latency
 //! (p50/p99/max: the message's `stamp_ns` is its publish time, read back when the batch holding
 //! it is durable and in the map), CPU time, peak memory and queue drops.
 
@@ -59,7 +60,7 @@ fn camera(robot: &str, template: &CameraInfo, dx: f64) -> CameraInfo {
     c
 }
 
-#[tokio::main(flavor = "multi_thread")]
+#[tokio::main(flavor = "multi_thread", worker_threads = 1)]
 async fn main() {
     let a: Vec<String> = std::env::args().skip(1).collect();
     let arg = |i: usize, d: f64| a.get(i).and_then(|x| x.parse().ok()).unwrap_or(d);
@@ -69,6 +70,7 @@ async fn main() {
         arg(2, 20.0) as usize,
         arg(3, 20.0),
     );
+    let sync = a.get(4).is_some_and(|x| x == "sync");
 
     let mut sc = sarmap_sim::Scenario::builtin("cyberzoo-1.0").unwrap();
     sc.duration_s = 1.0;
@@ -98,7 +100,15 @@ async fn main() {
             cameras: vec![],
         })
         .collect();
-    let server = Server::start(cfg).await.unwrap();
+    // The server gets a runtime of its own, as in `sarmap serve`: the generator's publishing
+    // loop must not occupy the server's workers (it would measure the generator, not the server).
+    let server_rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .thread_name("server")
+        .enable_all()
+        .build()
+        .unwrap();
+    let server = server_rt.spawn(Server::start(cfg)).await.unwrap().unwrap();
 
     let session = sarmap_bus::open(&BusConfig::loopback(free_port(), &[port]))
         .await
@@ -115,10 +125,19 @@ async fn main() {
     let det0 = m.detections.load(Ordering::Relaxed);
     let cpu0 = cpu_s();
     let t0 = Instant::now();
-    let period = Duration::from_secs_f64(1.0 / fps);
-    let mut tick = tokio::time::interval(period);
-    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Burst);
-    let mut frame = 0u64;
+    let period = 1.0 / fps;
+    // Cameras are not synchronised: robot i captures at i/N of the frame period (`sync`: all at
+    // once, every robot's frame in one burst per period).
+    let phase = |i: usize| {
+        if sync {
+            0.0
+        } else {
+            period * i as f64 / robots as f64
+        }
+    };
+    let mut tick = tokio::time::interval(Duration::from_millis(1));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let mut frames = vec![0u64; robots];
     let mut sent = 0u64;
     // Resident memory every 10 s, to tell a steady state from a leak over a long run.
     let rss_every = Duration::from_secs(10);
@@ -127,12 +146,18 @@ async fn main() {
     let (w, h) = (template.width as f64, template.height as f64);
     while t0.elapsed().as_secs_f64() < secs {
         tick.tick().await;
-        frame += 1;
+        let elapsed = t0.elapsed().as_secs_f64();
         if Instant::now() >= next_rss {
             next_rss += rss_every;
             rss.push((t0.elapsed().as_secs_f64(), status_kb("VmRSS:")));
         }
         for i in 0..robots {
+            let due = ((elapsed - phase(i)) / period).floor() as i64 + 1;
+            if (frames[i] as i64) >= due {
+                continue;
+            }
+            frames[i] += 1;
+            let frame = frames[i];
             let detections = (0..k)
                 .map(|j| {
                     // People standing in a row across the image, a little jitter per frame.
@@ -190,7 +215,14 @@ async fn main() {
             h.max_s() * 1e3
         )
     };
-    println!("robots {robots} x {fps} fps x {k} detections for {wall:.1} s");
+    println!(
+        "robots {robots} x {fps} fps x {k} detections for {wall:.1} s ({})",
+        if sync {
+            "synchronised cameras"
+        } else {
+            "unsynchronised cameras"
+        }
+    );
     println!(
         "offered   {:.0} detections/s ({sent} sent)",
         sent as f64 / wall
@@ -212,6 +244,10 @@ async fn main() {
         vis(0.99),
         m.stamp_to_visible.max_s() * 1e3,
         m.stamp_to_visible.count()
+    );
+    println!(
+        "latency receive->applied {} (the rest of publish->applied is the transport)",
+        stage(&m.recv_to_applied)
     );
     let batches = m.batches.load(Ordering::Relaxed).max(1);
     println!(
@@ -255,6 +291,10 @@ async fn main() {
         .take(5)
         .collect();
     println!("rejections (first 5 series): {rejected:?}");
-    server.shutdown().await;
+    server_rt
+        .spawn(async move { server.shutdown().await })
+        .await
+        .unwrap();
+    server_rt.shutdown_background();
     let _ = std::fs::remove_dir_all(&dir);
 }

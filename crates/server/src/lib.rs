@@ -272,6 +272,15 @@ struct Decoded {
     decode_ns: i64,
 }
 
+impl Decoded {
+    fn append(&mut self, mut other: Decoded) {
+        self.entries.append(&mut other.entries);
+        self.msgs.append(&mut other.msgs);
+        self.rejects.append(&mut other.rejects);
+        self.decode_ns += other.decode_ns;
+    }
+}
+
 /// Decodes and validates a batch; runs beside the sequencer (it needs no state), so the
 /// sequencer's time goes to the record and the map only.
 fn decode_batch(mission: &str, batch: Vec<RawSample>) -> Decoded {
@@ -640,7 +649,8 @@ impl Server {
             },
         };
         let mut tasks = Vec::new();
-        let (decoded_tx, decoded_rx) = mpsc::channel(2);
+        // One decoded batch waits at most: a longer hand-over queue only adds latency.
+        let (decoded_tx, decoded_rx) = mpsc::channel(1);
         tasks.push(tokio::spawn(decoder(
             cfg.mission.clone(),
             cfg.store.batch_max,
@@ -796,7 +806,11 @@ async fn sequencer(
                 generation += 1;
                 let _ = dirty.send(generation);
             }
-            Some(batch) = decoded.recv() => {
+            Some(mut batch) = decoded.recv() => {
+                // Whatever else is decoded goes in the same commit and the same advance.
+                while let Ok(more) = decoded.try_recv() {
+                    batch.append(more);
+                }
                 let now = sarmap_bus::now_ns();
                 let Some((c, ())) = blocking(core, move |c| c.process_decoded(batch, now)).await else { return };
                 core = c;
