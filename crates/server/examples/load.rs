@@ -151,13 +151,13 @@ async fn main() {
             next_rss += rss_every;
             rss.push((t0.elapsed().as_secs_f64(), status_kb("VmRSS:")));
         }
-        for i in 0..robots {
+        for (i, done) in frames.iter_mut().enumerate() {
             let due = ((elapsed - phase(i)) / period).floor() as i64 + 1;
-            if (frames[i] as i64) >= due {
+            if (*done as i64) >= due {
                 continue;
             }
-            frames[i] += 1;
-            let frame = frames[i];
+            *done += 1;
+            let frame = *done;
             let detections = (0..k)
                 .map(|j| {
                     // People standing in a row across the image, a little jitter per frame.
