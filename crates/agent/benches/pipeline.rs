@@ -28,6 +28,8 @@ fn main() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(0);
+    // SARMAP_BENCH_SPINNING=1: ONNX Runtime's default spin-waiting intra-op threads.
+    let spinning = std::env::var("SARMAP_BENCH_SPINNING").is_ok_and(|v| v == "1");
     let dir = tempfile::tempdir().unwrap();
     let model_path = dir.path().join("cost.onnx");
     let o = std::process::Command::new(&py)
@@ -60,6 +62,7 @@ fn main() {
         path: model_path.clone(),
         ort_library: Some(lib),
         threads,
+        spinning,
         ..ModelConfig::default()
     })
     .unwrap();

@@ -74,6 +74,10 @@ pub struct ModelConfig {
     pub provider: Provider,
     /// Intra-op threads (0: ONNX Runtime's default, one per core).
     pub threads: usize,
+    /// Let idle intra-op threads spin-wait for work (ONNX Runtime's own default). Off here: on
+    /// a small robot computer the spinning threads take the CPU the capture/decode thread and
+    /// the rest of the robot need (measured in docs/performance.md).
+    pub spinning: bool,
 }
 
 /// Ultralytics metadata read from the ONNX custom metadata map.
@@ -274,7 +278,10 @@ impl Model {
         if !cfg.path.is_file() {
             return Err(meta_err("file not found".into()));
         }
-        let mut builder = Session::builder(env).map_err(ort_err("session builder"))?;
+        let mut builder = Session::builder(env)
+            .map_err(ort_err("session builder"))?
+            .with_intra_op_spinning(cfg.spinning)
+            .map_err(ort_err("intra-op spinning"))?;
         if cfg.threads > 0 {
             builder = builder
                 .with_intra_threads(cfg.threads)
