@@ -200,8 +200,9 @@ impl Drop for Checkpointer {
     }
 }
 
-/// WAL size (pages of 4 KiB) above which the writer restarts the WAL itself.
-const WAL_LIMIT_PAGES: i64 = 16_384;
+/// WAL size (pages of 4 KiB, 8 MiB) above which the writer restarts the WAL itself: small, so
+/// that each restart (which the writer waits for) has little left to copy.
+const WAL_LIMIT_PAGES: i64 = 2_048;
 
 fn encoding_label(e: Option<Encoding>) -> Option<&'static str> {
     e.map(|e| match e {
