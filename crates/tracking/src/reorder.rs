@@ -58,14 +58,7 @@ impl SourceClock {
     }
 
     fn union(&self) -> Option<[f64; 4]> {
-        self.coverage.iter().map(|(_, b)| *b).reduce(|a, b| {
-            [
-                a[0].min(b[0]),
-                a[1].max(b[1]),
-                a[2].min(b[2]),
-                a[3].max(b[3]),
-            ]
-        })
+        self.coverage.iter().map(|(_, b)| *b).reduce(merge)
     }
 
     fn watermark(&self) -> f64 {
@@ -73,8 +66,23 @@ impl SourceClock {
     }
 }
 
-/// Axis-aligned box `[x0, x1, y0, y1]` around some measurements.
-fn bbox(ms: &[Measurement]) -> [f64; 4] {
+/// The smallest box `[x0, x1, y0, y1]` holding both.
+fn merge(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
+    [
+        a[0].min(b[0]),
+        a[1].max(b[1]),
+        a[2].min(b[2]),
+        a[3].max(b[3]),
+    ]
+}
+
+/// The degenerate box of one point.
+fn point(x: f64, y: f64) -> [f64; 4] {
+    [x, x, y, y]
+}
+
+/// Axis-aligned box `[x0, x1, y0, y1]` around some measurements (inverted, empty, for none).
+pub(crate) fn bbox(ms: &[Measurement]) -> [f64; 4] {
     ms.iter().fold(
         [
             f64::INFINITY,
@@ -82,14 +90,7 @@ fn bbox(ms: &[Measurement]) -> [f64; 4] {
             f64::INFINITY,
             f64::NEG_INFINITY,
         ],
-        |b, m| {
-            [
-                b[0].min(m.position.x),
-                b[1].max(m.position.x),
-                b[2].min(m.position.y),
-                b[3].max(m.position.y),
-            ]
-        },
+        |b, m| merge(b, point(m.position.x, m.position.y)),
     )
 }
 
@@ -215,12 +216,10 @@ impl ReorderBuffer {
             c.disorder = c.disorder.max(c.newest - m.t);
         }
         self.newest = self.newest.max(m.t);
-        let p = m.position;
+        let p = point(m.position.x, m.position.y);
         match c.coverage.back_mut() {
-            Some((t, b)) if *t == m.t => {
-                *b = [b[0].min(p.x), b[1].max(p.x), b[2].min(p.y), b[3].max(p.y)];
-            }
-            _ => c.coverage.push_back((m.t, [p.x, p.x, p.y, p.y])),
+            Some((t, b)) if *t == m.t => *b = merge(*b, p),
+            _ => c.coverage.push_back((m.t, p)),
         }
         let keep_after = m.t - self.source_timeout;
         let mut expired = false;
@@ -229,7 +228,7 @@ impl ReorderBuffer {
             expired = true;
         }
         c.covered = match (expired, c.covered) {
-            (false, Some(u)) => Some([u[0].min(p.x), u[1].max(p.x), u[2].min(p.y), u[3].max(p.y)]),
+            (false, Some(u)) => Some(merge(u, p)),
             _ => c.union(),
         };
         scan.push(m);
@@ -259,7 +258,8 @@ impl ReorderBuffer {
         self.newest = self.newest.max(t);
     }
 
-    /// Moves the horizon to `t_now - window` and releases every scan at or before it.
+    /// Moves the horizon (see the type's documentation), releases every scan at or before it,
+    /// then the independent scans after it.
     pub fn release_until(&mut self, t_now: f64) -> Vec<Scan> {
         let live_after = t_now - self.source_timeout;
         // A source that only pushed (never completed a frame) has no watermark: it is kept for

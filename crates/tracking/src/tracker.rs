@@ -398,16 +398,10 @@ impl Tracker {
         if ms.is_empty() {
             return Vec::new();
         }
-        let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-        let (mut rxx, mut ryy) = (0.0f64, 0.0f64);
-        for m in ms {
-            x0 = x0.min(m.position.x);
-            x1 = x1.max(m.position.x);
-            y0 = y0.min(m.position.y);
-            y1 = y1.max(m.position.y);
-            rxx = rxx.max(m.covariance[(0, 0)]);
-            ryy = ryy.max(m.covariance[(1, 1)]);
-        }
+        let [x0, x1, y0, y1] = crate::reorder::bbox(ms);
+        let (rxx, ryy) = ms.iter().fold((0.0f64, 0.0f64), |(a, b), m| {
+            (a.max(m.covariance[(0, 0)]), b.max(m.covariance[(1, 1)]))
+        });
         let q = self.cfg.process_noise_psd;
         // A hair of slack so rounding in this shortcut never drops a track the full test keeps.
         let g = self.gate * (1.0 + 1e-9);
