@@ -60,7 +60,7 @@ fn main() {
 
     let model = Model::load(&ModelConfig {
         path: model_path.clone(),
-        ort_library: Some(lib),
+        ort_library: Some(lib.clone()),
         threads,
         spinning,
         ..ModelConfig::default()
@@ -139,6 +139,71 @@ fn main() {
         100.0 * (non_inf + m[0]) / m[2],
         frames as f64 / wall,
         dets as f64 / frames as f64
+    );
+
+    // The agent as the binary runs it: frames read and decoded on the capture thread, the
+    // network on the inference thread, publishing on the runtime; lossless folder source.
+    drop(pipe);
+    let frames_dir = dir.path().join("frames");
+    std::fs::create_dir(&frames_dir).unwrap();
+    for (i, p) in images.iter().enumerate() {
+        std::fs::copy(p, frames_dir.join(format!("{i:03}.jpg"))).unwrap();
+    }
+    let cfg_path = dir.path().join("agent.toml");
+    std::fs::write(
+        &cfg_path,
+        format!(
+            r#"
+robot = "bench"
+mission = "bench"
+connect_wait_s = 0.0
+[zenoh]
+mode = "peer"
+listen = ["tcp/127.0.0.1:{port}"]
+multicast_scouting = false
+[model]
+path = "{model}"
+ort_library = "{lib}"
+threads = {threads}
+spinning = {spinning}
+[source]
+kind = "directory"
+path = "{frames}"
+repeat = {repeat}
+[pose]
+kind = "static"
+position_enu = [0.0, 0.0, 2.0]
+orientation = [0.0, 0.0, 0.0, 1.0]
+"#,
+            model = model_path.display(),
+            lib = lib.display(),
+            port = std::net::TcpListener::bind("127.0.0.1:0")
+                .unwrap()
+                .local_addr()
+                .unwrap()
+                .port(),
+            frames = frames_dir.display(),
+            repeat = frames.div_ceil(images.len()),
+        ),
+    )
+    .unwrap();
+    let cfg = sarmap_agent::config::AgentConfig::load(&cfg_path).unwrap();
+    let stats = rt
+        .block_on(sarmap_agent::run::run(cfg, std::future::pending()))
+        .unwrap();
+    let m = stats.mean_ms();
+    println!(
+        "agent run: decode {:.2} ms (capture thread), preprocess {:.2} ms, inference {:.2} ms, postprocess {:.3} ms, publish {:.3} ms; \
+         inference-thread work besides the network = {:.2}% of inference; {:.2} frames/s steady ({} frames, {} dropped)",
+        m[0],
+        m[1],
+        m[2],
+        m[3],
+        m[4],
+        100.0 * (m[1] + m[3]) / m[2],
+        stats.steady_fps(),
+        stats.processed,
+        stats.dropped
     );
 
     let mut cmd = std::process::Command::new(&py);

@@ -266,25 +266,6 @@ impl AltitudeSection {
     }
 }
 
-/// The oriented boxes of a frame, as the estimator takes them (raw image pixels; the agent
-/// never undistorts OBBs).
-pub fn obb_boxes(df: &DetectionFrame) -> Vec<ObbBox> {
-    df.detections
-        .iter()
-        .filter_map(|d| {
-            d.obb.map(|o| ObbBox {
-                class: d.class.clone(),
-                score: d.score,
-                cx: o.cx,
-                cy: o.cy,
-                w: o.width,
-                h: o.height,
-                angle_rad: o.angle_rad,
-            })
-        })
-        .collect()
-}
-
 /// The camera's attitude relative to gravity from the camera→body extrinsic and the body→ENU
 /// orientation (Hamilton `[x, y, z, w]`); None for a non-unit quaternion.
 pub fn camera_attitude(
@@ -351,7 +332,7 @@ impl KnownSizeAltitude {
             ));
             return None;
         };
-        let boxes = obb_boxes(df);
+        let boxes = ObbBox::all_in(df);
         match estimate_altitude(&boxes, cam, &att, &self.cfg) {
             Ok(e) => {
                 self.stats.estimates += 1;

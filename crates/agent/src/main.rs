@@ -35,8 +35,9 @@ fn main() -> anyhow::Result<()> {
         dropped = stats.dropped,
         published = stats.published,
         errors = stats.frame_errors,
-        "done: mean ms decode {d:.2} preprocess {p:.2} inference {i:.2} postprocess {post:.2} publish {publ:.2}; {:.2} frames/s",
-        stats.processed as f64 / stats.wall.as_secs_f64().max(1e-9)
+        "done: mean ms decode {d:.2} preprocess {p:.2} inference {i:.2} postprocess {post:.2} publish {publ:.2}; {:.2} frames/s overall, {:.2} frames/s steady",
+        stats.processed as f64 / stats.wall.as_secs_f64().max(1e-9),
+        stats.steady_fps()
     );
     Ok(())
 }

@@ -1,10 +1,11 @@
 //! Letterbox preprocessing: resize keeping aspect, pad with gray 114, RGB, /255, NCHW f32.
 //!
-//! One fused pass writes the network input straight from the RGB8 frame (no intermediate resized
-//! image, no HWC->CHW copy). Resampling is bilinear with OpenCV's `INTER_LINEAR` pixel-centre
-//! convention, which is what Ultralytics' `LetterBox` uses, so the tensor matches a Python
-//! pipeline to within rounding.
+//! The frame is resized in u8 by `fast_image_resize` (SIMD, runtime-dispatched) with a fixed
+//! 2x2 bilinear kernel and OpenCV's `INTER_LINEAR` pixel-centre convention, which is what
+//! Ultralytics' `LetterBox` uses, so the tensor matches a Python pipeline to within one grey
+//! level; one pass then writes the normalised NCHW planes and fills only the padding.
 
+use fast_image_resize as fr;
 use thiserror::Error;
 
 /// Preprocessing failures.
@@ -34,6 +35,9 @@ pub enum PreprocessError {
         /// Network height.
         net_h: u32,
     },
+    /// The resampler refused the sizes (should not happen after the checks above).
+    #[error("resize: {0}")]
+    Resize(String),
 }
 
 /// The letterbox transform: network pixel = original pixel * `gain` + `(pad_x, pad_y)`.
@@ -104,30 +108,25 @@ impl Letterbox {
     }
 }
 
-/// Reusable letterbox writer (keeps its coordinate tables between frames of one size).
-#[derive(Debug, Default)]
+/// Reusable letterbox writer (keeps its resizer and resized-image buffer between frames).
+#[derive(Default)]
 pub struct Preprocessor {
-    key: (u32, u32, u32, u32),
-    xs: Vec<(usize, usize, f32)>,
-    ys: Vec<(usize, usize, f32)>,
+    resizer: fr::Resizer,
+    resized: Vec<u8>,
+}
+
+impl std::fmt::Debug for Preprocessor {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Preprocessor")
+            .field("resized_bytes", &self.resized.len())
+            .finish_non_exhaustive()
+    }
 }
 
 const PAD: f32 = 114.0 / 255.0;
 
-fn table(src: u32, dst: u32) -> Vec<(usize, usize, f32)> {
-    let scale = src as f64 / dst as f64;
-    (0..dst)
-        .map(|d| {
-            let s = ((d as f64 + 0.5) * scale - 0.5).max(0.0);
-            let i0 = (s.floor() as usize).min(src as usize - 1);
-            let i1 = (i0 + 1).min(src as usize - 1);
-            (i0, i1, (s - i0 as f64) as f32)
-        })
-        .collect()
-}
-
 impl Preprocessor {
-    /// A preprocessor with empty tables.
+    /// A preprocessor with empty buffers.
     pub fn new() -> Self {
         Self::default()
     }
@@ -153,45 +152,56 @@ impl Preprocessor {
                 height,
             });
         }
-        let key = (width, height, lb.new_w, lb.new_h);
-        if self.key != key || self.xs.is_empty() {
-            self.xs = table(width, lb.new_w)
-                .into_iter()
-                .map(|(a, b, w)| (a * 3, b * 3, w))
-                .collect();
-            self.ys = table(height, lb.new_h);
-            self.key = key;
-        }
+        // Resize in u8 as cv2.resize does for Ultralytics, so the network sees the same
+        // rounded pixels; `Interpolation` keeps the 2x2 bilinear kernel at every scale
+        // (OpenCV's INTER_LINEAR), where `Convolution` would widen it to antialias.
+        let src: &[u8] = if (lb.new_w, lb.new_h) == (width, height) {
+            rgb
+        } else {
+            let n = lb.new_w as usize * lb.new_h as usize * 3;
+            self.resized.resize(n, 0);
+            let src_img = fr::images::ImageRef::new(width, height, rgb, fr::PixelType::U8x3)
+                .map_err(|e| PreprocessError::Resize(e.to_string()))?;
+            let mut dst_img = fr::images::Image::from_slice_u8(
+                lb.new_w,
+                lb.new_h,
+                &mut self.resized,
+                fr::PixelType::U8x3,
+            )
+            .map_err(|e| PreprocessError::Resize(e.to_string()))?;
+            let opts = fr::ResizeOptions::new()
+                .resize_alg(fr::ResizeAlg::Interpolation(fr::FilterType::Bilinear));
+            self.resizer
+                .resize(&src_img, &mut dst_img, &opts)
+                .map_err(|e| PreprocessError::Resize(e.to_string()))?;
+            &self.resized
+        };
         let (nw, nh) = (net_w as usize, net_h as usize);
-        let plane = nw * nh;
-        out.clear();
-        out.resize(3 * plane, PAD);
-        let stride = width as usize * 3;
+        let (w, h) = (lb.new_w as usize, lb.new_h as usize);
         let (px, py) = (lb.pad_x as usize, lb.pad_y as usize);
+        let plane = nw * nh;
+        out.resize(3 * plane, 0.0);
         let (r_plane, rest) = out.split_at_mut(plane);
         let (g_plane, b_plane) = rest.split_at_mut(plane);
         const INV: f32 = 1.0 / 255.0;
-        for (dy, &(y0, y1, wy)) in self.ys.iter().enumerate() {
-            let row0 = &rgb[y0 * stride..(y0 + 1) * stride];
-            let row1 = &rgb[y1 * stride..(y1 + 1) * stride];
-            let base = (py + dy) * nw + px;
-            let r = &mut r_plane[base..base + self.xs.len()];
-            let g = &mut g_plane[base..base + self.xs.len()];
-            let b = &mut b_plane[base..base + self.xs.len()];
-            for (dx, &(x0, x1, wx)) in self.xs.iter().enumerate() {
-                let w00 = (1.0 - wx) * (1.0 - wy) * INV;
-                let w01 = wx * (1.0 - wy) * INV;
-                let w10 = (1.0 - wx) * wy * INV;
-                let w11 = wx * wy * INV;
-                let f = |c: usize| {
-                    row0[x0 + c] as f32 * w00
-                        + row0[x1 + c] as f32 * w01
-                        + row1[x0 + c] as f32 * w10
-                        + row1[x1 + c] as f32 * w11
-                };
-                r[dx] = f(0);
-                g[dx] = f(1);
-                b[dx] = f(2);
+        for p in [&mut *r_plane, &mut *g_plane, &mut *b_plane] {
+            // Only the padding is filled: the image area is written once below.
+            p[..py * nw].fill(PAD);
+            p[(py + h) * nw..].fill(PAD);
+            for row in p[py * nw..(py + h) * nw].chunks_exact_mut(nw) {
+                row[..px].fill(PAD);
+                row[px + w..].fill(PAD);
+            }
+        }
+        for (y, src_row) in src.chunks_exact(w * 3).enumerate() {
+            let base = (py + y) * nw + px;
+            let r = &mut r_plane[base..base + w];
+            let g = &mut g_plane[base..base + w];
+            let b = &mut b_plane[base..base + w];
+            for (((px3, r), g), b) in src_row.chunks_exact(3).zip(r).zip(g).zip(b) {
+                *r = px3[0] as f32 * INV;
+                *g = px3[1] as f32 * INV;
+                *b = px3[2] as f32 * INV;
             }
         }
         Ok(lb)
@@ -228,6 +238,75 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// OpenCV `INTER_LINEAR` written out in f64: half-pixel centres, clamped edges.
+    fn reference(rgb: &[u8], w: u32, h: u32, nw: u32, nh: u32) -> Vec<f32> {
+        let lb = Letterbox::new(w, h, nw, nh).unwrap();
+        let mut out = vec![PAD; 3 * (nw * nh) as usize];
+        let tap = |src: u32, dst: u32, d: u32| {
+            let s = ((d as f64 + 0.5) * src as f64 / dst as f64 - 0.5).max(0.0);
+            let i0 = (s.floor() as usize).min(src as usize - 1);
+            (i0, (i0 + 1).min(src as usize - 1), s - i0 as f64)
+        };
+        for dy in 0..lb.new_h {
+            let (y0, y1, wy) = tap(h, lb.new_h, dy);
+            for dx in 0..lb.new_w {
+                let (x0, x1, wx) = tap(w, lb.new_w, dx);
+                for c in 0..3 {
+                    let p = |x: usize, y: usize| rgb[(y * w as usize + x) * 3 + c] as f64;
+                    let v = p(x0, y0) * (1.0 - wx) * (1.0 - wy)
+                        + p(x1, y0) * wx * (1.0 - wy)
+                        + p(x0, y1) * (1.0 - wx) * wy
+                        + p(x1, y1) * wx * wy;
+                    let i = c * (nw * nh) as usize
+                        + (dy as usize + lb.pad_y as usize) * nw as usize
+                        + dx as usize
+                        + lb.pad_x as usize;
+                    out[i] = (v / 255.0) as f32;
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn matches_opencv_bilinear_within_one_grey_level_down_and_up() {
+        // Down by 1.69 (bus.jpg's ratio), down by 4 (a 4K frame), and up by 3.
+        for (w, h, nw, nh) in [(101, 135, 64, 64), (160, 90, 40, 40), (10, 6, 32, 32)] {
+            let rgb: Vec<u8> = (0..w * h * 3)
+                .map(|i| ((i * 37 + (i / 7) * 11) % 256) as u8)
+                .collect();
+            let mut out = Vec::new();
+            Preprocessor::new()
+                .run(&rgb, w, h, nw, nh, &mut out)
+                .unwrap();
+            let want = reference(&rgb, w, h, nw, nh);
+            assert_eq!(out.len(), want.len());
+            let worst = out
+                .iter()
+                .zip(&want)
+                .map(|(a, b)| (a - b).abs() * 255.0)
+                .fold(0.0f32, f32::max);
+            assert!(
+                worst <= 1.0 + 1e-3,
+                "{w}x{h} -> {nw}x{nh}: off by {worst} levels"
+            );
+        }
+    }
+
+    #[test]
+    fn buffers_are_reused_across_frame_sizes() {
+        let mut p = Preprocessor::new();
+        let mut out = Vec::new();
+        let a = vec![200u8; 40 * 20 * 3];
+        let b = vec![10u8; 20 * 40 * 3];
+        p.run(&a, 40, 20, 16, 16, &mut out).unwrap();
+        p.run(&b, 20, 40, 16, 16, &mut out).unwrap();
+        // Portrait frame: left and right columns are padding, the centre is the image.
+        assert!((out[0] - PAD).abs() < 1e-7);
+        assert!((out[8 * 16 + 8] - 10.0 / 255.0).abs() < 1e-6);
+        assert_eq!(out.len(), 3 * 256);
     }
 
     #[test]

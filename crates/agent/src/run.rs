@@ -35,6 +35,9 @@ pub struct RunStats {
     pub total: Timings,
     /// Wall time of the run.
     pub wall: Duration,
+    /// From the first detection frame out of inference to the last (steady state: no model
+    /// load, no connect wait).
+    pub streaming: Duration,
     /// Known-size altitude: frames tried, estimates, frames without usable vehicles, refusals.
     pub altitude: crate::altitude::AltitudeStats,
     /// NMEA pose: poses from fixes, held poses in dropouts, withheld (no estimate) and so on.
@@ -54,6 +57,16 @@ impl RunStats {
             t.publish_ns,
         ]
         .map(|v| v as f64 / n)
+    }
+
+    /// Frames per second in the steady state (between the first and the last processed frame);
+    /// 0 with fewer than two frames.
+    pub fn steady_fps(&self) -> f64 {
+        let s = self.streaming.as_secs_f64();
+        if self.processed < 2 || s <= 0.0 {
+            return 0.0;
+        }
+        (self.processed - 1) as f64 / s
     }
 }
 
@@ -249,6 +262,7 @@ pub async fn run(
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     tokio::pin!(shutdown);
     let mut pose_open = true;
+    let mut first_out: Option<Instant> = None;
     loop {
         tokio::select! {
             biased;
@@ -267,6 +281,8 @@ pub async fn run(
             }
             r = rx.recv() => {
                 let Some((df, mut t)) = r else { break };
+                let now = Instant::now();
+                stats.streaming = now - *first_out.get_or_insert(now);
                 if let (Some(k), Some(cam)) = (known_size.as_mut(), pinhole.as_ref()) {
                     let q = match (&nmea, &latest_pose) {
                         (Some(n), _) => n.lock().map(|s| s.orientation()).unwrap_or([0.0, 0.0, 0.0, 1.0]),

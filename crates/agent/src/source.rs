@@ -131,6 +131,18 @@ impl Mailbox {
     }
 }
 
+/// Where a directory source's frame stamps come from.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FrameClock {
+    /// Each file's modification time; with `fps`, the first file's plus `i / fps`.
+    #[default]
+    File,
+    /// The wall clock when the frame is read (with `fps` and not `realtime`: the start of
+    /// the capture plus `i / fps`, so replayed frames keep their spacing).
+    Capture,
+}
+
 /// Where frames come from (the `[source]` table of the agent config).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
@@ -149,6 +161,11 @@ pub enum SourceConfig {
         /// Repeat the directory this many times (benchmarks); 0 or 1: once.
         #[serde(default)]
         repeat: u32,
+        /// Where frame stamps come from: the files (recorded timing, the default) or the
+        /// wall clock when each frame is read (a live feed into a running server, which
+        /// treats frames older than its reordering window as late).
+        #[serde(default)]
+        clock: FrameClock,
     },
     /// A video file or stream (`rtsp://…`, `/dev/video0`, `file.mp4`) decoded by `ffmpeg`.
     Ffmpeg {
@@ -274,6 +291,7 @@ pub fn start(cfg: &SourceConfig) -> Result<Capture, SourceError> {
             fps,
             realtime,
             repeat,
+            clock,
         } => {
             let files = list_images(&path)?;
             if let Some(f) = fps
@@ -281,7 +299,12 @@ pub fn start(cfg: &SourceConfig) -> Result<Capture, SourceError> {
             {
                 return Err(SourceError::Config(format!("fps must be > 0, got {f}")));
             }
-            Box::new(move || run_directory(files, fps, realtime, repeat.max(1), &mb, &st))
+            let timing = DirTiming {
+                fps,
+                realtime,
+                clock,
+            };
+            Box::new(move || run_directory(files, timing, repeat.max(1), &mb, &st))
         }
         SourceConfig::Ffmpeg {
             url,
@@ -327,18 +350,39 @@ pub fn start(cfg: &SourceConfig) -> Result<Capture, SourceError> {
     })
 }
 
-fn run_directory(
-    files: Vec<PathBuf>,
+/// How a directory source paces and stamps its frames.
+#[derive(Debug, Clone, Copy)]
+struct DirTiming {
     fps: Option<f64>,
     realtime: bool,
+    clock: FrameClock,
+}
+
+impl DirTiming {
+    /// The stamp of frame `index` read from `file`, given the capture's start stamp.
+    fn stamp(&self, start_ns: i64, index: u64, file: &Path) -> i64 {
+        match (self.clock, self.fps) {
+            (FrameClock::File, None) => mtime_ns(file).unwrap_or_else(now_ns),
+            (FrameClock::Capture, Some(_)) if self.realtime => now_ns(),
+            (FrameClock::Capture, None) => now_ns(),
+            (_, Some(f)) => start_ns + (index as f64 * 1e9 / f) as i64,
+        }
+    }
+}
+
+fn run_directory(
+    files: Vec<PathBuf>,
+    timing: DirTiming,
     repeat: u32,
     mb: &Mailbox,
     stop: &AtomicBool,
 ) -> Result<(), SourceError> {
-    let start_ns = files
-        .first()
-        .and_then(|p| mtime_ns(p))
-        .unwrap_or_else(now_ns);
+    let DirTiming { fps, realtime, .. } = timing;
+    let start_ns = match timing.clock {
+        FrameClock::File => files.first().and_then(|p| mtime_ns(p)),
+        FrameClock::Capture => None,
+    }
+    .unwrap_or_else(now_ns);
     let t0 = Instant::now();
     let mut index = 0u64;
     for _ in 0..repeat {
@@ -346,10 +390,6 @@ fn run_directory(
             if stop.load(Ordering::Relaxed) {
                 return Ok(());
             }
-            let stamp = match fps {
-                Some(f) => start_ns + (index as f64 * 1e9 / f) as i64,
-                None => mtime_ns(p).unwrap_or_else(now_ns),
-            };
             if let (Some(f), true) = (fps, realtime) {
                 let due = Duration::from_secs_f64(index as f64 / f);
                 if let Some(wait) = due.checked_sub(t0.elapsed()) {
@@ -361,6 +401,8 @@ fn run_directory(
                 path: p.display().to_string(),
                 detail: e.to_string(),
             })?;
+            // Stamped after the pacing wait, when the frame is "captured".
+            let stamp = timing.stamp(start_ns, index, p);
             match decode_image(&bytes, &p.display().to_string(), index, stamp) {
                 Ok(f) => mb.put(f, !realtime),
                 Err(e) => tracing::warn!(error = %e, "skipping undecodable image"),
@@ -609,6 +651,63 @@ mod tests {
         t.join().unwrap();
         assert_eq!(got, (0..50).collect::<Vec<_>>());
         assert_eq!(mb.dropped(), 0);
+    }
+
+    /// Stamps of every frame a directory source yields with `clock`, for files last modified
+    /// on 2020-01-01.
+    fn stamps(clock: FrameClock, fps: Option<f64>) -> Vec<i64> {
+        let dir = tempfile::tempdir().unwrap();
+        let old = UNIX_EPOCH + Duration::from_secs(1_577_836_800);
+        for i in 0..3 {
+            let p = dir.path().join(format!("{i}.png"));
+            image::RgbImage::new(2, 2).save(&p).unwrap();
+            std::fs::File::options()
+                .write(true)
+                .open(&p)
+                .unwrap()
+                .set_modified(old + Duration::from_secs(i))
+                .unwrap();
+        }
+        let cap = start(&SourceConfig::Directory {
+            path: dir.path().into(),
+            fps,
+            realtime: false,
+            repeat: 1,
+            clock,
+        })
+        .unwrap();
+        let mut got = Vec::new();
+        while let Some(f) = cap.mailbox.take() {
+            got.push(f.stamp_ns);
+        }
+        cap.join().unwrap();
+        got
+    }
+
+    #[test]
+    fn directory_stamps_come_from_the_files_or_the_capture_clock() {
+        let old_ns = 1_577_836_800_000_000_000i64;
+        assert_eq!(
+            stamps(FrameClock::File, None),
+            vec![old_ns, old_ns + 1_000_000_000, old_ns + 2_000_000_000]
+        );
+        assert_eq!(
+            stamps(FrameClock::File, Some(10.0)),
+            vec![old_ns, old_ns + 100_000_000, old_ns + 200_000_000]
+        );
+        let before = now_ns();
+        let live = stamps(FrameClock::Capture, None);
+        let paced = stamps(FrameClock::Capture, Some(10.0));
+        let after = now_ns();
+        assert_eq!(live.len(), 3);
+        assert!(live.windows(2).all(|w| w[0] <= w[1]), "{live:?}");
+        assert!(
+            live.iter().all(|&t| (before..=after).contains(&t)),
+            "{live:?}"
+        );
+        // Not paced in real time: the capture's start plus i / fps.
+        assert!((before..=after).contains(&paced[0]), "{paced:?}");
+        assert_eq!(paced[2] - paced[0], 200_000_000);
     }
 
     #[test]

@@ -5,9 +5,7 @@
 
 mod common;
 
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant, SystemTime};
+use std::time::{Duration, Instant};
 
 use sarmap_server::config::{RobotConfig, RobotKind};
 use sarmap_server::{Server, ServerConfig};
@@ -143,26 +141,9 @@ async fn folder_of_frames_to_victim_over_http() {
     for i in 0..FRAMES {
         img.save(frames.join(format!("{i:03}.png"))).unwrap();
     }
-    // Frame stamps are the first file's mtime (read when the capture starts) + i / fps, and the
-    // live server's tracker runs on the wall clock (a measurement older than its reordering
-    // window is late). Keep touching the first file until the agent is done, so its capture
-    // starts the clock at "now", as frames arriving from a camera would.
-    let touching = Arc::new(AtomicBool::new(true));
-    let toucher = {
-        let (touching, first) = (touching.clone(), frames.join("000.png"));
-        std::thread::spawn(move || {
-            while touching.load(Ordering::Relaxed) {
-                std::fs::File::options()
-                    .write(true)
-                    .open(&first)
-                    .unwrap()
-                    .set_modified(SystemTime::now())
-                    .unwrap();
-                std::thread::sleep(Duration::from_millis(10));
-            }
-        })
-    };
-
+    // The live server's tracker runs on the wall clock (a measurement older than its
+    // reordering window is late), so the frames are stamped when the agent reads them, as a
+    // camera's would be, rather than with the files' modification times.
     let (hs, hc) = (YAW_DEG.to_radians() / 2.0).sin_cos();
     let h = std::f64::consts::FRAC_1_SQRT_2;
     let agent_cfg = format!(
@@ -193,6 +174,7 @@ kind = "directory"
 path = "{frames}"
 fps = {FPS}
 realtime = true
+clock = "capture"
 [pose]
 kind = "static"
 position_enu = [{}, {}, {}]
@@ -257,8 +239,6 @@ orientation = {}
         }
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
-    touching.store(false, Ordering::Relaxed);
-    toucher.join().unwrap();
     let (_, robots) = http_get(server.http_addr, "/api/v1/robots").await;
     let counters = format!("{:?}", server.shared.fusion().counters());
     let v = found.unwrap_or_else(|| {

@@ -95,21 +95,7 @@ fn read_frames(path: &PathBuf) -> anyhow::Result<Vec<AltitudeFrame>> {
         .with_context(|| format!("line {}", n + 1))?;
         let extra: Extra =
             serde_json::from_str(&line).with_context(|| format!("line {}", n + 1))?;
-        let boxes = f
-            .detections
-            .iter()
-            .filter_map(|d| {
-                d.obb.map(|o| ObbBox {
-                    class: d.class.clone(),
-                    score: d.score,
-                    cx: o.cx,
-                    cy: o.cy,
-                    w: o.width,
-                    h: o.height,
-                    angle_rad: o.angle_rad,
-                })
-            })
-            .collect();
+        let boxes = ObbBox::all_in(&f);
         out.push(AltitudeFrame {
             frame: f.frame,
             stamp_ns: f.stamp_ns,

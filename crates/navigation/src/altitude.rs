@@ -88,6 +88,27 @@ pub struct ObbBox {
 }
 
 impl ObbBox {
+    /// The oriented box of a detection from an OBB model; None for axis-aligned detections.
+    pub fn from_detection(d: &sarmap_protocol::Detection) -> Option<Self> {
+        d.obb.map(|o| ObbBox {
+            class: d.class.clone(),
+            score: d.score,
+            cx: o.cx,
+            cy: o.cy,
+            w: o.width,
+            h: o.height,
+            angle_rad: o.angle_rad,
+        })
+    }
+
+    /// The oriented boxes of a detection frame (detections without one are skipped).
+    pub fn all_in(df: &sarmap_protocol::DetectionFrame) -> Vec<Self> {
+        df.detections
+            .iter()
+            .filter_map(Self::from_detection)
+            .collect()
+    }
+
     /// The four corners in order (−w−h, +w−h, +w+h, −w+h): sides 0-1 and 2-3 are `w` sides.
     pub fn corners(&self) -> [Point2<f64>; 4] {
         let (s, c) = self.angle_rad.sin_cos();
