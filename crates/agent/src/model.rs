@@ -199,7 +199,8 @@ fn environment(lib: &Path) -> Result<&'static ort::environment::Environment, Mod
     })
 }
 
-#[cfg(feature = "gpu")]
+/// Registers `want` when the loaded library was built with it; otherwise warns and keeps CPU
+/// (a robot keeps detecting on a CPU-only install rather than refusing to start).
 fn register_provider(
     mut builder: ort::session::builder::SessionBuilder,
     want: Provider,
@@ -209,11 +210,11 @@ fn register_provider(
     let (available, ep) = match want {
         Provider::Cpu => return (builder, Provider::Cpu),
         Provider::Cuda => (
-            ort::ep::CUDA::default().is_available().unwrap_or(false),
+            ort::ep::CUDA::is_available().unwrap_or(false),
             ort::ep::CUDA::default().build(),
         ),
         Provider::Tensorrt => (
-            ort::ep::TensorRT::default().is_available().unwrap_or(false),
+            ort::ep::TensorRT::is_available().unwrap_or(false),
             ort::ep::TensorRT::default().build(),
         ),
     };
@@ -229,18 +230,6 @@ fn register_provider(
             (builder, Provider::Cpu)
         }
     }
-}
-
-#[cfg(not(feature = "gpu"))]
-fn register_provider(
-    builder: ort::session::builder::SessionBuilder,
-    want: Provider,
-    lib: &Path,
-) -> (ort::session::builder::SessionBuilder, Provider) {
-    if want != Provider::Cpu {
-        tracing::warn!(provider = ?want, library = %lib.display(), "sarmap-agent was built without the `gpu` feature (cargo build --features gpu); using CPU");
-    }
-    (builder, Provider::Cpu)
 }
 
 /// A loaded model.

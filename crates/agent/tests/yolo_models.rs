@@ -7,7 +7,7 @@ mod common;
 use std::f32::consts::FRAC_PI_4;
 
 use sarmap_agent::decode::{DecodeConfig, Task};
-use sarmap_agent::model::{Model, ModelConfig};
+use sarmap_agent::model::{Model, ModelConfig, Provider};
 use sarmap_agent::pipeline::{Pipeline, PipelineConfig};
 use serde_json::json;
 
@@ -258,6 +258,37 @@ fn obb_rotated_nms_regularisation_and_hull_box() {
         4,
         "IoU 0.7071 is below 0.72: both squares kept"
     );
+}
+
+#[test]
+fn gpu_provider_on_a_cpu_only_runtime_falls_back_to_cpu_with_the_same_output() {
+    let Some((lib, py)) = common::externals() else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let path = common::spec_model(&py, dir.path(), "detect", &detect_spec());
+    let frame = common::frame(1280, 720, 3);
+    let cpu = pipeline(load(&lib, path.clone()), DecodeConfig::default(), 0.0)
+        .process(&frame)
+        .unwrap()
+        .0;
+    assert!(!cpu.detections.is_empty());
+    // PyPI's `onnxruntime` wheel has neither provider: the agent must keep running on CPU.
+    for want in [Provider::Cuda, Provider::Tensorrt] {
+        let model = Model::load(&ModelConfig {
+            path: path.clone(),
+            ort_library: Some(lib.clone()),
+            provider: want,
+            ..ModelConfig::default()
+        })
+        .unwrap();
+        assert_eq!(model.provider, Provider::Cpu, "{want:?}");
+        let got = pipeline(model, DecodeConfig::default(), 0.0)
+            .process(&frame)
+            .unwrap()
+            .0;
+        assert_eq!(got.detections, cpu.detections, "{want:?}");
+    }
 }
 
 #[test]
