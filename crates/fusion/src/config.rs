@@ -141,6 +141,10 @@ pub struct FusionConfig {
     pub keep_lost_victims: bool,
     /// Terrain grid: south-west corner x, y (m), cell size (m), rows, cols.
     pub terrain_grid: TerrainGridConfig,
+    /// Refresh the terrain map at most this often, mission seconds (0: at every `advance`
+    /// with new marker estimates). Each refresh re-solves the map around every marker, so a
+    /// ground robot sighting markers at 15 fps must not trigger one per frame.
+    pub terrain_refresh_s: f64,
     /// Localizations kept for `last_localizations` (the newest N).
     pub localization_log: usize,
 }
@@ -221,6 +225,7 @@ impl Default for FusionConfig {
             min_position_sigma_m: 0.10,
             keep_lost_victims: true,
             terrain_grid: TerrainGridConfig::default(),
+            terrain_refresh_s: 1.0,
             localization_log: 4096,
         }
     }

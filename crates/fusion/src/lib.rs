@@ -342,6 +342,8 @@ pub struct Fusion {
     completer: RuleCompleter,
     grid: ElevationGrid,
     terrain_dirty: bool,
+    /// Mission time of the last terrain refresh.
+    terrain_refreshed_ns: Option<i64>,
     markers: BTreeMap<String, f64>,
     ranges: BTreeMap<(String, String), (f64, f64)>,
     newest_ns: i64,
@@ -472,6 +474,7 @@ impl Fusion {
             ("late_horizon_s", cfg.late_horizon_s, 0.0),
             ("max_future_s", cfg.max_future_s, 0.0),
             ("min_position_sigma_m", cfg.min_position_sigma_m, 0.0),
+            ("terrain_refresh_s", cfg.terrain_refresh_s, 0.0),
         ] {
             if !(v.is_finite() && v >= min) {
                 return Err(cfg_err(field, v, "must be finite and >= 0"));
@@ -572,6 +575,7 @@ impl Fusion {
             completer: RuleCompleter::new(RuleTable::affine(), "affine rules"),
             grid,
             terrain_dirty: false,
+            terrain_refreshed_ns: None,
             markers: BTreeMap::new(),
             ranges: BTreeMap::new(),
             newest_ns: i64::MIN,
@@ -1469,7 +1473,13 @@ impl Fusion {
     /// clock: the newest stamp ingested, or the base-station clock in live use) to the trackers,
     /// and reports what happened to victims.
     pub fn advance(&mut self, now_ns: i64) -> Vec<FusionEvent> {
-        self.refresh_terrain();
+        let due = self.terrain_refreshed_ns.is_none_or(|last| {
+            (now_ns.saturating_sub(last)) as f64 >= self.cfg.terrain_refresh_s * 1e9
+        });
+        if due && self.terrain_dirty {
+            self.refresh_terrain();
+            self.terrain_refreshed_ns = Some(now_ns);
+        }
         let t = to_s(now_ns);
         let mut all = Vec::new();
         let keys: Vec<String> = self.trackers.keys().cloned().collect();

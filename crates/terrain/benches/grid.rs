@@ -62,6 +62,22 @@ fn benches(c: &mut Criterion) {
             },
         );
     }
+    // The server's default grid (100 x 100 m at 0.5 m) with 100 markers over a 40 x 40 m site.
+    let mut site = ElevationGrid::new(GridConfig::new(-50.0, -50.0, 0.5, 200, 200)).unwrap();
+    for i in 0..10 {
+        for j in 0..10 {
+            let (x, y) = (-20.0 + 4.0 * i as f64 + 1.3, -20.0 + 4.0 * j as f64 + 0.7);
+            site.insert(x, y, 0.05 * x + 0.1 * (y * 0.7).sin(), 0.01)
+                .unwrap();
+        }
+    }
+    c.bench_function("grid refresh 200x200 (0.5 m), 100 markers over 40 m", |b| {
+        b.iter_batched(
+            || site.clone(),
+            |mut g| g.refresh().unwrap(),
+            criterion::BatchSize::LargeInput,
+        )
+    });
     let mut g = grid_with(10);
     g.refresh().unwrap();
     c.bench_function("height_at", |b| {

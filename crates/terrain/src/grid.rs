@@ -146,6 +146,12 @@ pub struct ElevationGrid {
     stale: bool,
 }
 
+/// Side of the square tiles of cells that [`ElevationGrid::refresh`] solves together.
+pub const TILE: usize = 8;
+
+/// Data within this many length scales of a tile condition its cells' posterior.
+pub const LOCAL_REACH: f64 = 6.0;
+
 impl ElevationGrid {
     /// An empty grid (every cell at the prior).
     pub fn new(config: GridConfig) -> Result<Self> {
@@ -290,74 +296,96 @@ impl ElevationGrid {
         }
     }
 
-    /// Recompute every cell's posterior from the data cells (cost O(n^3 + n^2 * cells) for n
-    /// data cells; cells beyond 4 length scales of all data keep the mean surface and prior sigma).
+    /// Recompute every cell's posterior from the data cells.
+    ///
+    /// The GP is solved per tile of [`TILE`]x[`TILE`] cells, conditioned on the data cells
+    /// within [`LOCAL_REACH`] length scales of the tile (the kernel there is below 2e-8 of the
+    /// prior variance), so the cost is O(tiles * (m^3 + TILE^2 m^2)) for m data cells near a
+    /// tile instead of O(cells * n^2) for all n: a site-wide map stays cheap as markers
+    /// accumulate. Tiles with no data that near keep the mean surface and the prior sigma.
+    /// The test against the global solve bounds the difference.
     pub fn refresh(&mut self) -> Result<()> {
         let c = self.config;
         let data = self.data();
-        let n = data.len();
         let (a, b, cc) = self.mean_surface(&data);
         let (ox, oy) = (c.origin_x, c.origin_y);
         let mean = |x: f64, y: f64| a + b * (x - ox) + cc * (y - oy);
         let sf2 = c.prior_sigma_m * c.prior_sigma_m;
         let inv_2l2 = 1.0 / (2.0 * c.length_scale_m * c.length_scale_m);
         let kern = |dx: f64, dy: f64| sf2 * (-(dx * dx + dy * dy) * inv_2l2).exp();
-        if n == 0 {
-            self.post_z.iter_mut().for_each(|z| *z = c.prior_z);
-            self.post_sigma
-                .iter_mut()
-                .for_each(|s| *s = c.prior_sigma_m);
-            self.stale = false;
-            return Ok(());
-        }
-        let k = DMatrix::from_fn(n, n, |i, j| {
-            let v = kern(data[i].0 - data[j].0, data[i].1 - data[j].1);
-            if i == j { v + data[i].3 } else { v }
-        });
-        let chol = k.cholesky().ok_or(TerrainError::GpSolve { n })?;
-        let resid = DVector::from_fn(n, |i, _| data[i].2 - mean(data[i].0, data[i].1));
-        let alpha = chol.solve(&resid);
-        let l = chol.l();
-        let reach = 4.0 * c.length_scale_m;
-        let (min_x, max_x, min_y, max_y) = data.iter().fold(
-            (
-                f64::INFINITY,
-                f64::NEG_INFINITY,
-                f64::INFINITY,
-                f64::NEG_INFINITY,
-            ),
-            |acc, d| {
-                (
-                    acc.0.min(d.0),
-                    acc.1.max(d.0),
-                    acc.2.min(d.1),
-                    acc.3.max(d.1),
-                )
-            },
-        );
-        let mut kstar = DVector::zeros(n);
-        let mut v = DVector::zeros(n);
-        for row in 0..c.rows {
-            for col in 0..c.cols {
-                let cell = CellIndex { row, col };
-                let i = self.idx(cell);
-                let (x, y) = self.cell_centre(cell);
-                if x < min_x - reach || x > max_x + reach || y < min_y - reach || y > max_y + reach
-                {
-                    self.post_z[i] = mean(x, y);
-                    self.post_sigma[i] = c.prior_sigma_m;
+        let local_reach = LOCAL_REACH * c.length_scale_m;
+        let resid: Vec<f64> = data.iter().map(|d| d.2 - mean(d.0, d.1)).collect();
+        let mut local = Vec::new();
+        let mut solved: Option<(Vec<usize>, DMatrix<f64>, DVector<f64>)> = None;
+        for tile_row in (0..c.rows).step_by(TILE) {
+            for tile_col in (0..c.cols).step_by(TILE) {
+                let (rows, cols) = (
+                    tile_row..(tile_row + TILE).min(c.rows),
+                    tile_col..(tile_col + TILE).min(c.cols),
+                );
+                let lo = self.cell_centre(CellIndex {
+                    row: rows.start,
+                    col: cols.start,
+                });
+                let hi = self.cell_centre(CellIndex {
+                    row: rows.end - 1,
+                    col: cols.end - 1,
+                });
+                // Distance from a point to the tile's box of cell centres.
+                let gap = |x: f64, y: f64| {
+                    let dx = (lo.0 - x).max(x - hi.0).max(0.0);
+                    let dy = (lo.1 - y).max(y - hi.1).max(0.0);
+                    dx.hypot(dy)
+                };
+                local.clear();
+                local.extend((0..data.len()).filter(|&j| gap(data[j].0, data[j].1) <= local_reach));
+                if local.is_empty() {
+                    for row in rows.clone() {
+                        for col in cols.clone() {
+                            let cell = CellIndex { row, col };
+                            let i = self.idx(cell);
+                            let (x, y) = self.cell_centre(cell);
+                            self.post_z[i] = mean(x, y);
+                            self.post_sigma[i] = c.prior_sigma_m;
+                        }
+                    }
                     continue;
                 }
-                for (j, d) in data.iter().enumerate() {
-                    kstar[j] = kern(x - d.0, y - d.1);
+                let m = local.len();
+                // Neighbouring tiles often see the same data (always, on a site smaller than
+                // the reach): factor once per distinct set.
+                if solved.as_ref().is_none_or(|(set, _, _)| *set != local) {
+                    let k = DMatrix::from_fn(m, m, |i, j| {
+                        let (p, q) = (&data[local[i]], &data[local[j]]);
+                        let v = kern(p.0 - q.0, p.1 - q.1);
+                        if i == j { v + p.3 } else { v }
+                    });
+                    let chol = k.cholesky().ok_or(TerrainError::GpSolve { n: m })?;
+                    let alpha = chol.solve(&DVector::from_fn(m, |i, _| resid[local[i]]));
+                    solved = Some((local.clone(), chol.l(), alpha));
                 }
-                self.post_z[i] = mean(x, y) + kstar.dot(&alpha);
-                // In place on a reused buffer: this loop runs once per cell.
-                v.copy_from(&kstar);
-                if !l.solve_lower_triangular_mut(&mut v) {
-                    return Err(TerrainError::GpSolve { n });
+                let Some((_, l, alpha)) = solved.as_ref() else {
+                    continue;
+                };
+                let mut kstar = DVector::zeros(m);
+                let mut v = DVector::zeros(m);
+                for row in rows.clone() {
+                    for col in cols.clone() {
+                        let cell = CellIndex { row, col };
+                        let i = self.idx(cell);
+                        let (x, y) = self.cell_centre(cell);
+                        for (kj, &j) in kstar.iter_mut().zip(&local) {
+                            *kj = kern(x - data[j].0, y - data[j].1);
+                        }
+                        self.post_z[i] = mean(x, y) + kstar.dot(alpha);
+                        // In place on a reused buffer: this loop runs once per cell.
+                        v.copy_from(&kstar);
+                        if !l.solve_lower_triangular_mut(&mut v) {
+                            return Err(TerrainError::GpSolve { n: m });
+                        }
+                        self.post_sigma[i] = (sf2 - v.norm_squared()).max(0.0).sqrt();
+                    }
                 }
-                self.post_sigma[i] = (sf2 - v.norm_squared()).max(0.0).sqrt();
             }
         }
         self.stale = false;
@@ -704,6 +732,79 @@ mod tests {
         assert!(s < 0.03);
         // Far from the single marker the map says nothing.
         assert_eq!(g.height_at(9.5, 0.5), None);
+    }
+
+    /// The GP over all data cells at every cell, solved globally: what `refresh` approximates.
+    fn exact_posterior(g: &ElevationGrid) -> Vec<(f64, f64)> {
+        let c = g.config;
+        let data = g.data();
+        let (a, b, cc) = g.mean_surface(&data);
+        let mean = |x: f64, y: f64| a + b * (x - c.origin_x) + cc * (y - c.origin_y);
+        let sf2 = c.prior_sigma_m.powi(2);
+        let kern = |dx: f64, dy: f64| {
+            sf2 * (-(dx * dx + dy * dy) / (2.0 * c.length_scale_m.powi(2))).exp()
+        };
+        let n = data.len();
+        let k = DMatrix::from_fn(n, n, |i, j| {
+            kern(data[i].0 - data[j].0, data[i].1 - data[j].1)
+                + if i == j { data[i].3 } else { 0.0 }
+        });
+        let chol = k.cholesky().unwrap();
+        let alpha = chol.solve(&DVector::from_fn(n, |i, _| {
+            data[i].2 - mean(data[i].0, data[i].1)
+        }));
+        let mut out = Vec::new();
+        for row in 0..c.rows {
+            for col in 0..c.cols {
+                let (x, y) = g.cell_centre(CellIndex { row, col });
+                let ks = DVector::from_fn(n, |j, _| kern(x - data[j].0, y - data[j].1));
+                let v = chol.l().solve_lower_triangular(&ks).unwrap();
+                out.push((
+                    mean(x, y) + ks.dot(&alpha),
+                    (sf2 - v.norm_squared()).max(0.0).sqrt(),
+                ));
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn tiled_refresh_matches_the_global_gp() {
+        // Markers over a 30 x 30 m site: scattered, plus tight clusters (repeat sightings that
+        // land in neighbouring cells), heights -0.3..0.6 m, sigma 2-10 cm.
+        let mut g = ElevationGrid::new(GridConfig::new(0.0, 0.0, 0.5, 60, 60)).unwrap();
+        let mut seed = 7u64;
+        let mut rnd = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for _ in 0..40 {
+            let (x, y) = (1.0 + rnd() * 28.0, 1.0 + rnd() * 28.0);
+            let z = -0.3 + 0.9 * rnd();
+            for _ in 0..3 {
+                g.insert(
+                    x + rnd() - 0.5,
+                    y + rnd() - 0.5,
+                    z + 0.05 * rnd(),
+                    0.02 + 0.08 * rnd(),
+                )
+                .unwrap();
+            }
+        }
+        g.refresh().unwrap();
+        let want = exact_posterior(&g);
+        let (mut dz, mut ds) = (0.0f64, 0.0f64);
+        for (i, &(z, s)) in want.iter().enumerate() {
+            dz = dz.max((g.post_z[i] - z).abs());
+            ds = ds.max((g.post_sigma[i] - s).abs());
+        }
+        eprintln!("max |dz| {dz:.2e} m, max |dsigma| {ds:.2e} m");
+        assert!(
+            dz < 1e-3 && ds < 1e-3,
+            "max |dz| {dz:.2e} m, max |dsigma| {ds:.2e} m"
+        );
     }
 
     #[test]
