@@ -33,6 +33,7 @@ fn main() -> anyhow::Result<()> {
         processed = stats.processed,
         captured = stats.captured,
         dropped = stats.dropped,
+        undecodable = stats.undecodable,
         published = stats.published,
         errors = stats.frame_errors,
         "done: mean ms decode {d:.2} preprocess {p:.2} inference {i:.2} postprocess {post:.2} publish {publ:.2}; {:.2} frames/s overall, {:.2} frames/s steady",

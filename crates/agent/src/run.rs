@@ -23,6 +23,8 @@ pub struct RunStats {
     pub captured: u64,
     /// Frames dropped because inference was busy (newest wins).
     pub dropped: u64,
+    /// Images the source could not decode (skipped).
+    pub undecodable: u64,
     /// Frames processed.
     pub processed: u64,
     /// Detection frames published.
@@ -338,6 +340,7 @@ pub async fn run(
     capture.stop();
     stats.captured = capture.mailbox.captured();
     stats.dropped = capture.mailbox.dropped();
+    stats.undecodable = capture.mailbox.undecodable();
     drop(rx);
     let cap = capture.join();
     let inf = infer

@@ -71,6 +71,7 @@ pub struct Mailbox {
     cv: Condvar,
     dropped: AtomicU64,
     captured: AtomicU64,
+    undecodable: AtomicU64,
 }
 
 impl Mailbox {
@@ -128,6 +129,16 @@ impl Mailbox {
     /// Frames captured.
     pub fn captured(&self) -> u64 {
         self.captured.load(Ordering::Relaxed)
+    }
+
+    /// Counts an image the source read but could not decode (skipped, the stream goes on).
+    pub fn note_undecodable(&self) {
+        self.undecodable.fetch_add(1, Ordering::Relaxed);
+    }
+
+    /// Images skipped because they could not be decoded.
+    pub fn undecodable(&self) -> u64 {
+        self.undecodable.load(Ordering::Relaxed)
     }
 }
 
@@ -405,7 +416,10 @@ fn run_directory(
             let stamp = timing.stamp(start_ns, index, p);
             match decode_image(&bytes, &p.display().to_string(), index, stamp) {
                 Ok(f) => mb.put(f, !realtime),
-                Err(e) => tracing::warn!(error = %e, "skipping undecodable image"),
+                Err(e) => {
+                    mb.note_undecodable();
+                    tracing::warn!(error = %e, "skipping undecodable image");
+                }
             }
             index += 1;
         }
@@ -594,7 +608,10 @@ fn run_mcap(bytes: &[u8], topic: &str, mb: &Mailbox, stop: &AtomicBool) -> Resul
         };
         match decode_image(img, topic, index, m.log_time as i64) {
             Ok(f) => mb.put(f, true),
-            Err(e) => tracing::warn!(error = %e, "skipping undecodable mcap image"),
+            Err(e) => {
+                mb.note_undecodable();
+                tracing::warn!(error = %e, "skipping undecodable mcap image");
+            }
         }
         index += 1;
     }
@@ -708,6 +725,37 @@ mod tests {
         // Not paced in real time: the capture's start plus i / fps.
         assert!((before..=after).contains(&paced[0]), "{paced:?}");
         assert_eq!(paced[2] - paced[0], 200_000_000);
+    }
+
+    #[test]
+    fn undecodable_files_are_skipped_and_counted() {
+        let dir = tempfile::tempdir().unwrap();
+        image::RgbImage::new(4, 2)
+            .save(dir.path().join("0.png"))
+            .unwrap();
+        // A truncated JPEG (valid start marker) and a text file named as an image.
+        std::fs::write(dir.path().join("1.jpg"), [0xFF, 0xD8, 0xFF, 0xE0, 0, 16]).unwrap();
+        std::fs::write(dir.path().join("2.png"), b"not a png").unwrap();
+        image::RgbImage::new(2, 4)
+            .save(dir.path().join("3.png"))
+            .unwrap();
+        let cap = start(&SourceConfig::Directory {
+            path: dir.path().into(),
+            fps: None,
+            realtime: false,
+            repeat: 1,
+            clock: FrameClock::File,
+        })
+        .unwrap();
+        let mut sizes = Vec::new();
+        while let Some(f) = cap.mailbox.take() {
+            sizes.push((f.index, f.width, f.height));
+        }
+        let mb = cap.mailbox.clone();
+        cap.join().unwrap();
+        // Good frames keep their position in the folder as their index.
+        assert_eq!(sizes, vec![(0, 4, 2), (3, 2, 4)]);
+        assert_eq!((mb.undecodable(), mb.captured(), mb.dropped()), (2, 2, 0));
     }
 
     #[test]
