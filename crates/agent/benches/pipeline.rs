@@ -83,11 +83,7 @@ fn main() {
         .enable_all()
         .build()
         .unwrap();
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
+    let port = common::free_port();
     let session = rt
         .block_on(sarmap_bus::open(&sarmap_bus::BusConfig::loopback(
             port,
@@ -177,11 +173,7 @@ orientation = [0.0, 0.0, 0.0, 1.0]
 "#,
             model = model_path.display(),
             lib = lib.display(),
-            port = std::net::TcpListener::bind("127.0.0.1:0")
-                .unwrap()
-                .local_addr()
-                .unwrap()
-                .port(),
+            port = common::free_port(),
             frames = frames_dir.display(),
             repeat = frames.div_ceil(images.len()),
         ),

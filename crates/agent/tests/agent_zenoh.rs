@@ -9,14 +9,6 @@ use sarmap_agent::config::AgentConfig;
 use sarmap_protocol::Message;
 use serde_json::json;
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 /// The Ultralytics photos when the lead's install script unpacked them, else generated images
 /// of the same sizes (810x1080 and 1280x720).
 fn frames_dir(dir: &std::path::Path) -> Vec<(u32, u32)> {
@@ -62,7 +54,7 @@ fn folder_of_photos_to_zenoh_subscriber() {
         &json!({"task": "pose", "names": ["person"], "kpt_shape": [17, 3], "output": out}),
     );
 
-    let (sub_port, agent_port) = (free_port(), free_port());
+    let (sub_port, agent_port) = (common::free_port(), common::free_port());
     let cfg_text = format!(
         r#"
 robot = "drone1"

@@ -13,14 +13,6 @@ use sarmap_agent::config::AgentConfig;
 use sarmap_protocol::{Message, PoseSource, RobotPose};
 use serde_json::json;
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 fn gga(t: &str, q: u8, hdop: f64) -> String {
     let body = format!("GPGGA,{t},4807.038,N,01131.000,E,{q},08,{hdop},545.4,M,46.9,M,,");
     format!(
@@ -70,7 +62,7 @@ fn run_agent(
     let nmea_path = dir.join("gps.nmea");
     std::fs::write(&nmea_path, nmea).unwrap();
 
-    let (sub_port, agent_port) = (free_port(), free_port());
+    let (sub_port, agent_port) = (common::free_port(), common::free_port());
     let s = std::f64::consts::FRAC_1_SQRT_2;
     let cfg_text = format!(
         r#"

@@ -12,14 +12,6 @@ use sarmap_server::{Server, ServerConfig};
 use serde_json::json;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 /// `GET path` over HTTP/1.1 with `Connection: close` (the server tests' raw client: no HTTP
 /// client crate in the agent's tree); returns (status, body).
 async fn http_get(addr: std::net::SocketAddr, path: &str) -> (u16, String) {
@@ -113,7 +105,7 @@ async fn folder_of_frames_to_victim_over_http() {
     );
 
     let mission = "e2e";
-    let (server_port, agent_port) = (free_port(), free_port());
+    let (server_port, agent_port) = (common::free_port(), common::free_port());
     let mut cfg = ServerConfig {
         mission: mission.into(),
         ..ServerConfig::default()

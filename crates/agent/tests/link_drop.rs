@@ -11,14 +11,6 @@ use sarmap_agent::config::AgentConfig;
 use sarmap_protocol::Message;
 use serde_json::json;
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 /// What a base-station session on `port` hears within `for_s` seconds, or until it has
 /// `want_dets` detection frames, a camera model and a pose.
 async fn listen(port: u16, for_s: f64, want_dets: usize) -> (Vec<Message>, f64) {
@@ -92,7 +84,7 @@ fn base_station_goes_away_and_comes_back() {
         "detect",
         &json!({"task": "detect", "names": ["person", "car"], "output": out}),
     );
-    let (base_port, agent_port) = (free_port(), free_port());
+    let (base_port, agent_port) = (common::free_port(), common::free_port());
     let cfg = AgentConfig::from_toml(
         &format!(
             r#"

@@ -3,6 +3,8 @@
 //! crate) reads it back and the entities and values match what was published.
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
 use sarmap_bus::{BusConfig, Publisher, open};
 use sarmap_protocol::keys::{ServerTopic, server_key};
 use sarmap_protocol::*;
@@ -14,26 +16,6 @@ use std::time::{Duration, Instant};
 const MISSION: &str = "rrtest";
 const T0: i64 = 1_800_000_000_000_000_000;
 const MS: i64 = 1_000_000;
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-/// Python for the reader: `SARMAP_PYTHON`, else the repo's `.venv`, else `python3`.
-fn python() -> String {
-    if let Ok(p) = std::env::var("SARMAP_PYTHON") {
-        return p;
-    }
-    let venv = concat!(env!("CARGO_MANIFEST_DIR"), "/../../.venv/bin/python");
-    if std::path::Path::new(venv).exists() {
-        return venv.to_string();
-    }
-    "python3".to_string()
-}
 
 fn camera() -> CameraInfo {
     CameraInfo {
@@ -175,7 +157,7 @@ fn close(a: f64, b: f64) -> bool {
 async fn published_mission_is_read_back_from_the_rrd() {
     let dir = tempfile::tempdir().unwrap();
     let rrd = dir.path().join("nested/mission.rrd");
-    let (pb, pp) = (free_port(), free_port());
+    let (pb, pp) = (common::free_port(), common::free_port());
     let bridge_session = open(&BusConfig::loopback(pb, &[])).await.unwrap();
     let pub_session = open(&BusConfig::loopback(pp, &[pb])).await.unwrap();
     let cfg = RerunConfig {
@@ -323,34 +305,9 @@ async fn published_mission_is_read_back_from_the_rrd() {
     );
     assert!(rrd.exists());
 
-    let py = python();
-    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../../tests/rerun/read_rrd.py");
-    let out = match std::process::Command::new(&py)
-        .arg(script)
-        .arg(&rrd)
-        .output()
-    {
-        Ok(o) => o,
-        Err(e) => {
-            assert!(
-                std::env::var_os("SARMAP_REQUIRE_EXTERNAL").is_none(),
-                "cannot run {py}: {e}"
-            );
-            eprintln!("SKIP: cannot run {py} ({e}); set SARMAP_PYTHON");
-            return;
-        }
-    };
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    if out.status.code() == Some(77) {
-        assert!(
-            std::env::var_os("SARMAP_REQUIRE_EXTERNAL").is_none(),
-            "rerun-sdk==0.36.3 needed (tests/requirements.txt): {stderr}"
-        );
-        eprintln!("SKIP: {stderr} (pip install -r tests/requirements.txt, or set SARMAP_PYTHON)");
+    let Some(doc) = common::read_rrd(&rrd) else {
         return;
-    }
-    assert!(out.status.success(), "read_rrd.py failed: {stderr}");
-    let doc: Value = serde_json::from_slice(&out.stdout).unwrap();
+    };
     assert_eq!(doc["rerun_version"], "0.36.3");
 
     // Camera: pinhole (column-major: fx at 0, fy at 4, cx, cy at 6, 7) and resolution.

@@ -3,49 +3,11 @@
 //! Ctrl-C / SIGTERM in `sarmap serve`), and the victims in it are the server's final map.
 #![allow(clippy::unwrap_used)]
 
+mod common;
+
 use sarmap_rerun::RerunMode;
 use sarmap_server::{Server, ServerConfig};
-use serde_json::Value;
 use std::time::{Duration, Instant};
-
-fn python() -> String {
-    if let Ok(p) = std::env::var("SARMAP_PYTHON") {
-        return p;
-    }
-    let venv = concat!(env!("CARGO_MANIFEST_DIR"), "/../../.venv/bin/python");
-    if std::path::Path::new(venv).exists() {
-        return venv.to_string();
-    }
-    "python3".to_string()
-}
-
-/// Reads the recording with rerun-sdk; `None` (test skipped) without it unless
-/// `SARMAP_REQUIRE_EXTERNAL=1`.
-fn read_rrd(rrd: &std::path::Path) -> Option<Value> {
-    let py = python();
-    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../../tests/rerun/read_rrd.py");
-    let required = std::env::var_os("SARMAP_REQUIRE_EXTERNAL").is_some();
-    let out = match std::process::Command::new(&py)
-        .arg(script)
-        .arg(rrd)
-        .output()
-    {
-        Ok(o) => o,
-        Err(e) => {
-            assert!(!required, "cannot run {py}: {e}");
-            eprintln!("SKIP: cannot run {py} ({e}); set SARMAP_PYTHON");
-            return None;
-        }
-    };
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    if out.status.code() == Some(77) {
-        assert!(!required, "rerun-sdk==0.36.3 needed: {stderr}");
-        eprintln!("SKIP: {stderr} (pip install -r tests/requirements.txt)");
-        return None;
-    }
-    assert!(out.status.success(), "read_rrd.py failed: {stderr}");
-    Some(serde_json::from_slice(&out.stdout).unwrap())
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn server_demo_mission_is_saved_and_complete_after_shutdown() {
@@ -78,7 +40,9 @@ async fn server_demo_mission_is_saved_and_complete_after_shutdown() {
     // What the publisher pushed last is what the map held at shutdown: nothing changes after.
     assert!(rrd.exists());
 
-    let Some(doc) = read_rrd(&rrd) else { return };
+    let Some(doc) = common::read_rrd(&rrd) else {
+        return;
+    };
     let ents = doc["entities"].as_object().unwrap();
     let names: Vec<&String> = ents.keys().collect();
     for robot in ["ugv", "drone"] {

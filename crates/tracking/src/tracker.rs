@@ -795,6 +795,8 @@ fn sync_bound(bounds: &mut [Bound], id: TrackId, s: &TrackState) {
 mod tests {
     use super::*;
     use nalgebra::Matrix2;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
 
     fn m(t: f64, x: f64, y: f64, var: f64, rho: f64) -> Measurement {
         let c = rho * var;
@@ -900,13 +902,8 @@ mod tests {
         };
         let mut tr = Tracker::new(cfg).unwrap();
         // A deterministic scatter of tracks with different covariances (born at different times).
-        let mut seed = 12345u64;
-        let mut next = || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (seed >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rng = ChaCha8Rng::seed_from_u64(12345);
+        let mut next = || rng.random::<f64>();
         for k in 0..60 {
             let t = f64::from(k) * 0.01;
             tr.push(m(t, next() * 20.0, next() * 20.0, 0.01 + next() * 0.2, 0.5))
