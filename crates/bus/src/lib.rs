@@ -81,6 +81,14 @@ impl Default for BusConfig {
     }
 }
 
+/// A TCP port on 127.0.0.1 that is free right now (the OS's choice), for loopback endpoints
+/// ([`BusConfig::loopback`]) in tests, benches and the built-in mission.
+pub fn free_loopback_port() -> std::io::Result<u16> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port())
+}
+
 impl BusConfig {
     /// A loopback peer listening on `port` and connecting to `peers` (used by tests and the
     /// built-in simulated mission).

@@ -6,14 +6,6 @@ use sarmap_protocol::*;
 use std::sync::atomic::Ordering;
 use std::time::Duration;
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 fn pose(i: i64) -> Message {
     Message::Pose(RobotPose {
         v: 1,
@@ -30,7 +22,10 @@ fn pose(i: i64) -> Message {
 }
 
 async fn pair() -> (zenoh::Session, zenoh::Session) {
-    let (a, b) = (free_port(), free_port());
+    let (a, b) = (
+        sarmap_bus::free_loopback_port().unwrap(),
+        sarmap_bus::free_loopback_port().unwrap(),
+    );
     let sa = open(&BusConfig::loopback(a, &[])).await.unwrap();
     let sb = open(&BusConfig::loopback(b, &[a])).await.unwrap();
     (sa, sb)

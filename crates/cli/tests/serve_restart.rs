@@ -7,14 +7,6 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 fn http(addr: SocketAddr, method: &str, path: &str, body: &str) -> Option<(u16, String)> {
     let mut s = TcpStream::connect_timeout(&addr, Duration::from_secs(2)).ok()?;
     s.set_read_timeout(Some(Duration::from_secs(10))).ok()?;
@@ -79,7 +71,7 @@ tick_ms = {tick_ms}
 enabled = {demo}
 scenario = "cyberzoo-1.0"
 "#,
-        zport = free_port(),
+        zport = sarmap_bus::free_loopback_port().unwrap(),
         db = db.display().to_string().replace('\\', "\\\\"),
     );
     std::fs::write(path, text).unwrap();
@@ -105,12 +97,14 @@ fn sigkill_then_restart_yields_the_same_victims() {
     let dir = std::env::temp_dir().join(format!(
         "sarmap-serve-kill-{}-{}",
         std::process::id(),
-        free_port()
+        sarmap_bus::free_loopback_port().unwrap()
     ));
     std::fs::create_dir_all(&dir).unwrap();
     let db = dir.join("var/mission.db");
     let cfg = dir.join("sarmap.toml");
-    let addr: SocketAddr = format!("127.0.0.1:{}", free_port()).parse().unwrap();
+    let addr: SocketAddr = format!("127.0.0.1:{}", sarmap_bus::free_loopback_port().unwrap())
+        .parse()
+        .unwrap();
     write_config(&cfg, &db, addr, true, 100);
 
     let mut child = serve(&cfg);

@@ -16,14 +16,6 @@ use sarmap_server::{Server, ServerConfig};
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 fn status_kb(field: &str) -> u64 {
     std::fs::read_to_string("/proc/self/status")
         .ok()
@@ -85,7 +77,7 @@ async fn main() {
         .unwrap();
 
     let dir = std::env::temp_dir().join(format!("sarmap-load-{}", std::process::id()));
-    let port = free_port();
+    let port = sarmap_bus::free_loopback_port().unwrap();
     let mut cfg = ServerConfig {
         mission: "load".into(),
         ..ServerConfig::default()
@@ -110,9 +102,12 @@ async fn main() {
         .unwrap();
     let server = server_rt.spawn(Server::start(cfg)).await.unwrap().unwrap();
 
-    let session = sarmap_bus::open(&BusConfig::loopback(free_port(), &[port]))
-        .await
-        .unwrap();
+    let session = sarmap_bus::open(&BusConfig::loopback(
+        sarmap_bus::free_loopback_port().unwrap(),
+        &[port],
+    ))
+    .await
+    .unwrap();
     tokio::time::sleep(Duration::from_millis(800)).await;
     let p = Publisher::new(session, "load", Encoding::Cbor);
     for i in 0..robots {

@@ -5,11 +5,7 @@ use std::path::{Path, PathBuf};
 
 /// A TCP port free on loopback right now (for Zenoh endpoints).
 pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+    sarmap_bus::free_loopback_port().unwrap()
 }
 
 pub fn repo() -> PathBuf {

@@ -5,11 +5,7 @@ use serde_json::Value;
 
 /// A TCP port free on loopback right now (for Zenoh endpoints).
 pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+    sarmap_bus::free_loopback_port().unwrap()
 }
 
 /// Python for the reader: `SARMAP_PYTHON`, else the repo's `.venv`, else `python3`.

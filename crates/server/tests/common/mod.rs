@@ -8,13 +8,9 @@ use sarmap_server::{Server, ServerConfig};
 use std::path::Path;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
-/// A free TCP port on loopback.
+/// A TCP port free on loopback right now (for Zenoh endpoints).
 pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+    sarmap_bus::free_loopback_port().unwrap()
 }
 
 /// Config for a test server: loopback Zenoh on `zenoh_port`, HTTP on a free port, `db`.
