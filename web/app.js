@@ -21,6 +21,12 @@ const st = {
   live: true, timeline: [],      // [{stamp, victims, robots}]
   scrubbed: null, serverTimeline: null,
   ws: null, connected: false, retry: 0,
+  // Typed but unsaved notes by victim id: live pushes rebuild the detail several times a second,
+  // and a crew member's half-written note must survive them (and a click on another button).
+  drafts: new Map(),
+  // Crew actions go to the server one after another, in the order clicked, so a fast
+  // "confirm, urgent, save note" cannot be applied out of order or answered with a stale victim.
+  actions: Promise.resolve(),
 };
 window.__sarmap = { state: st, worldToScreen, screenToWorld };
 
@@ -136,9 +142,14 @@ async function loadDetail(id) {
   } catch (e) { if (st.selected === id) { st.detail = null; renderDetail(e.message); } }
 }
 
-async function act(id, body) {
+function act(id, body) {
   const msg = $('actmsg');
   if (msg) msg.textContent = 'sending…';
+  const done = st.actions.then(() => sendAction(id, body));
+  st.actions = done.catch(() => {});
+  return done;
+}
+async function sendAction(id, body) {
   try {
     const r = await fetch(`${API}/victims/${id}/actions`, {
       method: 'POST', headers: { 'content-type': 'application/json' }, body: JSON.stringify({ author: 'crew-ui', ...body }),
@@ -148,9 +159,11 @@ async function act(id, body) {
     const i = st.victims.findIndex((x) => x.id === v.id);
     if (i >= 0) st.victims[i] = v;
     if (st.detail && st.detail.victim.id === v.id) st.detail.victim = v;
+    if (body.action === 'note' && st.drafts.get(id) === body.text) st.drafts.delete(id);
     render();
     const m2 = $('actmsg'); if (m2) m2.textContent = 'recorded';
-  } catch (e) { const m2 = $('actmsg'); if (m2) m2.textContent = `not recorded: ${e.message}`; }
+    return true;
+  } catch (e) { const m2 = $('actmsg'); if (m2) m2.textContent = `not recorded: ${e.message}`; return false; }
 }
 
 // ---------- map ----------
@@ -390,10 +403,11 @@ function renderDetail(error) {
       ${btn('prio-routine', 'ROUTINE', { action: 'priority', priority: 'routine' }, v.priority === 'routine')}
       ${v.status !== 'detected' ? btn('reopen', 'Reopen', { action: 'reopen' }, false) : ''}
     </div>
-    <form class="notebox" id="noteform"><input id="note" placeholder="Note for the crew" value="${esc(v.note || '')}" ${ro ? 'disabled' : ''}><button ${ro ? 'disabled' : ''}>Save note</button></form>
+    <form class="notebox" id="noteform"><input id="note" placeholder="Note for the crew" value="${esc(st.drafts.has(v.id) ? st.drafts.get(v.id) : (v.note || ''))}" ${ro ? 'disabled' : ''}><button ${ro ? 'disabled' : ''}>Save note</button></form>
     <div id="actmsg" class="msg"></div>
     ${v.skeleton ? skeletonSvg(v.skeleton) : ''}`;
   box.querySelectorAll('button[data-act]').forEach((b) => { b.onclick = () => act(v.id, JSON.parse(b.dataset.act)); });
+  $('note').oninput = (e) => { st.drafts.set(v.id, e.target.value); };
   $('noteform').onsubmit = (e) => { e.preventDefault(); act(v.id, { action: 'note', text: $('note').value }); };
   $('closedet').onclick = () => { st.selected = null; st.detail = null; box.hidden = true; render(); };
 }

@@ -125,9 +125,18 @@ test('a crew action in one browser shows in another and survives a server restar
   await a.click('#detail button.confirm');
   await a.click('#detail button.prio-urgent');
   await a.fill('#note', 'two people, one trapped');
+  // Live pushes rebuild the detail several times a second whenever the note box is not focused
+  // (as when the crew member reaches for Save): the typed text must survive one.
+  await a.$eval('#note', (el) => el.blur());
+  const stamp0 = await a.evaluate(() => window.__sarmap.state.stamp);
+  await a.waitForFunction((s) => window.__sarmap.state.stamp > s, stamp0, { timeout: 10000 });
+  assert.equal(await a.inputValue('#note'), 'two people, one trapped');
   await a.click('#noteform button');
   await b.waitForSelector(`#list li[data-victim-id="${id}"][data-status="confirmed"]`, { timeout: 10000 });
   await b.waitForFunction((vid) => document.querySelector(`#list li[data-victim-id="${vid}"] .badge.urgent`), id, { timeout: 10000 });
+  await b.click(`#list li[data-victim-id="${id}"]`);
+  await b.waitForFunction((t) => [...document.querySelectorAll('#detail dd')].some((d) => d.textContent === t),
+    'two people, one trapped', { timeout: 10000 });
   const v = (await api(`/victims/${id}`)).victim;
   assert.equal(v.status, 'confirmed');
   assert.equal(v.priority, 'urgent');
