@@ -28,18 +28,27 @@ const st = {
   // "confirm, urgent, save note" cannot be applied out of order or answered with a stale victim.
   actions: Promise.resolve(),
 };
-window.__sarmap = { state: st, worldToScreen, screenToWorld };
+window.__sarmap = { state: st, worldToScreen, screenToWorld, render: () => render() };
 
 const $ = (id) => document.getElementById(id);
 const svg = $('map');
 const esc = (s) => String(s ?? '').replace(/[&<>"']/g, (c) => ({ '&': '&amp;', '<': '&lt;', '>': '&gt;', '"': '&quot;', "'": '&#39;' }[c]));
 
-function worldToScreen(x, y) {
+// The transform uses the map size of the last draw, not the live one: when the layout changes
+// (the header rewraps, the window turns) the drawing and its inverse stay consistent until the
+// resize observer redraws, so a tap in between still finds the marker it hit.
+let drawnSize = null;
+function mapSize() {
+  if (drawnSize) return drawnSize;
   const r = svg.getBoundingClientRect();
+  return { width: r.width, height: r.height };
+}
+function worldToScreen(x, y) {
+  const r = mapSize();
   return [r.width / 2 + (x - st.view.cx) * st.view.s, r.height / 2 - (y - st.view.cy) * st.view.s];
 }
 function screenToWorld(px, py) {
-  const r = svg.getBoundingClientRect();
+  const r = mapSize();
   return [st.view.cx + (px - r.width / 2) / st.view.s, st.view.cy - (py - r.height / 2) / st.view.s];
 }
 // Display-only lat/lon from the origin (local tangent plane; < 1 cm error within 1 km).
@@ -196,6 +205,7 @@ function niceStep(pxPerM) {
 function renderMap() {
   const r = svg.getBoundingClientRect();
   if (!r.width) return;
+  drawnSize = { width: r.width, height: r.height };
   svg.replaceChildren();
   const W = r.width, H = r.height, s = st.view.s;
   const [x0, y1] = screenToWorld(0, 0), [x1, y0] = screenToWorld(W, H);
@@ -261,7 +271,6 @@ function renderMap() {
     glyph.textContent = v.pose ? POSE_GLYPH[v.pose.class] || '?' : (v.class === 'person' ? 'P' : '•');
     const lab = el('text', { x: px + 20, y: py - 12, 'font-size': 16, 'font-weight': 800, stroke: '#fff', 'stroke-width': 4, 'paint-order': 'stroke' }, gv);
     lab.textContent = `V${v.id}` + (v.priority ? ` ${v.priority.toUpperCase()}` : '');
-    gv.addEventListener('click', (e) => { e.stopPropagation(); select(v.id, false); });
   }
   // scale bar
   const sb = el('g', { transform: `translate(70,${H - 60})` }, svg);
@@ -293,17 +302,45 @@ function zoom(f, px, py) {
 // pan / pinch with pointer events (mouse, touch, pen)
 const pointers = new Map();
 let pinchDist = 0;
-svg.addEventListener('pointerdown', (e) => { svg.setPointerCapture(e.pointerId); pointers.set(e.pointerId, [e.offsetX, e.offsetY]); });
+// A tap (press and release within a few pixels) selects the nearest victim marker under it. It is
+// worked out from the pointer's position, not from click events on the marker elements: the
+// pointer is captured for panning (so clicks go to the map) and live pushes redraw the markers.
+let tap = null;
+const TAP_SLOP_PX = 8, TAP_RADIUS_PX = 22;
+function mapPoint(e) { const r = svg.getBoundingClientRect(); return [e.clientX - r.left, e.clientY - r.top]; }
+function victimAt(px, py) {
+  let best = null, bestD = TAP_RADIUS_PX;
+  for (const v of shownVictims()) {
+    const [sx, sy] = worldToScreen(v.position_enu[0], v.position_enu[1]);
+    const d = Math.hypot(sx - px, sy - py);
+    if (d <= bestD) { best = v; bestD = d; }
+  }
+  return best;
+}
+svg.addEventListener('pointerdown', (e) => {
+  svg.setPointerCapture(e.pointerId); pointers.set(e.pointerId, mapPoint(e));
+  tap = pointers.size === 1 ? { id: e.pointerId, at: mapPoint(e) } : null;
+});
+svg.addEventListener('pointerup', (e) => {
+  if (!tap || tap.id !== e.pointerId) return;
+  const [px, py] = mapPoint(e);
+  const moved = Math.hypot(px - tap.at[0], py - tap.at[1]);
+  tap = null;
+  if (moved > TAP_SLOP_PX) return;
+  const v = victimAt(px, py);
+  if (v) select(v.id, false);
+});
 svg.addEventListener('pointermove', (e) => {
-  const w = screenToWorld(e.offsetX, e.offsetY), ll = lonlat(w[0], w[1]);
+  const [mx, my] = mapPoint(e);
+  const w = screenToWorld(mx, my), ll = lonlat(w[0], w[1]);
   $('cursor').textContent = `E ${w[0].toFixed(1)} m  N ${w[1].toFixed(1)} m` + (ll ? `  ·  ${ll[0].toFixed(6)}°, ${ll[1].toFixed(6)}°` : '');
   const p = pointers.get(e.pointerId);
   if (!p) return;
   if (pointers.size === 1) {
-    st.view.cx -= (e.offsetX - p[0]) / st.view.s; st.view.cy += (e.offsetY - p[1]) / st.view.s;
-    pointers.set(e.pointerId, [e.offsetX, e.offsetY]); renderMap();
+    st.view.cx -= (mx - p[0]) / st.view.s; st.view.cy += (my - p[1]) / st.view.s;
+    pointers.set(e.pointerId, [mx, my]); renderMap();
   } else if (pointers.size === 2) {
-    pointers.set(e.pointerId, [e.offsetX, e.offsetY]);
+    pointers.set(e.pointerId, [mx, my]);
     const [a, b] = [...pointers.values()];
     const d = Math.hypot(a[0] - b[0], a[1] - b[1]);
     if (pinchDist) zoom(d / pinchDist, (a[0] + b[0]) / 2, (a[1] + b[1]) / 2);
@@ -327,27 +364,42 @@ function select(id, centre = true) {
   loadDetail(id);
 }
 
+// Live pushes arrive several times a second. The list and the detail are updated in place
+// (rows keyed by victim id, buttons and the note box kept) rather than rebuilt: a tap whose press
+// lands before a redraw and whose release lands after it must still reach the row or button.
 function renderList() {
   const ul = $('list');
   const order = { urgent: 0, priority: 1, routine: 2 };
   const vs = [...shownVictims()].sort((a, b) =>
     (a.status === 'false_alarm' || a.status === 'rescued') - (b.status === 'false_alarm' || b.status === 'rescued') ||
     (order[a.priority] ?? 3) - (order[b.priority] ?? 3) || a.id - b.id);
-  ul.replaceChildren(...vs.map((v) => {
-    const li = document.createElement('li');
-    li.dataset.victimId = v.id; li.dataset.status = v.status;
+  const old = new Map([...ul.children].map((li) => [Number(li.dataset.victimId), li]));
+  const rows = vs.map((v) => {
+    let li = old.get(v.id);
+    if (!li) {
+      li = document.createElement('li');
+      li.dataset.victimId = v.id;
+      li.onclick = () => select(v.id);
+    }
+    li.dataset.status = v.status;
     li.style.borderLeftColor = STATUS_COLOR[v.status];
-    if (st.selected === v.id) li.classList.add('sel');
+    li.classList.toggle('sel', st.selected === v.id);
     const pose = v.pose ? `${v.pose.class} ${(v.pose.confidence * 100).toFixed(0)}%` : v.class;
-    li.innerHTML = `<span class="vid">V${v.id}</span><span class="st" style="color:${STATUS_COLOR[v.status]}">${STATUS_WORD[v.status]}</span>` +
+    setHtml(li, `<span class="vid">V${v.id}</span><span class="st" style="color:${STATUS_COLOR[v.status]}">${STATUS_WORD[v.status]}</span>` +
       `<span>${v.priority ? `<span class="badge ${v.priority}">${v.priority.toUpperCase()}</span>` : ''}</span>` +
-      `<span class="meta">${esc(pose)} · E ${v.position_enu[0].toFixed(1)} N ${v.position_enu[1].toFixed(1)} m · ±${fmtM(2 * ellipse(v.covariance_xy)[0])} m · ${ago(v.last_seen_ns)} · ${esc(v.seen_by.join(', '))} · score ${v.score.toFixed(2)}</span>`;
-    li.onclick = () => select(v.id);
+      `<span class="meta">${esc(pose)} · E ${v.position_enu[0].toFixed(1)} N ${v.position_enu[1].toFixed(1)} m · ±${fmtM(2 * ellipse(v.covariance_xy)[0])} m · ${ago(v.last_seen_ns)} · ${esc(v.seen_by.join(', '))} · score ${v.score.toFixed(2)}</span>`);
     return li;
-  }));
+  });
+  // Reorder only when the order changed: moving a row is harmless to a tap, but pointless work.
+  if (rows.length !== ul.children.length || rows.some((li, i) => ul.children[i] !== li)) ul.replaceChildren(...rows);
   const c = { detected: 0, confirmed: 0, rescued: 0, false_alarm: 0 };
   for (const v of shownVictims()) c[v.status]++;
-  $('counts').innerHTML = Object.entries(c).map(([k, n]) => `<span style="color:${k === 'false_alarm' ? '#ced4da' : '#fff'}"><i class="dot ${k}"></i>${n}</span>`).join('');
+  setHtml($('counts'), Object.entries(c).map(([k, n]) => `<span style="color:${k === 'false_alarm' ? '#ced4da' : '#fff'}"><i class="dot ${k}"></i>${n}</span>`).join(''));
+}
+
+/** Sets an element's markup only when it differs from what was last set there. */
+function setHtml(node, html) {
+  if (node.__html !== html) { node.innerHTML = html; node.__html = html; }
 }
 
 function skeletonSvg(sk) {
@@ -372,18 +424,50 @@ function skeletonSvg(sk) {
   return s + '</svg><div style="font-size:14px">● observed ○ completed</div>';
 }
 
+const ACTIONS = [
+  ['confirm', 'Confirm', { action: 'confirm' }, (v) => v.status === 'confirmed'],
+  ['rescued', 'Rescued', { action: 'rescued' }, (v) => v.status === 'rescued'],
+  ['false_alarm', 'False alarm', { action: 'false_alarm' }, (v) => v.status === 'false_alarm'],
+  ['prio-urgent', 'URGENT', { action: 'priority', priority: 'urgent' }, (v) => v.priority === 'urgent'],
+  ['prio-priority', 'PRIORITY', { action: 'priority', priority: 'priority' }, (v) => v.priority === 'priority'],
+  ['prio-routine', 'ROUTINE', { action: 'priority', priority: 'routine' }, (v) => v.priority === 'routine'],
+  ['reopen', 'Reopen', { action: 'reopen' }, () => false],
+];
+
+/** Builds the detail's fixed parts (header, buttons, note box) once per selected victim. */
+function buildDetail(box, id) {
+  box.innerHTML = `<h3><span id="dettitle"></span><button id="closedet" aria-label="Close">✕</button></h3>
+    <dl id="detinfo"></dl>
+    <div class="actions">${ACTIONS.map(([cls, label]) => `<button class="${cls}">${label}</button>`).join('')}</div>
+    <form class="notebox" id="noteform"><input id="note" placeholder="Note for the crew"><button>Save note</button></form>
+    <div id="actmsg" class="msg"></div>
+    <div id="detskel"></div>`;
+  box.dataset.victim = id;
+  const buttons = box.querySelectorAll('.actions button');
+  ACTIONS.forEach(([, , body], i) => { buttons[i].onclick = () => act(id, body); });
+  $('note').value = st.drafts.has(id) ? st.drafts.get(id) : (st.detail?.victim.note || '');
+  $('note').oninput = (e) => { st.drafts.set(id, e.target.value); };
+  $('noteform').onsubmit = (e) => { e.preventDefault(); act(id, { action: 'note', text: $('note').value }); };
+  $('closedet').onclick = () => { st.selected = null; st.detail = null; box.hidden = true; render(); };
+}
+
 function renderDetail(error) {
   const box = $('detail');
   const d = st.detail;
-  if (!d) { box.hidden = st.selected == null; if (error) box.innerHTML = `<p class="msg">${esc(error)}</p>`; return; }
+  if (!d) {
+    box.hidden = st.selected == null;
+    delete box.dataset.victim;
+    if (error) box.innerHTML = `<p class="msg">${esc(error)}</p>`;
+    return;
+  }
   const v = d.victim;
   box.hidden = false;
+  if (box.dataset.victim !== String(v.id)) buildDetail(box, v.id);
   const [a] = ellipse(v.covariance_xy);
   const ll = v.geodetic ? [v.geodetic.lat_deg, v.geodetic.lon_deg] : lonlat(v.position_enu[0], v.position_enu[1]);
   const ro = !!st.scrubbed;
-  const btn = (cls, label, body, current) => `<button class="${cls}${current ? ' current' : ''}" data-act='${JSON.stringify(body)}' ${ro ? 'disabled' : ''}>${label}</button>`;
-  box.innerHTML = `<h3><span>V${v.id} · <span style="color:${STATUS_COLOR[v.status]}">${STATUS_WORD[v.status]}</span></span><button id="closedet" aria-label="Close">✕</button></h3>
-    <dl>
+  setHtml($('dettitle'), `V${v.id} · <span style="color:${STATUS_COLOR[v.status]}">${STATUS_WORD[v.status]}</span>`);
+  setHtml($('detinfo'), `
       <dt>Position</dt><dd>E ${v.position_enu[0].toFixed(2)} m, N ${v.position_enu[1].toFixed(2)} m (±${fmtM(2 * a)} m, 2σ)</dd>
       ${ll ? `<dt>Lat/Lon</dt><dd>${ll[0].toFixed(6)}°, ${ll[1].toFixed(6)}°</dd>` : ''}
       <dt>Class</dt><dd>${esc(v.class)}${v.pose ? ` · ${v.pose.class} (${(v.pose.confidence * 100).toFixed(0)}%)` : ''}</dd>
@@ -392,24 +476,19 @@ function renderDetail(error) {
       <dt>First seen</dt><dd>${fmtTime(v.first_seen_ns)}</dd>
       <dt>Seen by</dt><dd>${esc(v.seen_by.join(', '))} · ${v.observations} obs · score ${v.score.toFixed(2)}</dd>
       <dt>Track</dt><dd>${d.history ? d.history.length : 0} points${d.live === false ? ' · lost' : ''}</dd>
-      ${v.note ? `<dt>Note</dt><dd>${esc(v.note)}</dd>` : ''}
-    </dl>
-    <div class="actions">
-      ${btn('confirm', 'Confirm', { action: 'confirm' }, v.status === 'confirmed')}
-      ${btn('rescued', 'Rescued', { action: 'rescued' }, v.status === 'rescued')}
-      ${btn('false_alarm', 'False alarm', { action: 'false_alarm' }, v.status === 'false_alarm')}
-      ${btn('prio-urgent', 'URGENT', { action: 'priority', priority: 'urgent' }, v.priority === 'urgent')}
-      ${btn('prio-priority', 'PRIORITY', { action: 'priority', priority: 'priority' }, v.priority === 'priority')}
-      ${btn('prio-routine', 'ROUTINE', { action: 'priority', priority: 'routine' }, v.priority === 'routine')}
-      ${v.status !== 'detected' ? btn('reopen', 'Reopen', { action: 'reopen' }, false) : ''}
-    </div>
-    <form class="notebox" id="noteform"><input id="note" placeholder="Note for the crew" value="${esc(st.drafts.has(v.id) ? st.drafts.get(v.id) : (v.note || ''))}" ${ro ? 'disabled' : ''}><button ${ro ? 'disabled' : ''}>Save note</button></form>
-    <div id="actmsg" class="msg"></div>
-    ${v.skeleton ? skeletonSvg(v.skeleton) : ''}`;
-  box.querySelectorAll('button[data-act]').forEach((b) => { b.onclick = () => act(v.id, JSON.parse(b.dataset.act)); });
-  $('note').oninput = (e) => { st.drafts.set(v.id, e.target.value); };
-  $('noteform').onsubmit = (e) => { e.preventDefault(); act(v.id, { action: 'note', text: $('note').value }); };
-  $('closedet').onclick = () => { st.selected = null; st.detail = null; box.hidden = true; render(); };
+      ${v.note ? `<dt>Note</dt><dd>${esc(v.note)}</dd>` : ''}`);
+  const buttons = box.querySelectorAll('.actions button');
+  ACTIONS.forEach(([cls, , , current], i) => {
+    const b = buttons[i];
+    b.classList.toggle('current', current(v));
+    b.disabled = ro;
+    if (cls === 'reopen') b.hidden = v.status === 'detected';
+  });
+  const note = $('note');
+  note.disabled = ro; $('noteform').querySelector('button').disabled = ro;
+  // Show the recorded note unless the crew member has an unsaved draft (or is typing one).
+  if (!st.drafts.has(v.id) && document.activeElement !== note) note.value = v.note || '';
+  setHtml($('detskel'), v.skeleton ? skeletonSvg(v.skeleton) : '');
 }
 
 function renderConn() {
@@ -420,8 +499,7 @@ function renderConn() {
 
 function render() {
   renderList();
-  // Do not rebuild the detail while the crew member is typing a note.
-  if (document.activeElement?.id !== 'note') renderDetail();
+  renderDetail();
   renderMap();
 }
 

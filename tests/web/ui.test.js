@@ -49,9 +49,16 @@ async function stopServer(signal = 'SIGKILL') {
   await done;
 }
 async function api(path) { const r = await fetch(`${base}/api/v1${path}`); assert.ok(r.ok, `${path}: ${r.status}`); return r.json(); }
+// Uncaught errors in the page fail the test that opened it (see closePages).
+const pageErrors = [];
+async function closePages(...pages) {
+  for (const p of pages) await p.context().close();
+  assert.deepEqual(pageErrors.splice(0), [], 'uncaught errors in the page');
+}
 async function newPage() {
   const ctx = await browser.newContext({ viewport: { width: 1024, height: 768 } }); // tablet, landscape
   const page = await ctx.newPage();
+  page.on('pageerror', (e) => pageErrors.push(`${e.message}\n${e.stack}`));
   await page.goto(base + '/');
   return page;
 }
@@ -82,7 +89,9 @@ test('victims from the simulated stream appear on the map where the API puts the
   // position the page was given (transform check, 1 cm) and, read back to back with the API,
   // lie within 0.5 m of where the API puts the victim (targets move ~0.6 m/s in the demo, so a
   // few tries absorb the push interval).
-  const readMarkers = () => page.$$eval('g.victim', (gs) => gs.map((g) => {
+  // Queried inside the page function, in one task: with $$eval a live push can redraw the map
+  // between the query and the function, and detached markers measure as zero-size boxes at 0,0.
+  const readMarkers = () => page.evaluate(() => [...document.querySelectorAll('g.victim')].map((g) => {
     const c = g.querySelector('circle.marker').getBoundingClientRect();
     const m = document.getElementById('map').getBoundingClientRect();
     const [x, y] = window.__sarmap.screenToWorld(c.x + c.width / 2 - m.x, c.y + c.height / 2 - m.y);
@@ -113,7 +122,7 @@ test('victims from the simulated stream appear on the map where the API puts the
   await page.click('#list li');
   await page.waitForSelector('#detail:not([hidden]) .actions');
   await page.screenshot({ path: join(ARTIFACTS, 'crew-ui.png') });
-  await page.context().close();
+  await closePages(page);
 });
 
 test('a crew action in one browser shows in another and survives a server restart', async () => {
@@ -151,5 +160,57 @@ test('a crew action in one browser shows in another and survives a server restar
   const after = (await api(`/victims/${id}`)).victim;
   assert.equal(after.status, 'confirmed');
   assert.equal(after.note, 'two people, one trapped');
-  await a.context().close(); await b.context().close();
+  await closePages(a, b);
+});
+
+test('a tap on a marker, a row or a button counts even when a live redraw falls between press and release', async () => {
+  const page = await newPage();
+  await page.waitForSelector('#conn.on', { timeout: 15000 });
+  await page.waitForSelector('#list li', { timeout: 20000 });
+  await page.waitForSelector('g.victim circle.marker');
+  const redraw = () => page.evaluate(() => window.__sarmap.render());
+  // Press, force the redraw a live push would do, release: the sequence that lost taps when each
+  // push rebuilt the markers, the rows and the detail.
+  const tapAcrossRedraw = async (box) => {
+    await page.mouse.move(box.x + box.width / 2, box.y + box.height / 2);
+    await page.mouse.down();
+    await redraw();
+    await page.mouse.up();
+  };
+  const shown = (vid) => page.waitForFunction((i) => !document.getElementById('detail').hidden &&
+    document.getElementById('dettitle')?.textContent.startsWith(`V${i} `), vid, { timeout: 5000 });
+
+  // Marker: after Fit, one on the map (not under a map control) whose centre is nearer to it than
+  // to any other marker by a margin (a tap picks the nearest marker centre within 22 px).
+  await page.click('#fit');
+  const target = await page.evaluate(() => {
+    const gs = [...document.querySelectorAll('g.victim')];
+    const map = document.getElementById('map');
+    const c = gs.map((g) => { const r = g.querySelector('circle.marker').getBoundingClientRect(); return [r.x + r.width / 2, r.y + r.height / 2, r]; });
+    for (const [i, g] of gs.entries()) {
+      const [x, y, r] = c[i];
+      const clear = c.every(([ox, oy], j) => j === i || Math.hypot(ox - x, oy - y) > 12);
+      if (clear && map.contains(document.elementFromPoint(x, y))) {
+        return { id: Number(g.dataset.id), box: { x: r.x, y: r.y, width: r.width, height: r.height } };
+      }
+    }
+    return gs.map((g, i) => `${g.dataset.id}@${c[i][0].toFixed(0)},${c[i][1].toFixed(0)}`).join(' ');
+  });
+  assert.equal(typeof target, 'object', `no victim marker clear of the others and of the controls: ${target}`);
+  await tapAcrossRedraw(target.box);
+  await shown(target.id);
+  await page.click('#closedet');
+
+  // Row, then a status button of its detail that changes the status (the earlier test may have
+  // confirmed this victim already).
+  const row = await page.$('#list li');
+  const rowId = Number(await row.getAttribute('data-victim-id'));
+  const next = (await row.getAttribute('data-status')) === 'confirmed' ? 'rescued' : 'confirmed';
+  await tapAcrossRedraw(await row.boundingBox());
+  await shown(rowId);
+  const button = next === 'confirmed' ? 'confirm' : 'rescued';
+  await tapAcrossRedraw(await page.$eval(`#detail button.${button}`, (b) => { const r = b.getBoundingClientRect(); return { x: r.x, y: r.y, width: r.width, height: r.height }; }));
+  await page.waitForSelector(`#list li[data-victim-id="${rowId}"][data-status="${next}"]`, { timeout: 10000 });
+  assert.equal((await api(`/victims/${rowId}`)).victim.status, next);
+  await closePages(page);
 });

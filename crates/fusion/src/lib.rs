@@ -821,6 +821,14 @@ impl Fusion {
             w.seen.insert(frame);
             return Ok(());
         }
+        if frame <= w.max_frame && stamp > w.newest_stamp {
+            // Frame numbers went back (or repeated) while time went forward: the camera or its
+            // agent restarted and counts from 0 again. This must come before the duplicate
+            // check, or every frame of a restarted agent (or of the built-in demo after a server
+            // restart on the same record) is refused until its count passes the old one.
+            w.seen.clear();
+            w.max_frame = frame;
+        }
         if w.seen.contains(&frame) {
             return Err((
                 "duplicate_frame",
@@ -835,11 +843,6 @@ impl Fusion {
                     (w.newest_stamp - stamp) as f64 * 1e-9
                 ),
             ));
-        }
-        if frame < w.max_frame && stamp > w.newest_stamp {
-            // Frame numbers went back while time went forward: the camera restarted.
-            w.seen.clear();
-            w.max_frame = frame;
         }
         if frame > w.max_frame && stamp < w.newest_stamp - late_ns {
             return Err((

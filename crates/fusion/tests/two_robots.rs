@@ -504,3 +504,55 @@ fn delayed_robot_within_the_reorder_window_is_fused_in_capture_order() {
         "history in capture order"
     );
 }
+
+#[test]
+fn a_restarted_agent_counting_frames_from_the_start_again_is_not_refused() {
+    // Halfway through, both agents restart: their frame numbers start again from 1 (where the
+    // stream began, so the first ones collide with numbers already received) while their stamps
+    // go on. Every frame must still count, as if numbering had never restarted.
+    let s = Scenario {
+        duration_s: 10.0,
+        ..Scenario::default()
+    };
+    let msgs = stream(&s);
+    let mut clean = Fusion::new(config()).unwrap();
+    run(&mut clean, &msgs);
+
+    let restart_at = T0 + 5_000_000_000;
+    let mut first_after: std::collections::HashMap<String, u64> = Default::default();
+    let renumbered: Vec<(Message, i64)> = msgs
+        .iter()
+        .map(|(m, recv)| match m {
+            Message::Detections(d) if d.stamp_ns >= restart_at => {
+                let base = *first_after.entry(d.robot.clone()).or_insert(d.frame);
+                let mut d = d.clone();
+                d.frame = d.frame - base + 1;
+                (Message::Detections(d), *recv)
+            }
+            _ => (m.clone(), *recv),
+        })
+        .collect();
+    assert!(first_after.values().all(|&b| b > 1), "{first_after:?}");
+    let mut restarted = Fusion::new(config()).unwrap();
+    run(&mut restarted, &renumbered);
+
+    for robot in ["drone", "ugv"] {
+        assert_eq!(
+            restarted.counters().rejected_for(robot, "duplicate_frame"),
+            0,
+            "{robot}: {:?}",
+            restarted.counters()
+        );
+    }
+    assert_eq!(clean.counters().localized, restarted.counters().localized);
+    assert_eq!(clean.victims(), restarted.victims());
+
+    // A frame sent again after the restart (same number, same stamp) is still a duplicate.
+    let again = renumbered
+        .iter()
+        .rev()
+        .find(|(m, _)| matches!(m, Message::Detections(d) if d.robot == "drone"))
+        .unwrap();
+    let err = restarted.ingest(&again.0, again.1).unwrap_err();
+    assert_eq!(err.reason, "duplicate_frame", "{err}");
+}
