@@ -42,8 +42,12 @@ fn fmt(m: Option<&MeanSd>, pct: bool) -> String {
 
 fn print_report(r: &ScenarioReport) {
     println!("{} ({} seeds)", r.scenario, r.seeds.len());
+    let several = r
+        .summary
+        .iter()
+        .any(|v| v.metrics.contains_key("false_victims"));
     println!(
-        "  {:<7} {:>18} {:>18} {:>18} {:>18} {:>18} {:>16} {:>10}",
+        "  {:<7} {:>18} {:>18} {:>18} {:>18} {:>18} {:>16} {:>10}{}",
         "robots",
         "RMSE/r",
         "extreme dev (m)",
@@ -51,12 +55,18 @@ fn print_report(r: &ScenarioReport) {
         "mean error (m)",
         "raw RMSE (m)",
         "GOSPA (m)",
-        "id sw"
+        "id sw",
+        if several {
+            format!(" {:>18} {:>8} {:>8}", "matched err (m)", "false", "missed")
+        } else {
+            String::new()
+        }
     );
+    let count = |m: Option<&MeanSd>| m.map_or("-".into(), |m| format!("{:.1}", m.mean));
     for v in &r.summary {
         let g = |k: &str| v.metrics.get(k);
         println!(
-            "  {:<7} {:>18} {:>18} {:>18} {:>18} {:>18} {:>16} {:>10}",
+            "  {:<7} {:>18} {:>18} {:>18} {:>18} {:>18} {:>16} {:>10}{}",
             v.variant,
             fmt(g("rmse_over_r"), true),
             fmt(g("extreme_m"), false),
@@ -64,7 +74,17 @@ fn print_report(r: &ScenarioReport) {
             fmt(g("mean_m"), false),
             fmt(g("raw_rmse_m"), false),
             fmt(g("gospa_m"), false),
-            g("id_switches").map_or("-".into(), |m| format!("{:.1}", m.mean)),
+            count(g("id_switches")),
+            if several {
+                format!(
+                    " {:>18} {:>8} {:>8}",
+                    fmt(g("matched_mean_m"), false),
+                    count(g("false_victims")),
+                    count(g("missed_people"))
+                )
+            } else {
+                String::new()
+            }
         );
     }
 }

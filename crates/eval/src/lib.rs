@@ -174,6 +174,14 @@ pub struct VariantScore {
     pub gospa_m: Option<f64>,
     /// Identity switches (several targets).
     pub id_switches: Option<usize>,
+    /// Several targets, the final map: mean error of the victims matched one-to-one to a person
+    /// (closer than 2 m, each at its last update), m. Unlike `mean_m`, false victims and
+    /// duplicates do not enter it; they are counted below.
+    pub matched_mean_m: Option<f64>,
+    /// Several targets, the final map: victims matched to no person (false or duplicate).
+    pub false_victims: Option<usize>,
+    /// Several targets, the final map: people matched by no victim.
+    pub missed_people: Option<usize>,
 }
 
 /// Measurement dump for external trackers (Stone Soup): the localized detections of one variant.
@@ -251,6 +259,9 @@ pub fn score(variant: &str, s: &Scenario, out: &FusionOutput, truth: &Truth) -> 
         raw_rmse_m: None,
         gospa_m: None,
         id_switches: None,
+        matched_mean_m: None,
+        false_victims: None,
+        missed_people: None,
     };
     let single = truth.targets.len() == 1;
     if let (true, Some(first)) = (single, truth.targets.keys().next()) {
@@ -349,9 +360,36 @@ pub fn score(variant: &str, s: &Scenario, out: &FusionOutput, truth: &Truth) -> 
             sc.mean_m = Some(e.mean);
             sc.extreme_m = Some(e.max);
         }
+        // The crew's question of the final map: which victims are people, how far off, and
+        // which victims and people are left over.
+        let d: Vec<Vec<f64>> = out
+            .victims
+            .iter()
+            .map(|v| {
+                truth
+                    .targets
+                    .keys()
+                    .map(|k| {
+                        truth
+                            .position_at(k, v.last_seen_ns)
+                            .map_or(f64::INFINITY, |q| {
+                                (q[0] - v.position_enu[0]).hypot(q[1] - v.position_enu[1])
+                            })
+                    })
+                    .collect()
+            })
+            .collect();
+        let pairs = metrics::match_within(&d, truth.targets.len(), MATCH_CUTOFF_M, 2.0);
+        sc.matched_mean_m = (!pairs.is_empty())
+            .then(|| pairs.iter().map(|p| p.2).sum::<f64>() / pairs.len() as f64);
+        sc.false_victims = Some(out.victims.len() - pairs.len());
+        sc.missed_people = Some(truth.targets.len() - pairs.len());
     }
     sc
 }
+
+/// Distance within which a victim on the final map counts as a given person (the GOSPA cut-off).
+pub const MATCH_CUTOFF_M: f64 = 2.0;
 
 /// Runs every variant of one generated run.
 pub fn evaluate_run(
@@ -481,7 +519,7 @@ pub fn summarize(runs: &[Vec<VariantScore>]) -> Vec<VariantSummary> {
             let col = |f: &dyn Fn(&VariantScore) -> Option<f64>| -> Vec<f64> {
                 runs.iter().filter_map(|r| r.get(i)).filter_map(f).collect()
             };
-            let fields: [Field; 10] = [
+            let fields: [Field; 13] = [
                 ("rmse_over_r", &|v| v.rmse_over_r),
                 ("rmse_m", &|v| v.rmse_m),
                 ("extreme_m", &|v| v.extreme_m),
@@ -492,6 +530,9 @@ pub fn summarize(runs: &[Vec<VariantScore>]) -> Vec<VariantSummary> {
                 ("gospa_m", &|v| v.gospa_m),
                 ("id_switches", &|v| v.id_switches.map(|x| x as f64)),
                 ("victims", &|v| Some(v.victims as f64)),
+                ("matched_mean_m", &|v| v.matched_mean_m),
+                ("false_victims", &|v| v.false_victims.map(|x| x as f64)),
+                ("missed_people", &|v| v.missed_people.map(|x| x as f64)),
             ];
             for (k, f) in fields {
                 if let Some(ms) = mean_sd(&col(f)) {

@@ -333,21 +333,44 @@ fn hungarian(cost: &[Vec<f64>], cols: usize) -> Vec<usize> {
 /// Pairs `(index in a, index in b, distance)` with distance < c from the assignment minimising
 /// Σ min(d, c)^p; pairs at the cut-off are not matches.
 fn cutoff_assignment(a: &[Point], b: &[Point], c: f64, p: f64) -> Vec<(usize, usize, f64)> {
-    if a.is_empty() || b.is_empty() {
+    let d: Vec<Vec<f64>> = a
+        .iter()
+        .map(|&x| b.iter().map(|&y| dist(x, y)).collect())
+        .collect();
+    match_within(&d, b.len(), c, p)
+}
+
+/// One-to-one matching of rows to columns of a distance matrix (`d[row][col]`, `cols` columns;
+/// non-finite = never matched) minimising Σ min(d, c)^p; returns `(row, col, d)` for the pairs
+/// closer than `c`.
+pub fn match_within(d: &[Vec<f64>], cols: usize, c: f64, p: f64) -> Vec<(usize, usize, f64)> {
+    let rows = d.len();
+    if rows == 0 || cols == 0 {
         return Vec::new();
     }
-    let swap = a.len() > b.len();
-    let (rows, cols) = if swap { (b, a) } else { (a, b) };
-    let cost: Vec<Vec<f64>> = rows
-        .iter()
-        .map(|&x| cols.iter().map(|&y| dist(x, y).min(c).powf(p)).collect())
+    let at = |i: usize, j: usize| {
+        let x = d[i][j];
+        if x.is_nan() { f64::INFINITY } else { x }
+    };
+    let swap = rows > cols;
+    let (nr, nc) = if swap { (cols, rows) } else { (rows, cols) };
+    let cost: Vec<Vec<f64>> = (0..nr)
+        .map(|i| {
+            (0..nc)
+                .map(|j| {
+                    let x = if swap { at(j, i) } else { at(i, j) };
+                    x.min(c).powf(p)
+                })
+                .collect()
+        })
         .collect();
-    let sol = hungarian(&cost, cols.len());
+    let sol = hungarian(&cost, nc);
     sol.iter()
         .enumerate()
         .filter_map(|(i, &j)| {
-            let d = dist(rows[i], cols[j]);
-            (d < c).then_some(if swap { (j, i, d) } else { (i, j, d) })
+            let (r, col) = if swap { (j, i) } else { (i, j) };
+            let x = at(r, col);
+            (x < c).then_some((r, col, x))
         })
         .collect()
 }
@@ -687,6 +710,22 @@ mod tests {
         assert!(close(s.mean_missed, 1.0, 1e-12));
         assert!(gospa(&[], &[], 0.0, 2.0).is_err());
         assert!(gospa(&[], &[], 1.0, 0.5).is_err());
+    }
+
+    #[test]
+    fn match_within_is_one_to_one_with_a_cutoff_either_way_round() {
+        // Three victims, two people: the greedy pair (1, 0) at 0.4 m would leave victim 0 to
+        // person 1 at 3 m, past the cut-off; the optimum pairs 0-0 and 1-1.
+        let d = vec![vec![0.5, 3.0], vec![0.4, 0.6], vec![5.0, f64::NAN]];
+        let mut m = match_within(&d, 2, 2.0, 2.0);
+        m.sort_by_key(|x| x.0);
+        assert_eq!(m, vec![(0, 0, 0.5), (1, 1, 0.6)]);
+        // Transposed: two people, three victims.
+        let t: Vec<Vec<f64>> = (0..2).map(|j| d.iter().map(|r| r[j]).collect()).collect();
+        let mut m = match_within(&t, 3, 2.0, 2.0);
+        m.sort_by_key(|x| x.0);
+        assert_eq!(m, vec![(0, 0, 0.5), (1, 1, 0.6)]);
+        assert!(match_within(&[vec![2.5]], 1, 2.0, 2.0).is_empty());
     }
 
     #[test]

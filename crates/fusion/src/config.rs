@@ -139,6 +139,15 @@ pub struct FusionConfig {
     /// Keep victims whose track was lost in `victims()` (frozen at the last state), so a crew
     /// never loses a victim because robots looked away. False alarms are never kept.
     pub keep_lost_victims: bool,
+    /// A newly confirmed track within this distance of a lost victim of its class is that
+    /// victim seen again (same id, crew status and note kept), m; 0 disables. Robots that sweep
+    /// (a drone's lawnmower) lose and find the same still person on every pass.
+    pub reacquire_radius_m: f64,
+    /// The re-identification radius grows by this much per second the victim was lost (m/s): an
+    /// injured person moves slowly if at all.
+    pub reacquire_speed_mps: f64,
+    /// Upper bound of the grown radius, m: beyond it two people are more likely than one.
+    pub reacquire_max_m: f64,
     /// Terrain grid: south-west corner x, y (m), cell size (m), rows, cols.
     pub terrain_grid: TerrainGridConfig,
     /// Refresh the terrain map at most this often, mission seconds (0: at every `advance`
@@ -224,6 +233,9 @@ impl Default for FusionConfig {
             raised_point: RaisedPoint::CentreCorrected,
             min_position_sigma_m: 0.10,
             keep_lost_victims: true,
+            reacquire_radius_m: 1.5,
+            reacquire_speed_mps: 0.2,
+            reacquire_max_m: 4.0,
             terrain_grid: TerrainGridConfig::default(),
             terrain_refresh_s: 1.0,
             localization_log: 4096,

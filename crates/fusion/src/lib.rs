@@ -221,6 +221,16 @@ pub enum FusionEvent {
         /// Robot that saw it.
         robot: String,
     },
+    /// A newly confirmed track was a lost victim seen again: the victim is live again under its
+    /// id (see `reacquire_radius_m`).
+    VictimReacquired {
+        /// Victim id.
+        id: u64,
+        /// Capture time of the confirming measurement.
+        stamp_ns: i64,
+        /// How long the victim had been unseen, s.
+        unseen_s: f64,
+    },
     /// A victim's track was deleted (kept on the map frozen when `keep_lost_victims`).
     VictimLost {
         /// Victim id.
@@ -320,6 +330,9 @@ struct VictimEntry {
     live: bool,
     crew: Crew,
     snapshot: Option<Victim>,
+    /// What earlier tracks of this victim contributed (first seen, observations, robots,
+    /// score), when it was reacquired.
+    earlier: Option<Victim>,
     history: VecDeque<(i64, [f64; 3])>,
     last_meta: Option<u64>,
     pose: Option<VictimPose>,
@@ -475,6 +488,9 @@ impl Fusion {
             ("max_future_s", cfg.max_future_s, 0.0),
             ("min_position_sigma_m", cfg.min_position_sigma_m, 0.0),
             ("terrain_refresh_s", cfg.terrain_refresh_s, 0.0),
+            ("reacquire_radius_m", cfg.reacquire_radius_m, 0.0),
+            ("reacquire_speed_mps", cfg.reacquire_speed_mps, 0.0),
+            ("reacquire_max_m", cfg.reacquire_max_m, 0.0),
         ] {
             if !(v.is_finite() && v >= min) {
                 return Err(cfg_err(field, v, "must be finite and >= 0"));
@@ -1537,6 +1553,21 @@ impl Fusion {
             match ev {
                 TrackEvent::Born { .. } => {}
                 TrackEvent::Confirmed { id, t } => {
+                    if let Some(vid) = self.reacquire(key, id, t) {
+                        lookup.1 = id;
+                        touched.insert(vid);
+                        let unseen_s = self
+                            .victims
+                            .get(&vid)
+                            .and_then(|e| e.earlier.as_ref())
+                            .map_or(0.0, |v| (to_ns(t) - v.last_seen_ns).max(0) as f64 * 1e-9);
+                        out.push(FusionEvent::VictimReacquired {
+                            id: vid,
+                            stamp_ns: to_ns(t),
+                            unseen_s,
+                        });
+                        continue;
+                    }
                     let vid = self.next_id;
                     self.next_id += 1;
                     self.ids.insert((key.to_owned(), id), vid);
@@ -1555,6 +1586,7 @@ impl Fusion {
                             live: true,
                             crew: Crew::default(),
                             snapshot: None,
+                            earlier: None,
                             history,
                             last_meta: None,
                             pose: None,
@@ -1637,6 +1669,49 @@ impl Fusion {
         self.log.get(i).filter(|l| l.seq == seq)
     }
 
+    /// Re-attaches a just-confirmed track to the nearest lost victim of its class within the
+    /// re-identification radius; returns the victim's id.
+    fn reacquire(&mut self, key: &str, id: TrackId, t: f64) -> Option<u64> {
+        if self.cfg.reacquire_radius_m <= 0.0 {
+            return None;
+        }
+        let track = self.trackers.get(key)?.track(id)?;
+        let (px, py) = (track.smoothed_position.x, track.smoothed_position.y);
+        let now = to_ns(t);
+        let vid = self
+            .victims
+            .iter()
+            .filter(|(_, e)| !e.live && e.class_key == key)
+            .filter_map(|(vid, e)| {
+                let s = e.snapshot.as_ref()?;
+                let unseen_s = (now - s.last_seen_ns).max(0) as f64 * 1e-9;
+                let r = (self.cfg.reacquire_radius_m + self.cfg.reacquire_speed_mps * unseen_s)
+                    .min(self.cfg.reacquire_max_m.max(self.cfg.reacquire_radius_m));
+                let d = (s.position_enu[0] - px).hypot(s.position_enu[1] - py);
+                (d <= r).then_some((*vid, d))
+            })
+            .min_by(|a, b| a.1.total_cmp(&b.1))?
+            .0;
+        let history: Vec<(i64, [f64; 3])> = track
+            .history
+            .iter()
+            .map(|(ht, x, y)| (to_ns(*ht), [*x, *y, self.height(*x, *y)]))
+            .collect();
+        let cap = self.cfg.tracker.history_len;
+        let e = self.victims.get_mut(&vid)?;
+        e.earlier = e.snapshot.clone();
+        e.track = id;
+        e.live = true;
+        let after = e.history.back().map_or(i64::MIN, |h| h.0);
+        e.history
+            .extend(history.into_iter().filter(|h| h.0 > after));
+        while e.history.len() > cap {
+            e.history.pop_front();
+        }
+        self.ids.insert((key.to_owned(), id), vid);
+        Some(vid)
+    }
+
     fn refresh_snapshot(&mut self, vid: u64) {
         let Some(entry) = self.victims.get(&vid) else {
             return;
@@ -1684,6 +1759,21 @@ impl Fusion {
             pose: None,
             skeleton: None,
             note: None,
+        };
+        let v = match &entry.earlier {
+            // Reacquired: the victim's record spans all its tracks.
+            Some(old) => {
+                let mut seen_by: BTreeSet<String> = old.seen_by.iter().cloned().collect();
+                seen_by.extend(v.seen_by.iter().cloned());
+                Victim {
+                    first_seen_ns: old.first_seen_ns.min(v.first_seen_ns),
+                    seen_by: seen_by.into_iter().collect(),
+                    observations: old.observations + v.observations,
+                    score: old.score.max(v.score),
+                    ..v
+                }
+            }
+            None => v,
         };
         if let Some(e) = self.victims.get_mut(&vid) {
             e.pose = pose;

@@ -556,3 +556,99 @@ fn a_restarted_agent_counting_frames_from_the_start_again_is_not_refused() {
     let err = restarted.ingest(&again.0, again.1).unwrap_err();
     assert_eq!(err.reason, "duplicate_frame", "{err}");
 }
+
+#[test]
+fn a_victim_lost_and_seen_again_keeps_its_id_and_crew_record() {
+    // Drone only, blind from 6 s to 14 s: longer than `max_coast_s`, so the track is deleted and
+    // a new one confirmed when the drone sees the ball again. The crew confirmed and annotated
+    // the victim before the gap; after it the map must show the same victim, not a second one.
+    let s = Scenario {
+        use_ground: false,
+        drone_blind: Some((6.0, 14.0)),
+        ..Scenario::default()
+    };
+    let msgs = stream(&s);
+    let feed = |cfg: FusionConfig| {
+        let mut f = Fusion::new(cfg).unwrap();
+        let mut events = Vec::new();
+        let mut acted = false;
+        for (m, recv) in &msgs {
+            let _ = f.ingest(m, *recv);
+            events.extend(f.advance(m.stamp_ns()));
+            if !acted && m.stamp_ns() > T0 + 4_000_000_000 {
+                let id = single_victim(&f);
+                for kind in [
+                    CrewActionKind::Confirm,
+                    CrewActionKind::Note("under the slab".into()),
+                ] {
+                    f.apply_crew_action(&CrewAction {
+                        victim: id,
+                        stamp_ns: m.stamp_ns(),
+                        author: "medic-1".into(),
+                        kind,
+                    })
+                    .unwrap();
+                }
+                acted = true;
+            }
+        }
+        events.extend(f.flush());
+        (f, events)
+    };
+    let count =
+        |ev: &[FusionEvent], pick: fn(&FusionEvent) -> bool| ev.iter().filter(|e| pick(e)).count();
+
+    let (f, events) = feed(config());
+    assert_eq!(
+        count(&events, |e| matches!(e, FusionEvent::VictimBorn { .. })),
+        1,
+        "{events:?}"
+    );
+    assert_eq!(
+        count(&events, |e| matches!(e, FusionEvent::VictimLost { .. })),
+        1
+    );
+    let unseen: Vec<f64> = events
+        .iter()
+        .filter_map(|e| match e {
+            FusionEvent::VictimReacquired { unseen_s, .. } => Some(*unseen_s),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(unseen.len(), 1, "{events:?}");
+    assert!((7.5..9.0).contains(&unseen[0]), "unseen {} s", unseen[0]);
+    let id = single_victim(&f);
+    let v = f.victim(id).unwrap();
+    assert_eq!(f.is_live(id), Some(true));
+    assert_eq!(v.status, VictimStatus::Confirmed);
+    assert_eq!(v.note.as_deref(), Some("under the slab"));
+    assert!(
+        v.first_seen_ns < T0 + 1_000_000_000,
+        "first seen kept: {}",
+        v.first_seen_ns
+    );
+    assert!(v.last_seen_ns > T0 + 19_000_000_000);
+    // Observations span both tracks: ~6 s before the gap and ~6 s after at 30 fps.
+    assert!(v.observations > 300, "{}", v.observations);
+    let q = ball_at([0.0, 0.0], 0.0, (v.last_seen_ns - T0) as f64 * 1e-9);
+    assert!((q.x - v.position_enu[0]).hypot(q.y - v.position_enu[1]) < 0.3);
+
+    // Re-identification off: the same stream gives a second victim and the crew's record stays
+    // with the first, lost one.
+    let (f, events) = feed(FusionConfig {
+        reacquire_radius_m: 0.0,
+        ..config()
+    });
+    assert_eq!(
+        count(&events, |e| matches!(e, FusionEvent::VictimBorn { .. })),
+        2
+    );
+    assert_eq!(
+        count(&events, |e| matches!(
+            e,
+            FusionEvent::VictimReacquired { .. }
+        )),
+        0
+    );
+    assert_eq!(f.victims().len(), 2);
+}

@@ -435,6 +435,7 @@ impl Tracker {
             .iter()
             .map(|&mj| ms[mj].covariance[(0, 0)])
             .fold(0.0, f64::max);
+        let cap = self.cfg.max_gate_distance_m;
         for (ti, id) in ids.iter().enumerate() {
             let Some(s) = self.tracks.get(id) else {
                 continue;
@@ -449,6 +450,9 @@ impl Tracker {
                 }
                 let m = &ms[mj];
                 let y = m.position - p;
+                if cap > 0.0 && y.norm_squared() > cap * cap {
+                    continue;
+                }
                 let (a, b, d) = (
                     pc[(0, 0)] + m.covariance[(0, 0)],
                     pc[(0, 1)] + m.covariance[(0, 1)],
@@ -924,26 +928,73 @@ mod tests {
             })
             .collect();
         let all: Vec<usize> = (0..ms.len()).collect();
-        let mut fast = tr.gate_pairs(&ids, &ms, &all);
-        let mut brute = Vec::new();
-        for (ti, id) in ids.iter().enumerate() {
-            for (mj, mm) in ms.iter().enumerate() {
-                let inn = tr.tracks[id].kf.innovation(&mm.position, &mm.covariance);
-                if inn.mahalanobis2 <= tr.gate {
-                    brute.push((ti, mj, inn.mahalanobis2));
+        // Without a distance bound, and with one tight enough to cut some gated pairs.
+        let mut counts = Vec::new();
+        for cap in [0.0, 1.0] {
+            tr.cfg.max_gate_distance_m = cap;
+            let mut fast = tr.gate_pairs(&ids, &ms, &all);
+            let mut brute = Vec::new();
+            for (ti, id) in ids.iter().enumerate() {
+                for (mj, mm) in ms.iter().enumerate() {
+                    let inn = tr.tracks[id].kf.innovation(&mm.position, &mm.covariance);
+                    let far = (mm.position - tr.tracks[id].kf.position()).norm() > cap;
+                    if inn.mahalanobis2 <= tr.gate && !(cap > 0.0 && far) {
+                        brute.push((ti, mj, inn.mahalanobis2));
+                    }
                 }
             }
+            fast.sort_by_key(|a| (a.0, a.1));
+            assert!(
+                brute.len() > if cap > 0.0 { 3 } else { 20 },
+                "the case exercises gating: {}",
+                brute.len()
+            );
+            assert_eq!(fast.len(), brute.len());
+            for (f, b) in fast.iter().zip(&brute) {
+                assert_eq!((f.0, f.1), (b.0, b.1));
+                assert!((f.2 - b.2).abs() < 1e-9 * b.2.max(1.0));
+            }
+            counts.push(brute.len());
         }
-        fast.sort_by_key(|a| (a.0, a.1));
         assert!(
-            brute.len() > 20,
-            "the case exercises gating: {}",
-            brute.len()
+            counts[1] < counts[0],
+            "the 1 m bound cuts pairs: {counts:?}"
         );
-        assert_eq!(fast.len(), brute.len());
-        for (f, b) in fast.iter().zip(&brute) {
-            assert_eq!((f.0, f.1), (b.0, b.1));
-            assert!((f.2 - b.2).abs() < 1e-9 * b.2.max(1.0));
-        }
+    }
+
+    #[test]
+    fn a_coasting_track_does_not_take_a_measurement_beyond_the_distance_bound() {
+        // A still target seen for 1 s, then unseen for 4 s: its gate has grown to metres. A
+        // clutter point 2.5 m away is inside the chi-square gate; with the 2 m bound it must
+        // give birth to a new track instead of pulling the old one.
+        let run = |cap: f64| {
+            let cfg = TrackerConfig {
+                max_gate_distance_m: cap,
+                ..TrackerConfig::default()
+            };
+            let mut tr = Tracker::new(cfg).unwrap();
+            for k in 0..10 {
+                let t = f64::from(k) * 0.1;
+                tr.push(m(t, 5.0, 5.0, 0.1, 0.0)).unwrap();
+                tr.advance_to(t).unwrap();
+            }
+            let id = *tr.tracks.keys().next().unwrap();
+            let before = tr.tracks[&id].kf.position();
+            tr.push(m(4.9, 7.5, 5.0, 0.1, 0.0)).unwrap();
+            tr.advance_to(5.5).unwrap();
+            (
+                (tr.tracks[&id].kf.position() - before).norm(),
+                tr.tracks.len(),
+            )
+        };
+        let (moved_free, n_free) = run(0.0);
+        let (moved_capped, n_capped) = run(2.0);
+        assert!(
+            moved_free > 1.0,
+            "unbounded: the clutter pulled the track {moved_free} m"
+        );
+        assert_eq!(n_free, 1);
+        assert!(moved_capped < 0.05, "bounded: moved {moved_capped} m");
+        assert_eq!(n_capped, 2, "the far point starts its own track");
     }
 }

@@ -247,6 +247,10 @@ pub struct TrackerConfig {
     pub ema_alpha: f64,
     /// Gate probability for the chi-square test on the innovation (2 dof).
     pub gate_probability: f64,
+    /// A measurement further than this from a track's predicted position (m) is never
+    /// associated with it, whatever the covariances say; 0 = no limit. A track coasting for
+    /// seconds has a gate many metres wide, and without this bound it took in clutter far away.
+    pub max_gate_distance_m: f64,
     /// Confirmation: hits needed (M) ...
     pub confirm_hits: u32,
     /// ... within the last N scans of one source.
@@ -275,6 +279,7 @@ impl Default for TrackerConfig {
             initial_velocity_std: 1.0,
             ema_alpha: 0.5,
             gate_probability: 0.9973,
+            max_gate_distance_m: 3.0,
             confirm_hits: 4,
             confirm_window: 6,
             delete_min_hits: 1,
@@ -319,6 +324,7 @@ impl TrackerConfig {
         pos("source_timeout_s", self.source_timeout_s)?;
         nonneg("independence_margin_m", self.independence_margin_m)?;
         nonneg("process_noise_psd", self.process_noise_psd)?;
+        nonneg("max_gate_distance_m", self.max_gate_distance_m)?;
         pos("initial_velocity_std", self.initial_velocity_std)?;
         pos("max_coast_s", self.max_coast_s)?;
         pos("tentative_max_coast_s", self.tentative_max_coast_s)?;
