@@ -62,3 +62,38 @@ fn a_recording_of_a_run_replayed_through_fusion_gives_the_same_map() {
         assert_eq!(replayed.rejected, direct.rejected);
     }
 }
+
+#[test]
+fn the_final_disaster_map_is_scored_person_by_person() {
+    // 40 s of the disaster site, drone alone: it has flown over some people by then. Every
+    // victim is either matched to a person or counted false, every person matched or missed,
+    // and the matched victims are close (the drone localizes to well under a metre).
+    let mut s = short("disaster-site", 40.0);
+    s.markers.retain(|m| m.drop_s < s.duration_s);
+    let run = s.generate(0).unwrap();
+    let res = evaluate_run(&s, &run).unwrap();
+    let people = s.targets.len();
+    for (v, _) in &res {
+        let (f, m) = (v.false_victims.unwrap(), v.missed_people.unwrap());
+        let matched = people - m;
+        assert_eq!(v.victims, matched + f, "{v:?}");
+        if matched > 0 {
+            assert!(
+                v.matched_mean_m.unwrap() < sarmap_eval::MATCH_CUTOFF_M,
+                "{v:?}"
+            );
+        }
+    }
+    for (v, _) in &res {
+        eprintln!(
+            "{} victims {} matched {:?} false {:?} missed {:?}",
+            v.variant, v.victims, v.matched_mean_m, v.false_victims, v.missed_people
+        );
+    }
+    let drone = &res.iter().find(|(v, _)| v.variant == "drone").unwrap().0;
+    assert!(
+        drone.missed_people.unwrap() < people,
+        "drone found nobody: {drone:?}"
+    );
+    assert!(drone.matched_mean_m.unwrap() < 1.0, "{drone:?}");
+}
