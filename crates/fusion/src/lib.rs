@@ -1553,14 +1553,8 @@ impl Fusion {
             match ev {
                 TrackEvent::Born { .. } => {}
                 TrackEvent::Confirmed { id, t } => {
-                    if let Some(vid) = self.reacquire(key, id, t) {
-                        lookup.1 = id;
+                    if let Some((vid, unseen_s)) = self.reacquire(key, id, t) {
                         touched.insert(vid);
-                        let unseen_s = self
-                            .victims
-                            .get(&vid)
-                            .and_then(|e| e.earlier.as_ref())
-                            .map_or(0.0, |v| (to_ns(t) - v.last_seen_ns).max(0) as f64 * 1e-9);
                         out.push(FusionEvent::VictimReacquired {
                             id: vid,
                             stamp_ns: to_ns(t),
@@ -1670,15 +1664,15 @@ impl Fusion {
     }
 
     /// Re-attaches a just-confirmed track to the nearest lost victim of its class within the
-    /// re-identification radius; returns the victim's id.
-    fn reacquire(&mut self, key: &str, id: TrackId, t: f64) -> Option<u64> {
+    /// re-identification radius; returns the victim's id and how long it was unseen (s).
+    fn reacquire(&mut self, key: &str, id: TrackId, t: f64) -> Option<(u64, f64)> {
         if self.cfg.reacquire_radius_m <= 0.0 {
             return None;
         }
         let track = self.trackers.get(key)?.track(id)?;
         let (px, py) = (track.smoothed_position.x, track.smoothed_position.y);
         let now = to_ns(t);
-        let vid = self
+        let (vid, _, unseen_s) = self
             .victims
             .iter()
             .filter(|(_, e)| !e.live && e.class_key == key)
@@ -1688,10 +1682,9 @@ impl Fusion {
                 let r = (self.cfg.reacquire_radius_m + self.cfg.reacquire_speed_mps * unseen_s)
                     .min(self.cfg.reacquire_max_m.max(self.cfg.reacquire_radius_m));
                 let d = (s.position_enu[0] - px).hypot(s.position_enu[1] - py);
-                (d <= r).then_some((*vid, d))
+                (d <= r).then_some((*vid, d, unseen_s))
             })
-            .min_by(|a, b| a.1.total_cmp(&b.1))?
-            .0;
+            .min_by(|a, b| a.1.total_cmp(&b.1))?;
         let history: Vec<(i64, [f64; 3])> = track
             .history
             .iter()
@@ -1709,7 +1702,7 @@ impl Fusion {
             e.history.pop_front();
         }
         self.ids.insert((key.to_owned(), id), vid);
-        Some(vid)
+        Some((vid, unseen_s))
     }
 
     fn refresh_snapshot(&mut self, vid: u64) {
