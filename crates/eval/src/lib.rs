@@ -336,23 +336,43 @@ pub fn score(variant: &str, s: &Scenario, out: &FusionOutput, truth: &Truth) -> 
         sc.n = steps.len();
         sc.gospa_m = opt(metrics::gospa_series(&steps, 2.0, 2.0)).map(|g| g.mean);
         sc.id_switches = opt(metrics::identity_switches(&lsteps, 2.0)).map(|r| r.switches);
-        // Mean error of each victim to its nearest truth at its last update.
-        let errs: Vec<(metrics::Point, metrics::Point)> = out
+        // Every person's position at each victim's last update (None where the truth has no
+        // sample then), and the distances to it: both scores below read them.
+        let people_at: Vec<Vec<Option<metrics::Point>>> = out
             .victims
             .iter()
-            .filter_map(|v| {
+            .map(|v| {
                 truth
                     .targets
                     .keys()
-                    .filter_map(|k| truth.position_at(k, v.last_seen_ns))
-                    .map(|q| [q[0], q[1]])
-                    .min_by(|a, b| {
-                        let d = |q: &[f64; 2]| {
+                    .map(|k| truth.position_at(k, v.last_seen_ns).map(|q| [q[0], q[1]]))
+                    .collect()
+            })
+            .collect();
+        let d: Vec<Vec<f64>> = people_at
+            .iter()
+            .zip(&out.victims)
+            .map(|(ps, v)| {
+                ps.iter()
+                    .map(|q| {
+                        q.map_or(f64::INFINITY, |q| {
                             (q[0] - v.position_enu[0]).hypot(q[1] - v.position_enu[1])
-                        };
-                        d(a).total_cmp(&d(b))
+                        })
                     })
-                    .map(|q| ([v.position_enu[0], v.position_enu[1]], q))
+                    .collect()
+            })
+            .collect();
+        // Mean error of each victim to its nearest truth at its last update.
+        let errs: Vec<(metrics::Point, metrics::Point)> = people_at
+            .iter()
+            .zip(&d)
+            .zip(&out.victims)
+            .filter_map(|((ps, ds), v)| {
+                ps.iter()
+                    .zip(ds)
+                    .filter_map(|(q, dq)| q.map(|q| (q, *dq)))
+                    .min_by(|a, b| a.1.total_cmp(&b.1))
+                    .map(|(q, _)| ([v.position_enu[0], v.position_enu[1]], q))
             })
             .collect();
         if let Some(e) = opt(metrics::position_errors(&errs)) {
@@ -362,23 +382,6 @@ pub fn score(variant: &str, s: &Scenario, out: &FusionOutput, truth: &Truth) -> 
         }
         // The crew's question of the final map: which victims are people, how far off, and
         // which victims and people are left over.
-        let d: Vec<Vec<f64>> = out
-            .victims
-            .iter()
-            .map(|v| {
-                truth
-                    .targets
-                    .keys()
-                    .map(|k| {
-                        truth
-                            .position_at(k, v.last_seen_ns)
-                            .map_or(f64::INFINITY, |q| {
-                                (q[0] - v.position_enu[0]).hypot(q[1] - v.position_enu[1])
-                            })
-                    })
-                    .collect()
-            })
-            .collect();
         let pairs = metrics::match_within(&d, truth.targets.len(), MATCH_CUTOFF_M, 2.0);
         sc.matched_mean_m = (!pairs.is_empty())
             .then(|| pairs.iter().map(|p| p.2).sum::<f64>() / pairs.len() as f64);
