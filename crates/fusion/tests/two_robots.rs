@@ -274,8 +274,9 @@ fn bad_messages() -> Vec<(Message, i64, &'static str)> {
     ]
 }
 
-#[test]
-fn bad_messages_are_counted_and_change_nothing() {
+/// The default two-robot stream for 10 s, and the map fusion makes of it untouched: the
+/// reference the bad-input and restart tests compare against.
+fn ten_seconds_and_their_clean_map() -> (Vec<(Message, i64)>, Fusion) {
     let s = Scenario {
         duration_s: 10.0,
         ..Scenario::default()
@@ -283,6 +284,12 @@ fn bad_messages_are_counted_and_change_nothing() {
     let msgs = stream(&s);
     let mut clean = Fusion::new(config()).unwrap();
     run(&mut clean, &msgs);
+    (msgs, clean)
+}
+
+#[test]
+fn bad_messages_are_counted_and_change_nothing() {
+    let (msgs, clean) = ten_seconds_and_their_clean_map();
 
     let mut dirty = Fusion::new(config()).unwrap();
     let bad = bad_messages();
@@ -510,13 +517,7 @@ fn a_restarted_agent_counting_frames_from_the_start_again_is_not_refused() {
     // Halfway through, both agents restart: their frame numbers start again from 1 (where the
     // stream began, so the first ones collide with numbers already received) while their stamps
     // go on. Every frame must still count, as if numbering had never restarted.
-    let s = Scenario {
-        duration_s: 10.0,
-        ..Scenario::default()
-    };
-    let msgs = stream(&s);
-    let mut clean = Fusion::new(config()).unwrap();
-    run(&mut clean, &msgs);
+    let (msgs, clean) = ten_seconds_and_their_clean_map();
 
     let restart_at = T0 + 5_000_000_000;
     let mut first_after: std::collections::HashMap<String, u64> = Default::default();
