@@ -28,7 +28,7 @@ const st = {
   // "confirm, urgent, save note" cannot be applied out of order or answered with a stale victim.
   actions: Promise.resolve(),
 };
-window.__sarmap = { state: st, worldToScreen, screenToWorld, render: () => render() };
+window.__sarmap = { state: st, worldToScreen, screenToWorld, render };
 
 const $ = (id) => document.getElementById(id);
 const svg = $('map');
@@ -154,9 +154,8 @@ async function loadDetail(id) {
 function act(id, body) {
   const msg = $('actmsg');
   if (msg) msg.textContent = 'sending…';
-  const done = st.actions.then(() => sendAction(id, body));
-  st.actions = done.catch(() => {});
-  return done;
+  // sendAction reports its own failures on the page; the catch keeps the queue going whatever.
+  st.actions = st.actions.then(() => sendAction(id, body)).catch(() => {});
 }
 async function sendAction(id, body) {
   try {
@@ -171,8 +170,7 @@ async function sendAction(id, body) {
     if (body.action === 'note' && st.drafts.get(id) === body.text) st.drafts.delete(id);
     render();
     const m2 = $('actmsg'); if (m2) m2.textContent = 'recorded';
-    return true;
-  } catch (e) { const m2 = $('actmsg'); if (m2) m2.textContent = `not recorded: ${e.message}`; return false; }
+  } catch (e) { const m2 = $('actmsg'); if (m2) m2.textContent = `not recorded: ${e.message}`; }
 }
 
 // ---------- map ----------
@@ -318,8 +316,9 @@ function victimAt(px, py) {
   return best;
 }
 svg.addEventListener('pointerdown', (e) => {
-  svg.setPointerCapture(e.pointerId); pointers.set(e.pointerId, mapPoint(e));
-  tap = pointers.size === 1 ? { id: e.pointerId, at: mapPoint(e) } : null;
+  const at = mapPoint(e);
+  svg.setPointerCapture(e.pointerId); pointers.set(e.pointerId, at);
+  tap = pointers.size === 1 ? { id: e.pointerId, at } : null;
 });
 svg.addEventListener('pointerup', (e) => {
   if (!tap || tap.id !== e.pointerId) return;
@@ -445,7 +444,6 @@ function buildDetail(box, id) {
   box.dataset.victim = id;
   const buttons = box.querySelectorAll('.actions button');
   ACTIONS.forEach(([, , body], i) => { buttons[i].onclick = () => act(id, body); });
-  $('note').value = st.drafts.has(id) ? st.drafts.get(id) : (st.detail?.victim.note || '');
   $('note').oninput = (e) => { st.drafts.set(id, e.target.value); };
   $('noteform').onsubmit = (e) => { e.preventDefault(); act(id, { action: 'note', text: $('note').value }); };
   $('closedet').onclick = () => { st.selected = null; st.detail = null; box.hidden = true; render(); };
@@ -486,8 +484,9 @@ function renderDetail(error) {
   });
   const note = $('note');
   note.disabled = ro; $('noteform').querySelector('button').disabled = ro;
-  // Show the recorded note unless the crew member has an unsaved draft (or is typing one).
-  if (!st.drafts.has(v.id) && document.activeElement !== note) note.value = v.note || '';
+  // The unsaved draft if there is one, else the recorded note; never under the typing finger.
+  const shown = st.drafts.has(v.id) ? st.drafts.get(v.id) : (v.note || '');
+  if (document.activeElement !== note && note.value !== shown) note.value = shown;
   setHtml($('detskel'), v.skeleton ? skeletonSvg(v.skeleton) : '');
 }
 
