@@ -75,6 +75,22 @@ pub struct ClassConfig {
     pub size_sigma_rel: f64,
     /// Where the localized point sits.
     pub reference_height: ReferenceHeight,
+    /// What the size measures on the box (the pinhole range rule).
+    #[serde(default)]
+    pub shape: ObjectShape,
+}
+
+/// How a class's real size shows on its box, for the size-based (pinhole) range.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ObjectShape {
+    /// `size_m` is the larger box side's physical extent (objects of unequal sides).
+    #[default]
+    Box,
+    /// `size_m` is a sphere's diameter: both box sides measure it, so their angular sizes are
+    /// averaged (the larger of two noisy sides is biased up) and the range is taken from the
+    /// angle subtended (pixel size grows off the optical axis).
+    Sphere,
 }
 
 fn default_size_sigma_rel() -> f64 {
@@ -194,18 +210,21 @@ pub fn default_classes() -> Vec<ClassConfig> {
             size_m: 1.70,
             size_sigma_rel: 0.05,
             reference_height: ReferenceHeight::Person,
+            shape: ObjectShape::Box,
         },
         ClassConfig {
             name: "sports ball".into(),
             size_m: 0.21,
             size_sigma_rel: 0.03,
             reference_height: ReferenceHeight::CentreAboveGround(0.105),
+            shape: ObjectShape::Sphere,
         },
         ClassConfig {
             name: "backpack".into(),
             size_m: 0.5,
             size_sigma_rel: 0.2,
             reference_height: ReferenceHeight::Feet,
+            shape: ObjectShape::Box,
         },
     ]
 }

@@ -29,7 +29,7 @@ use sarmap_tracking::{TrackEvent, TrackId, Tracker, TrackingError};
 use serde::{Deserialize, Serialize};
 
 pub use config::{
-    ClassConfig, FusionConfig, RaisedPoint, ReferenceHeight, RobotConfig, RobotKind,
+    ClassConfig, FusionConfig, ObjectShape, RaisedPoint, ReferenceHeight, RobotConfig, RobotKind,
     TerrainGridConfig, default_classes,
 };
 pub use localize::{Estimate2, Method};
@@ -129,6 +129,20 @@ pub struct RobotCounters {
     pub accepted: BTreeMap<String, u64>,
     /// Rejected messages per reason label.
     pub rejected: BTreeMap<String, u64>,
+    /// Detections of accepted frames not placed on the map, per reason label.
+    #[serde(default)]
+    pub dropped: BTreeMap<String, u64>,
+}
+
+/// The first detection of a robot dropped for a reason (the server logs each once).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DropNotice {
+    /// Robot.
+    pub robot: String,
+    /// Stable reason label (docs/protocol.md lists them with what to change).
+    pub reason: &'static str,
+    /// The first case's values.
+    pub detail: String,
 }
 
 /// Running counters, never reset.
@@ -158,6 +172,14 @@ impl Counters {
         self.robots
             .get(robot)
             .map_or(0, |r| r.accepted.values().sum())
+    }
+    /// Detections of one robot dropped for one reason.
+    pub fn dropped_for(&self, robot: &str, reason: &str) -> u64 {
+        self.robots
+            .get(robot)
+            .and_then(|r| r.dropped.get(reason))
+            .copied()
+            .unwrap_or(0)
     }
     /// Rejections of one robot for one reason.
     pub fn rejected_for(&self, robot: &str, reason: &str) -> u64 {
@@ -360,6 +382,8 @@ pub struct Fusion {
     markers: BTreeMap<String, f64>,
     ranges: BTreeMap<(String, String), (f64, f64)>,
     newest_ns: i64,
+    /// First drops per (robot, reason) not yet taken by [`Fusion::take_drop_notices`].
+    drop_notices: Vec<DropNotice>,
 }
 
 fn cfg_err(field: &str, value: impl std::fmt::Display, reason: impl Into<String>) -> FusionError {
@@ -411,7 +435,12 @@ fn camera_entry(info: &CameraInfo) -> Result<CameraEntry, String> {
     let homography = match info.ground_homography {
         Some(rows) => {
             let m = nalgebra::Matrix3::from_row_slice(&rows.concat());
-            Some(Homography::from_matrix(m).map_err(|e| format!("ground_homography: {e}"))?)
+            // Calibration tools hand over any scale and sign (OpenCV: h33 = 1); the "in front
+            // of the camera" test needs the physical one.
+            Some(
+                Homography::pixel_to_ground_oriented(m)
+                    .map_err(|e| format!("ground_homography: {e}"))?,
+            )
         }
         None => None,
     };
@@ -587,6 +616,7 @@ impl Fusion {
             next_id: 1,
             seq: 0,
             log: VecDeque::new(),
+            drop_notices: Vec::new(),
             counters: Counters::default(),
             completer: RuleCompleter::new(RuleTable::affine(), "affine rules"),
             grid,
@@ -614,12 +644,29 @@ impl Fusion {
         }
     }
 
-    fn skip(&mut self, reason: &str) {
+    /// Counts a dropped detection by robot and reason; the first of each pair is kept as a
+    /// notice for the operator's log (the detail is built only then: this runs per detection).
+    fn skip(&mut self, robot: &str, reason: &'static str, detail: impl FnOnce() -> String) {
         *self
             .counters
             .detections_skipped
             .entry(reason.to_owned())
             .or_insert(0) += 1;
+        let rc = self.counters.robots.entry(robot.to_owned()).or_default();
+        let n = rc.dropped.entry(reason.to_owned()).or_insert(0);
+        *n += 1;
+        if *n == 1 {
+            self.drop_notices.push(DropNotice {
+                robot: robot.to_owned(),
+                reason,
+                detail: detail(),
+            });
+        }
+    }
+
+    /// Takes the notices of first drops since the last call (robot, reason, first case).
+    pub fn take_drop_notices(&mut self) -> Vec<DropNotice> {
+        std::mem::take(&mut self.drop_notices)
     }
 
     fn fail(&mut self, method: &str) {
@@ -910,17 +957,22 @@ impl Fusion {
         };
         for d in &f.detections {
             let Some(class) = self.classes.get(&d.class).cloned() else {
-                self.skip("unknown_class");
+                self.skip(&f.robot, "unknown_class", || {
+                    format!("class {:?} is not in [[fusion.classes]]", d.class)
+                });
                 out.skipped += 1;
                 continue;
             };
             if d.score < self.cfg.min_score {
-                self.skip("low_score");
+                let min = self.cfg.min_score;
+                self.skip(&f.robot, "low_score", || {
+                    format!("score {} of {:?} is below min_score {min}", d.score, d.class)
+                });
                 out.skipped += 1;
                 continue;
             }
             match self.localize(f, d, &class, &cam, kind, body.as_ref()) {
-                Some(loc) => {
+                Ok(loc) => {
                     let m = sarmap_tracking::Measurement {
                         t: to_s(loc.stamp_ns),
                         source: f.robot.as_str().into(),
@@ -958,13 +1010,15 @@ impl Fusion {
                                 TrackingError::BufferFull { .. } => "tracker_buffer_full",
                                 _ => "tracker_invalid",
                             };
-                            self.skip(reason);
+                            self.skip(&f.robot, reason, || e.to_string());
                             out.skipped += 1;
                         }
                     }
                 }
-                None => {
-                    self.skip("localization_failed");
+                Err((reason, detail)) => {
+                    self.skip(&f.robot, reason, || {
+                        format!("{} in frame {} of {}: {detail}", d.class, f.frame, f.camera)
+                    });
                     out.skipped += 1;
                 }
             }
@@ -1211,6 +1265,20 @@ impl Fusion {
                 .map_or(Point2::new(cx, cy), |(x, y)| Point2::new(x, y));
             return Some((est.distance_m, est.sigma_m, centre));
         }
+        if class.shape == ObjectShape::Sphere {
+            let sides = [
+                (Point2::new(b.x_min, cy), Point2::new(b.x_max, cy)),
+                (Point2::new(cx, b.y_min), Point2::new(cx, b.y_max)),
+            ];
+            let (range, theta) = localize::sphere_range(cam, class.size_m, sides)?;
+            let ray = cam.pixel_to_ray(&Point2::new(cx, cy)).ok()?;
+            // Mean of two sides, each with its own box noise.
+            let side_px = theta * cam.focal_px();
+            let sigma_px = self.cfg.pixel_sigma.hypot(self.cfg.box_sigma_rel * side_px);
+            let rel = class.size_sigma_rel.hypot(sigma_px / side_px);
+            let depth = range * ray.z;
+            return Some((depth, depth * rel, Point2::new(cx, cy)));
+        }
         // Object: the larger box side in ideal pixels (undistort the side midpoints).
         let u = |x: f64, y: f64| cam.undistort_pixel(&Point2::new(x, y)).ok();
         let (l, r, t, bt) = (
@@ -1227,6 +1295,96 @@ impl Fusion {
         Some((depth, depth * rel, Point2::new(cx, cy)))
     }
 
+    /// Homography estimate of the reference point; a raised point needs the camera centre.
+    fn by_homography(
+        &mut self,
+        h: &Homography,
+        cam: &CameraEntry,
+        cam_to_world: Option<&Isometry3<f64>>,
+        reference: &Reference,
+        sigma_px: f64,
+    ) -> Result<Estimate2, localize::Refusal> {
+        if reference.raised_m > 0.0 {
+            if let Some(c) = cam_to_world {
+                return localize::by_homography_raised(
+                    h,
+                    &reference.px,
+                    sigma_px,
+                    &Point3::from(c.translation.vector),
+                    &(c.rotation * nalgebra::Vector3::z()),
+                    cam.ground_z,
+                    reference.raised_m,
+                    reference.raised_sigma_m,
+                );
+            }
+            // No camera centre: the floor point, biased outward by r·d/h, is all there is.
+            self.fail("raised_point_correction");
+        }
+        localize::by_homography(h, &reference.px, sigma_px)
+    }
+
+    /// Ray-cast estimate over the terrain map (flat prior elsewhere), and the ground height used.
+    fn by_ray_cast(
+        &self,
+        f: &DetectionFrame,
+        cam: &CameraEntry,
+        pose: &Isometry3<f64>,
+        cov: Option<&[f64; 36]>,
+        reference: &Reference,
+        sigma_px: f64,
+    ) -> Result<(Estimate2, f64), localize::Refusal> {
+        // Flat ground at the configured height, or at the ground the robot measured below it.
+        let prior = self
+            .ground_below(&f.robot, f.stamp_ns)
+            .unwrap_or(self.grid.config().prior_z);
+        // March the ray over the terrain map (where it has data; the flat prior elsewhere).
+        // A point r above the ground meets terrain + r: march from an origin lowered by r.
+        let mut z = prior;
+        let mut zsig: f64 = 0.0;
+        if self.counters.terrain_samples > 0 {
+            let c2w = pose * cam.cam_to_body;
+            if let Ok(ray) = cam.model.pixel_to_ray(&reference.px) {
+                let dir = nalgebra::Unit::new_normalize(c2w.rotation * ray.into_inner());
+                let origin = Point3::from(
+                    c2w.translation.vector - nalgebra::Vector3::z() * reference.raised_m,
+                );
+                if let Ok(Some((_, hs))) = self.grid.intersect_ray(&origin, &dir, MAX_RAY_RANGE_M)
+                    && hs.source == sarmap_terrain::HeightSource::Map
+                {
+                    z = hs.z;
+                    zsig = hs.sigma;
+                }
+            }
+        }
+        localize::by_ray_cast(
+            &cam.model,
+            pose,
+            &cam.cam_to_body,
+            cov,
+            &reference.px,
+            sigma_px,
+            z + reference.raised_m,
+            zsig.hypot(reference.raised_sigma_m),
+        )
+        .map(|e| (e, z))
+        .ok_or_else(|| {
+            (
+                "ray_misses_ground",
+                format!(
+                    "the ray through ({:.1}, {:.1}) meets no ground {:.2} m up ahead of the camera",
+                    reference.px.x,
+                    reference.px.y,
+                    z + reference.raised_m
+                ),
+            )
+        })
+    }
+
+    /// Places one detection on the ground: a geometric estimate (calibrated homography, or a ray
+    /// cast from the robot pose) and, for robots that range by size, the pinhole range along the
+    /// bearing, fused by information. Either alone is enough: a low camera whose reference
+    /// plane is edge-on keeps the range estimate, a detection whose size is unusable keeps the
+    /// geometric one. The refusal names why neither worked.
     fn localize(
         &mut self,
         f: &DetectionFrame,
@@ -1235,7 +1393,7 @@ impl Fusion {
         cam: &CameraEntry,
         kind: RobotKind,
         body: Option<&(Isometry3<f64>, Option<[f64; 36]>)>,
-    ) -> Option<Localized> {
+    ) -> Result<Localized, localize::Refusal> {
         let person = if class.reference_height == ReferenceHeight::Person {
             self.person(d)
         } else {
@@ -1249,116 +1407,69 @@ impl Fusion {
             .hypot(self.cfg.box_sigma_rel * (b.width() * b.height()).sqrt());
         // Camera pose: the robot's pose when known, else the homography's own.
         let cam_to_world = body.map(|(p, _)| p * cam.cam_to_body).or(cam.h_pose);
-        let mut method;
-        let mut est;
-        let mut ground_z;
-        if let Some(h) = &cam.homography {
-            method = Method::Homography;
-            ground_z = cam.ground_z;
-            let Some(mut e) = localize::by_homography(h, &reference.px, sigma_px) else {
-                self.fail("homography");
-                return None;
-            };
-            if reference.raised_m > 0.0 {
-                match cam_to_world.and_then(|c| {
-                    localize::correct_raised(
-                        &e.p,
-                        &Point3::from(c.translation.vector),
-                        cam.ground_z,
-                        reference.raised_m,
-                    )
-                }) {
-                    Some((p, k)) => {
-                        // dp/dr = -(p_floor - C) / h: the height's own uncertainty acts along the bearing.
-                        let off = (e.p - p) / reference.raised_m;
-                        e.p = p;
-                        e.cov *= k * k;
-                        e.cov += off * off.transpose() * reference.raised_sigma_m.powi(2);
-                    }
-                    None => self.fail("raised_point_correction"),
-                }
-            }
-            est = e;
+        let geometric = if let Some(h) = &cam.homography {
+            self.by_homography(h, cam, cam_to_world.as_ref(), &reference, sigma_px)
+                .map(|e| (e, Method::Homography, cam.ground_z))
         } else if let Some((pose, cov)) = body {
-            method = Method::RayCast;
-            // Flat ground at the configured height, or at the ground the robot measured below it.
-            let prior = self
-                .ground_below(&f.robot, f.stamp_ns)
-                .unwrap_or(self.grid.config().prior_z);
-            // March the ray over the terrain map (where it has data; the flat prior elsewhere).
-            // A point r above the ground meets terrain + r: march from an origin lowered by r.
-            let mut z = prior;
-            let mut zsig: f64 = 0.0;
-            if self.counters.terrain_samples > 0 {
-                let c2w = pose * cam.cam_to_body;
-                if let Ok(ray) = cam.model.pixel_to_ray(&reference.px) {
-                    let dir = nalgebra::Unit::new_normalize(c2w.rotation * ray.into_inner());
-                    let origin = Point3::from(
-                        c2w.translation.vector - nalgebra::Vector3::z() * reference.raised_m,
-                    );
-                    if let Ok(Some((_, hs))) =
-                        self.grid.intersect_ray(&origin, &dir, MAX_RAY_RANGE_M)
-                        && hs.source == sarmap_terrain::HeightSource::Map
-                    {
-                        z = hs.z;
-                        zsig = hs.sigma;
-                    }
-                }
-            }
-            let e = localize::by_ray_cast(
-                &cam.model,
-                pose,
-                &cam.cam_to_body,
-                cov.as_ref(),
-                &reference.px,
-                sigma_px,
-                z + reference.raised_m,
-                zsig.hypot(reference.raised_sigma_m),
-            );
-            let Some(e) = e else {
-                self.fail("ray_cast");
-                return None;
-            };
-            ground_z = z;
-            est = e;
+            self.by_ray_cast(f, cam, pose, cov.as_ref(), &reference, sigma_px)
+                .map(|(e, z)| (e, Method::RayCast, z))
         } else {
-            self.fail(if cam.homography.is_none() && body.is_none() {
-                "no_pose"
-            } else {
-                "ray_cast"
-            });
-            return None;
-        }
-        let mut distance_m = None;
+            Err((
+                "no_pose",
+                format!(
+                    "no robot pose near {} and no ground homography for camera {}",
+                    f.stamp_ns, f.camera
+                ),
+            ))
+        };
+        let mut ranged = None;
         if kind.uses_pinhole_distance()
             && let Some(c2w) = cam_to_world
         {
-            match self.pinhole_depth(d, class, &cam.model, person.as_ref()) {
-                Some((depth, dsig, px)) => {
-                    match localize::by_pinhole(&cam.model, &c2w, &px, depth, dsig, sigma_px) {
-                        Some(pe) => {
-                            if let Some(fused) = localize::fuse(&est, &pe) {
-                                est = fused;
-                                distance_m = Some(depth);
-                                method = match method {
-                                    Method::Homography => Method::HomographyPinhole,
-                                    _ => Method::RayCastPinhole,
-                                };
-                            }
-                        }
-                        None => self.fail("pinhole"),
-                    }
-                }
-                None => self.fail("pinhole"),
+            ranged = self
+                .pinhole_depth(d, class, &cam.model, person.as_ref())
+                .and_then(|(depth, dsig, px)| {
+                    localize::by_pinhole(&cam.model, &c2w, &px, depth, dsig, sigma_px)
+                        .map(|e| (e, depth))
+                });
+            if ranged.is_none() {
+                self.fail("pinhole");
             }
         }
+        let (mut est, method, mut ground_z, distance_m) = match (geometric, ranged) {
+            (Ok((g, m, z)), Some((r, depth))) => match localize::fuse(&g, &r) {
+                Some(fused) => (fused, m.with_pinhole(), z, Some(depth)),
+                None => (g, m, z, None),
+            },
+            (Ok((g, m, z)), None) => (g, m, z, None),
+            (Err(why), Some((r, depth))) => {
+                // Counted, not refused: the range along the bearing places it on its own.
+                self.fail(why.0);
+                let z = if cam.homography.is_some() {
+                    cam.ground_z
+                } else {
+                    self.grid.config().prior_z
+                };
+                (r, Method::Pinhole, z, Some(depth))
+            }
+            (Err(why), None) => {
+                self.fail(why.0);
+                return Err(why);
+            }
+        };
         let floor = self.cfg.min_position_sigma_m;
         est.cov += Matrix2::identity() * (floor * floor);
         if est.p.iter().any(|v| !v.is_finite()) || est.cov.iter().any(|v| !v.is_finite()) {
             self.fail(method.as_str());
-            return None;
+            return Err((
+                "non_finite_estimate",
+                format!("{} gave a non-finite position", method.as_str()),
+            ));
         }
-        if method == Method::Homography || method == Method::HomographyPinhole {
+        if matches!(
+            method,
+            Method::Homography | Method::HomographyPinhole | Method::Pinhole
+        ) {
             ground_z = self
                 .grid
                 .height_at(est.p.x, est.p.y)
@@ -1376,7 +1487,7 @@ impl Fusion {
             measure: "none".to_owned(),
             confidence: p.estimate.confidence,
         });
-        Some(Localized {
+        Ok(Localized {
             seq: self.seq,
             robot: f.robot.clone(),
             camera: f.camera.clone(),

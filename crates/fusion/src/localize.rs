@@ -21,6 +21,9 @@ pub enum Method {
     RayCast,
     /// Ray cast fused with the pinhole distance along the bearing (ground robots).
     RayCastPinhole,
+    /// Pinhole distance along the bearing alone (the geometric estimate was unusable: a camera
+    /// level with the reference point, a ray missing the ground).
+    Pinhole,
 }
 
 impl Method {
@@ -31,6 +34,16 @@ impl Method {
             Method::HomographyPinhole => "homography_pinhole",
             Method::RayCast => "ray_cast",
             Method::RayCastPinhole => "ray_cast_pinhole",
+            Method::Pinhole => "pinhole",
+        }
+    }
+
+    /// The method once fused with the pinhole distance.
+    pub fn with_pinhole(self) -> Self {
+        match self {
+            Method::Homography | Method::HomographyPinhole => Method::HomographyPinhole,
+            Method::RayCast | Method::RayCastPinhole => Method::RayCastPinhole,
+            Method::Pinhole => Method::Pinhole,
         }
     }
 }
@@ -72,7 +85,9 @@ pub fn isometry(t: [f64; 3], q: [f64; 4]) -> Option<Isometry3<f64>> {
 /// Camera pose (camera → world) recovered from a pixel→ground homography and the intrinsics.
 ///
 /// `H⁻¹ ∝ K [r1 r2 t]` for the plane `z = ground_z`: the scale is fixed by `|r1| = |r2| = 1`,
-/// the rotation re-orthonormalised, and the sign chosen so the plane lies in front of the camera.
+/// the rotation re-orthonormalised, and the sign chosen so the camera is above the plane (the
+/// other sign is the same camera mirrored below it; "the plane origin in front of the camera"
+/// picks wrongly for a camera facing away from the world origin).
 /// The homography maps raw pixels, the intrinsics ideal ones: exact only without distortion, a
 /// close approximation for mild distortion (used only for the camera centre and bearing).
 pub fn camera_from_homography(
@@ -97,11 +112,11 @@ pub fn camera_from_homography(
         let r1 = c1 * s;
         let r2 = c2 * s;
         let t = c3 * s;
-        // The plane origin must be in front of the camera.
-        if t.z <= 0.0 {
+        let r3 = r1.cross(&r2);
+        // Camera centre height above the plane: C = -Rᵀ t, so C_z = -r3·t.
+        if -r3.dot(&t) <= 0.0 {
             continue;
         }
-        let r3 = r1.cross(&r2);
         let r = Matrix3::from_columns(&[r1, r2, r3]);
         let svd = r.svd(true, true);
         let (u, vt) = (svd.u?, svd.v_t?);
@@ -122,31 +137,111 @@ pub fn camera_from_homography(
     None
 }
 
-/// Pulls a floor-homography position of a point raised `r` above the floor back toward the
-/// camera: the pixel's ray hits the floor beyond the object by `r · d / h` (d horizontal
-/// distance camera→floor hit, h camera height above the floor). Returns the corrected point
-/// and the scale factor `(h - r) / h` applied to the offset (and to the covariance's square root).
-pub fn correct_raised(
-    floor: &Vector2<f64>,
-    camera_centre: &Point3<f64>,
+/// Why a detection could not be placed on the ground (stable labels for counters).
+pub type Refusal = (&'static str, String);
+
+/// Homography localization of a pixel showing a point `r` above the floor (a ball's centre),
+/// given the camera centre and optical axis in the world.
+///
+/// The pixel's ray meets the floor at `F = H(px)`; the point at height `r` on the same line is
+/// `C + (F - C)·(h - r)/h` (h: camera height above the floor). The line is used projectively, so
+/// this also holds for a camera at or below the point's height, whose ray to it climbs and meets
+/// the floor behind the camera (`w < 0`): a ground robot's camera 0.10 m up seeing a ball centre
+/// 0.105 m up. The covariance is the floor point's scaled by the same factor, plus the height's
+/// own sigma along the bearing; near `h = r` it grows without bound, as the geometry does, and a
+/// size-based range then carries the estimate.
+#[allow(clippy::too_many_arguments)]
+pub fn by_homography_raised(
+    h: &Homography,
+    px: &Point2<f64>,
+    sigma_px: f64,
+    centre: &Point3<f64>,
+    forward: &Vector3<f64>,
     floor_z: f64,
     r: f64,
-) -> Option<(Vector2<f64>, f64)> {
-    let h = camera_centre.z - floor_z;
-    if !(h.is_finite() && h > r.max(0.0) + 1e-3) {
-        return None;
+    r_sigma: f64,
+) -> Result<Estimate2, Refusal> {
+    let hc = centre.z - floor_z;
+    if !(hc.is_finite() && hc > 1e-3) {
+        return Err((
+            "camera_not_above_floor",
+            format!("camera centre {:.3} m above the calibrated floor", hc),
+        ));
     }
-    let c = Vector2::new(camera_centre.x, camera_centre.y);
-    let k = (h - r) / h;
-    Some((c + (floor - c) * k, k))
+    let cov_px = Matrix2::identity() * (sigma_px * sigma_px);
+    let (f, cov_f) = h.apply_with_covariance(px, &cov_px).map_err(|e| {
+        (
+            "ray_parallel_to_ground",
+            format!("pixel ({:.1}, {:.1}): {e}", px.x, px.y),
+        )
+    })?;
+    let c = Vector2::new(centre.x, centre.y);
+    let k = (hc - r) / hc;
+    let p = c + (f.coords - c) * k;
+    // The point must be ahead of the camera on the pixel's ray, not on the line behind it.
+    let d = Vector3::new(p.x - centre.x, p.y - centre.y, floor_z + r - centre.z);
+    if d.dot(forward) <= 0.0 {
+        return Err((
+            "beyond_horizon",
+            format!(
+                "pixel ({:.1}, {:.1}) sees no point {r} m above the floor in front of the camera",
+                px.x, px.y
+            ),
+        ));
+    }
+    // dp/dr = -(F - C)/h.
+    let off = (f.coords - c) / hc;
+    let cov = cov_f * (k * k) + off * off.transpose() * (r_sigma * r_sigma);
+    let cov = 0.5 * (cov + cov.transpose());
+    if p.iter().chain(cov.iter()).any(|v| !v.is_finite()) {
+        return Err((
+            "ray_parallel_to_ground",
+            format!("pixel ({:.1}, {:.1}) maps to infinity", px.x, px.y),
+        ));
+    }
+    Ok(Estimate2 { p, cov })
+}
+
+/// Range from the camera centre to the centre of a sphere of diameter `diameter_m` whose image
+/// spans the pixel segments `a`–`b` (left–right edge midpoints) and `c`–`d` (top–bottom), from
+/// the angles the segments subtend: `D = r / sin(θ/2)`, θ the mean of the two angular
+/// diameters. Angles, not pixel lengths, so the range stays right off the optical axis, and the
+/// mean, not the larger of two noisy sides (biased up), since a sphere's every side is its
+/// diameter. Returns the range and the mean angle (rad).
+pub fn sphere_range(
+    cam: &PinholeCamera,
+    diameter_m: f64,
+    sides: [(Point2<f64>, Point2<f64>); 2],
+) -> Option<(f64, f64)> {
+    let mut sum = 0.0;
+    for (a, b) in sides {
+        let ra = cam.pixel_to_ray(&a).ok()?;
+        let rb = cam.pixel_to_ray(&b).ok()?;
+        sum += ra.dot(&rb).clamp(-1.0, 1.0).acos();
+    }
+    let theta = sum / 2.0;
+    let range = 0.5 * diameter_m / (0.5 * theta).sin();
+    (range.is_finite() && range > 0.0 && theta > 0.0).then_some((range, theta))
 }
 
 /// Homography localization of a (raw) pixel with isotropic pixel noise.
-pub fn by_homography(h: &Homography, px: &Point2<f64>, sigma_px: f64) -> Option<Estimate2> {
+pub fn by_homography(
+    h: &Homography,
+    px: &Point2<f64>,
+    sigma_px: f64,
+) -> Result<Estimate2, Refusal> {
     let cov_px = Matrix2::identity() * (sigma_px * sigma_px);
-    let q = h.apply_in_front(px).ok()?;
-    let (_, cov) = h.apply_with_covariance(px, &cov_px).ok()?;
-    Some(Estimate2 { p: q.coords, cov })
+    let q = h.apply_in_front(px).map_err(|e| {
+        let reason = match e {
+            sarmap_geometry::GeometryError::BeyondHorizon { .. } => "beyond_horizon",
+            _ => "ray_parallel_to_ground",
+        };
+        (reason, e.to_string())
+    })?;
+    let (_, cov) = h
+        .apply_with_covariance(px, &cov_px)
+        .map_err(|e| ("ray_parallel_to_ground", e.to_string()))?;
+    Ok(Estimate2 { p: q.coords, cov })
 }
 
 /// Perturbs a pose by a 6-vector (x, y, z, roll, pitch, yaw) applied in the world frame.
@@ -288,13 +383,72 @@ mod tests {
         let floor = h.apply(&px).unwrap().coords;
         assert!((floor - Vector2::new(1.0, 2.0)).norm() > 0.05);
         let c = Point3::from(pose.translation.vector);
-        let (fixed, k) = correct_raised(&floor, &c, 0.4, 0.1).unwrap();
-        assert!((fixed - Vector2::new(1.0, 2.0)).norm() < 1e-9, "{fixed}");
-        assert!((k - (1.2 - 0.1) / 1.2).abs() < 1e-12);
-        assert!(
-            correct_raised(&floor, &c, 0.4, 1.5).is_none(),
-            "point above the camera"
+        let fwd = pose.rotation * Vector3::z();
+        let e = by_homography_raised(&h, &px, 1.0, &c, &fwd, 0.4, 0.1, 0.0).unwrap();
+        assert!((e.p - Vector2::new(1.0, 2.0)).norm() < 1e-9, "{}", e.p);
+        let (_, cov_f) = h
+            .apply_with_covariance(&px, &Matrix2::identity())
+            .unwrap();
+        let k = (1.2 - 0.1) / 1.2;
+        assert!((e.cov - cov_f * k * k).norm() < 1e-12);
+    }
+
+    #[test]
+    fn a_point_above_a_low_camera_is_placed_through_the_ground_behind_it() {
+        // The CyberZoo ground robot: camera 0.10 m up, level; a ball centre 0.105 m up, 3 m
+        // ahead, lies just above the horizon, so its ray meets the floor behind the camera.
+        let cam = PinholeCamera::ideal(854, 480, 427.0, 427.0, 427.0, 240.0).unwrap();
+        let look = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[
+            Vector3::x(),
+            -Vector3::z(),
+            Vector3::y(),
+        ]));
+        let pose = Isometry3::from_parts(
+            Translation3::new(0.0, -3.0, 0.1),
+            UnitQuaternion::from_rotation_matrix(&look),
         );
+        let h = Homography::from_camera_pose(&cam.intrinsics, &pose, 0.0).unwrap();
+        let c = Point3::from(pose.translation.vector);
+        let fwd = pose.rotation * Vector3::z();
+        for (x, y) in [(0.0, 0.0), (0.8, 0.5), (-1.0, -0.6)] {
+            let p = Point3::new(x, y, 0.105);
+            let px = cam.project(&(pose.inverse() * p)).unwrap();
+            assert!(px.y < 240.0, "above the horizon");
+            assert!(h.apply_in_front(&px).is_err());
+            let e = by_homography_raised(&h, &px, 1.0, &c, &fwd, 0.0, 0.105, 0.0).unwrap();
+            assert!((e.p - Vector2::new(x, y)).norm() < 1e-6, "{} for ({x}, {y})", e.p);
+            // One pixel moves the point metres along the bearing: the covariance says so.
+            assert!(e.cov.trace().sqrt() > 1.0, "{}", e.cov);
+        }
+        // A pixel whose ray points away from the plane ahead is refused, not mirrored.
+        let up = Point2::new(427.0, 10.0);
+        let below = Point3::new(0.0, 0.0, 0.05);
+        let low = cam.project(&(pose.inverse() * below)).unwrap();
+        let at_low = by_homography_raised(&h, &low, 1.0, &c, &fwd, 0.0, 0.105, 0.0);
+        assert_eq!(at_low.unwrap_err().0, "beyond_horizon");
+        assert!(by_homography_raised(&h, &up, 1.0, &c, &fwd, 0.0, 0.105, 0.0).is_ok());
+    }
+
+    #[test]
+    fn sphere_range_is_unbiased_off_axis() {
+        let cam = PinholeCamera::from_hfov(854, 480, 90f64.to_radians()).unwrap();
+        // Exact silhouette extents of a 0.21 m sphere at various bearings and ranges.
+        for (x, z) in [(0.0f64, 3.0f64), (2.0, 2.5), (-2.5, 3.0), (1.0, 6.0)] {
+            let centre = Vector3::new(x, 0.05, z);
+            let d = centre.norm();
+            let r = 0.105;
+            let half = (r / d).asin();
+            let dir = centre / d;
+            let side = Vector3::y().cross(&dir).normalize();
+            let up = dir.cross(&side).normalize();
+            let edge = |axis: &Vector3<f64>, s: f64| {
+                let v = nalgebra::Rotation3::from_axis_angle(&Unit::new_normalize(*axis), s * half) * dir;
+                cam.project(&Point3::from(v * 10.0)).unwrap()
+            };
+            let sides = [(edge(&up, -1.0), edge(&up, 1.0)), (edge(&side, -1.0), edge(&side, 1.0))];
+            let (range, _) = sphere_range(&cam, 0.21, sides).unwrap();
+            assert!((range - d).abs() < 1e-6 * d, "{range} vs {d}");
+        }
     }
 
     #[test]

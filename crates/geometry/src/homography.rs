@@ -603,6 +603,31 @@ impl Homography {
         Ok(q)
     }
 
+    /// A pixel -> ground homography as a calibration tool hands it over (any scale, any sign:
+    /// OpenCV's `findHomography` normalises h33 = 1), rescaled so that `w > 0` exactly for
+    /// pixels whose rays meet the ground in front of the camera.
+    ///
+    /// H and -H are the same projective map, so the sign carries no information of its own; the
+    /// physical set-up does. With `H⁻¹ = μ K [r1 r2 t]` (plane coordinates x, y of a right-handed
+    /// frame with z up, pixels with y down, fx, fy > 0) the camera centre's height above the
+    /// plane is `C_z = -(r1 × r2)·t`, so a camera above the plane has `det(K⁻¹ H⁻¹ / μ) < 0`, and
+    /// since `det K > 0` the correctly signed H has `det H < 0`, whatever K is. The sign is set
+    /// from that; the magnitude is normalised like [`Homography::from_camera_pose`].
+    pub fn pixel_to_ground_oriented(m: Matrix3<f64>) -> Result<Self, GeometryError> {
+        let h = Self::from_matrix(m)?;
+        let det = h.m.determinant();
+        // `check` refused singular matrices, so det is finite and non-zero here.
+        let s = -det.signum() / h.m.norm();
+        Self::from_matrix(h.m * s)
+    }
+
+    /// Maps a point through the projective line even on the far side of the vanishing line
+    /// (`w < 0`, e.g. a pixel above the horizon whose ray meets the ground behind the camera),
+    /// returning the point and `w`; errors only at infinity.
+    pub fn apply_projective(&self, p: &Point2<f64>) -> Result<(Point2<f64>, f64), GeometryError> {
+        self.apply_h(p)
+    }
+
     /// d(apply)/d(p) at `p` (2x2).
     pub fn jacobian(&self, p: &Point2<f64>) -> Result<Matrix2<f64>, GeometryError> {
         let (q, _) = self.apply_h(p)?;
@@ -897,5 +922,60 @@ mod tests {
         }
         assert!(Homography::ransac(&src, &dst, 0.0, 10, 1).is_err());
         assert!(Homography::ransac(&src, &dst, 1.0, 0, 1).is_err());
+    }
+
+    /// Camera → world pose looking along `forward` (world), with image-down along `down`.
+    fn look(centre: Vector3<f64>, forward: Vector3<f64>, down: Vector3<f64>) -> Isometry3<f64> {
+        let z = forward.normalize();
+        let y = (down - z * down.dot(&z)).normalize();
+        let x = y.cross(&z);
+        let r = nalgebra::Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z]));
+        Isometry3::from_parts(Translation3::from(centre), UnitQuaternion::from_rotation_matrix(&r))
+    }
+
+    #[test]
+    fn a_calibration_of_either_sign_is_oriented_to_the_ground_in_front() {
+        let k = Intrinsics {
+            fx: 427.0,
+            fy: 431.0,
+            cx: 427.0,
+            cy: 240.0,
+            skew: 0.0,
+        };
+        let cases = [
+            // The CyberZoo ground robot: 0.10 m up, level, looking north (sees the horizon).
+            look(Vector3::new(0.0, -3.0, 0.1), Vector3::y(), -Vector3::z()),
+            // A drone looking straight down, yawed, world origin behind nobody.
+            look(Vector3::new(4.0, 2.0, 30.0), -Vector3::z(), Vector3::new(1.0, 1.0, 0.0)),
+            // Tilted 30° down, looking away from the world origin.
+            look(Vector3::new(-20.0, 10.0, 5.0), Vector3::new(-0.87, 0.0, -0.5), -Vector3::z()),
+            // Mounted upside down (image-down points up in the world).
+            look(Vector3::new(1.0, 1.0, 2.0), Vector3::new(0.0, 0.9, -0.44), Vector3::z()),
+        ];
+        for pose in cases {
+            let truth = Homography::from_camera_pose(&k, &pose, 0.0).unwrap();
+            // Pixels whose rays really meet the ground in front of the camera.
+            let mut floor = Vec::new();
+            for u in (0..854).step_by(61) {
+                for v in (0..480).step_by(37) {
+                    let p = Point2::new(u as f64, v as f64);
+                    let ray = pose.rotation
+                        * Vector3::new((p.x - k.cx) / k.fx, (p.y - k.cy) / k.fy, 1.0);
+                    if ray.z < -1e-3 {
+                        floor.push(p);
+                    }
+                }
+            }
+            assert!(floor.len() > 10);
+            let h33 = truth.m / truth.m[(2, 2)];
+            for m in [truth.m, -truth.m, h33, -h33, truth.m * 1e-6] {
+                let h = Homography::pixel_to_ground_oriented(m).unwrap();
+                for p in &floor {
+                    let q = h.apply_in_front(p).unwrap_or_else(|e| panic!("{pose:?} {p}: {e}"));
+                    let r = truth.apply(p).unwrap();
+                    assert!((q - r).norm() < 1e-6 * (1.0 + r.coords.norm()));
+                }
+            }
+        }
     }
 }
