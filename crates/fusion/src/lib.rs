@@ -45,6 +45,10 @@ const LYING_CENTRE_HEIGHT_M: f64 = 0.1;
 /// the ankle keypoint cast onto the floor lands beyond the feet by this height times d/h.
 const ANKLE_HEIGHT_FRACTION: f64 = 0.039;
 
+/// How far (m, or 3 sigma if more) a point placed by its size-based range alone may sit from its
+/// class's reference height before it is refused as a ghost (terrain relief, a person's posture).
+const PINHOLE_HEIGHT_TOLERANCE_M: f64 = 0.5;
+
 /// Longest ray marched over the terrain map, m.
 const MAX_RAY_RANGE_M: f64 = 80.0;
 
@@ -966,7 +970,10 @@ impl Fusion {
             if d.score < self.cfg.min_score {
                 let min = self.cfg.min_score;
                 self.skip(&f.robot, "low_score", || {
-                    format!("score {} of {:?} is below min_score {min}", d.score, d.class)
+                    format!(
+                        "score {} of {:?} is below min_score {min}",
+                        d.score, d.class
+                    )
                 });
                 out.skipped += 1;
                 continue;
@@ -1429,27 +1436,45 @@ impl Fusion {
             ranged = self
                 .pinhole_depth(d, class, &cam.model, person.as_ref())
                 .and_then(|(depth, dsig, px)| {
-                    localize::by_pinhole(&cam.model, &c2w, &px, depth, dsig, sigma_px)
-                        .map(|e| (e, depth))
+                    let e = localize::by_pinhole(&cam.model, &c2w, &px, depth, dsig, sigma_px)?;
+                    // Height of the ranged point and its sigma, to check it against the
+                    // reference height when the range has to stand alone.
+                    let ray = cam.model.pixel_to_ray(&px).ok()?;
+                    let dir = c2w.rotation * ray.into_inner();
+                    let z = c2w.translation.vector.z + dir.z * depth / ray.z;
+                    let z_sigma = (dir.z * dsig / ray.z).abs();
+                    Some((e, depth, z, z_sigma))
                 });
             if ranged.is_none() {
                 self.fail("pinhole");
             }
         }
         let (mut est, method, mut ground_z, distance_m) = match (geometric, ranged) {
-            (Ok((g, m, z)), Some((r, depth))) => match localize::fuse(&g, &r) {
+            (Ok((g, m, z)), Some((r, depth, _, _))) => match localize::fuse(&g, &r) {
                 Some(fused) => (fused, m.with_pinhole(), z, Some(depth)),
                 None => (g, m, z, None),
             },
             (Ok((g, m, z)), None) => (g, m, z, None),
-            (Err(why), Some((r, depth))) => {
-                // Counted, not refused: the range along the bearing places it on its own.
-                self.fail(why.0);
+            (Err(why), Some((r, depth, pz, pz_sigma))) => {
                 let z = if cam.homography.is_some() {
                     cam.ground_z
                 } else {
                     self.grid.config().prior_z
                 };
+                // The range along the bearing places it on its own, if the point it gives sits
+                // where the class sits (a box in the sky ranged by size would be a ghost).
+                let off = pz - (z + reference.raised_m);
+                if off.abs() > PINHOLE_HEIGHT_TOLERANCE_M.max(3.0 * pz_sigma) {
+                    self.fail(why.0);
+                    return Err((
+                        why.0,
+                        format!(
+                            "{}; the size-based range puts it {off:+.2} m off its reference height",
+                            why.1
+                        ),
+                    ));
+                }
+                self.fail(why.0);
                 (r, Method::Pinhole, z, Some(depth))
             }
             (Err(why), None) => {

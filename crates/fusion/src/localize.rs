@@ -386,9 +386,7 @@ mod tests {
         let fwd = pose.rotation * Vector3::z();
         let e = by_homography_raised(&h, &px, 1.0, &c, &fwd, 0.4, 0.1, 0.0).unwrap();
         assert!((e.p - Vector2::new(1.0, 2.0)).norm() < 1e-9, "{}", e.p);
-        let (_, cov_f) = h
-            .apply_with_covariance(&px, &Matrix2::identity())
-            .unwrap();
+        let (_, cov_f) = h.apply_with_covariance(&px, &Matrix2::identity()).unwrap();
         let k = (1.2 - 0.1) / 1.2;
         assert!((e.cov - cov_f * k * k).norm() < 1e-12);
     }
@@ -416,7 +414,11 @@ mod tests {
             assert!(px.y < 240.0, "above the horizon");
             assert!(h.apply_in_front(&px).is_err());
             let e = by_homography_raised(&h, &px, 1.0, &c, &fwd, 0.0, 0.105, 0.0).unwrap();
-            assert!((e.p - Vector2::new(x, y)).norm() < 1e-6, "{} for ({x}, {y})", e.p);
+            assert!(
+                (e.p - Vector2::new(x, y)).norm() < 1e-6,
+                "{} for ({x}, {y})",
+                e.p
+            );
             // One pixel moves the point metres along the bearing: the covariance says so.
             assert!(e.cov.trace().sqrt() > 1.0, "{}", e.cov);
         }
@@ -442,10 +444,14 @@ mod tests {
             let side = Vector3::y().cross(&dir).normalize();
             let up = dir.cross(&side).normalize();
             let edge = |axis: &Vector3<f64>, s: f64| {
-                let v = nalgebra::Rotation3::from_axis_angle(&Unit::new_normalize(*axis), s * half) * dir;
+                let v = nalgebra::Rotation3::from_axis_angle(&Unit::new_normalize(*axis), s * half)
+                    * dir;
                 cam.project(&Point3::from(v * 10.0)).unwrap()
             };
-            let sides = [(edge(&up, -1.0), edge(&up, 1.0)), (edge(&side, -1.0), edge(&side, 1.0))];
+            let sides = [
+                (edge(&up, -1.0), edge(&up, 1.0)),
+                (edge(&side, -1.0), edge(&side, 1.0)),
+            ];
             let (range, _) = sphere_range(&cam, 0.21, sides).unwrap();
             assert!((range - d).abs() < 1e-6 * d, "{range} vs {d}");
         }

@@ -930,7 +930,10 @@ mod tests {
         let y = (down - z * down.dot(&z)).normalize();
         let x = y.cross(&z);
         let r = nalgebra::Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z]));
-        Isometry3::from_parts(Translation3::from(centre), UnitQuaternion::from_rotation_matrix(&r))
+        Isometry3::from_parts(
+            Translation3::from(centre),
+            UnitQuaternion::from_rotation_matrix(&r),
+        )
     }
 
     #[test]
@@ -946,11 +949,23 @@ mod tests {
             // The CyberZoo ground robot: 0.10 m up, level, looking north (sees the horizon).
             look(Vector3::new(0.0, -3.0, 0.1), Vector3::y(), -Vector3::z()),
             // A drone looking straight down, yawed, world origin behind nobody.
-            look(Vector3::new(4.0, 2.0, 30.0), -Vector3::z(), Vector3::new(1.0, 1.0, 0.0)),
+            look(
+                Vector3::new(4.0, 2.0, 30.0),
+                -Vector3::z(),
+                Vector3::new(1.0, 1.0, 0.0),
+            ),
             // Tilted 30° down, looking away from the world origin.
-            look(Vector3::new(-20.0, 10.0, 5.0), Vector3::new(-0.87, 0.0, -0.5), -Vector3::z()),
+            look(
+                Vector3::new(-20.0, 10.0, 5.0),
+                Vector3::new(-0.87, 0.0, -0.5),
+                -Vector3::z(),
+            ),
             // Mounted upside down (image-down points up in the world).
-            look(Vector3::new(1.0, 1.0, 2.0), Vector3::new(0.0, 0.9, -0.44), Vector3::z()),
+            look(
+                Vector3::new(1.0, 1.0, 2.0),
+                Vector3::new(0.0, 0.9, -0.44),
+                Vector3::z(),
+            ),
         ];
         for pose in cases {
             let truth = Homography::from_camera_pose(&k, &pose, 0.0).unwrap();
@@ -959,8 +974,8 @@ mod tests {
             for u in (0..854).step_by(61) {
                 for v in (0..480).step_by(37) {
                     let p = Point2::new(u as f64, v as f64);
-                    let ray = pose.rotation
-                        * Vector3::new((p.x - k.cx) / k.fx, (p.y - k.cy) / k.fy, 1.0);
+                    let ray =
+                        pose.rotation * Vector3::new((p.x - k.cx) / k.fx, (p.y - k.cy) / k.fy, 1.0);
                     if ray.z < -1e-3 {
                         floor.push(p);
                     }
@@ -971,7 +986,9 @@ mod tests {
             for m in [truth.m, -truth.m, h33, -h33, truth.m * 1e-6] {
                 let h = Homography::pixel_to_ground_oriented(m).unwrap();
                 for p in &floor {
-                    let q = h.apply_in_front(p).unwrap_or_else(|e| panic!("{pose:?} {p}: {e}"));
+                    let q = h
+                        .apply_in_front(p)
+                        .unwrap_or_else(|e| panic!("{pose:?} {p}: {e}"));
                     let r = truth.apply(p).unwrap();
                     assert!((q - r).norm() < 1e-6 * (1.0 + r.coords.norm()));
                 }
