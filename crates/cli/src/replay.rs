@@ -12,6 +12,11 @@ pub struct Args {
     /// Time scale (2 = twice as fast); 0 = as fast as possible.
     #[arg(long, default_value_t = 1.0)]
     pub speed: f64,
+    /// Publish the recorded payloads byte for byte, with their recorded stamps (for another
+    /// recorder; a live server drops old stamps as late). By default stamps are re-timed onto
+    /// the wall clock at publish (recording time ×speed), as a live robot would stamp them.
+    #[arg(long)]
+    pub keep_stamps: bool,
     /// Zenoh options.
     #[command(flatten)]
     pub bus: crate::sim::BusArgs,
@@ -24,6 +29,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "--speed {} must be >= 0",
         args.speed
     );
+    anyhow::ensure!(
+        args.keep_stamps || args.speed > 0.0,
+        "--speed 0 (as fast as possible) has no wall-clock time to re-time stamps with, and a \
+         live server drops the recorded stamps as late: give a speed, or --keep-stamps for a recorder"
+    );
     let recs = sarmap_record::read(&args.file)?;
     let rt = tokio::runtime::Runtime::new()?;
     rt.block_on(async {
@@ -32,25 +42,60 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             sarmap_bus::Publisher::new(session.clone(), "replay", sarmap_protocol::Encoding::Json);
         let t0 = recs.first().map_or(0, |r| r.recv_ns);
         let wall0 = tokio::time::Instant::now();
+        let now0 = sarmap_bus::now_ns();
+        let mut undecodable = 0u64;
         for r in &recs {
+            let rel = if args.speed > 0.0 {
+                (r.recv_ns - t0) as f64 / 1e9 / args.speed
+            } else {
+                0.0
+            };
             if args.speed > 0.0 {
-                let rel = (r.recv_ns - t0) as f64 / 1e9 / args.speed;
                 tokio::time::sleep_until(wall0 + std::time::Duration::from_secs_f64(rel.max(0.0)))
                     .await;
             }
+            let payload = if args.keep_stamps {
+                r.payload.clone()
+            } else {
+                // Every message moves by the same affine map of its receive time, so poses and
+                // detections of one instant stay together; the capture-to-receive latency is kept.
+                let dt = now0 + (rel * 1e9) as i64 - r.recv_ns;
+                match sarmap_protocol::decode_message(&r.key, &r.payload, Some(r.encoding)) {
+                    Ok((_, mut m)) => {
+                        sarmap_sim::engine::restamp(&mut m, dt, 0);
+                        sarmap_protocol::encode_message(&m, r.encoding)?
+                    }
+                    Err(e) => {
+                        // Sent as recorded: the server counts it under its own reason.
+                        if undecodable == 0 {
+                            eprintln!(
+                                "warning: {} is not a valid message, sent as recorded: {e}",
+                                r.key
+                            );
+                        }
+                        undecodable += 1;
+                        r.payload.clone()
+                    }
+                }
+            };
             publisher
-                .put_raw(
-                    &r.key,
-                    r.payload.clone(),
-                    r.encoding,
-                    CongestionControl::Block,
-                )
+                .put_raw(&r.key, payload, r.encoding, CongestionControl::Block)
                 .await?;
         }
         eprintln!(
-            "replayed {} messages from {}",
+            "replayed {} messages from {}{}{}",
             recs.len(),
-            args.file.display()
+            args.file.display(),
+            if args.keep_stamps {
+                " (recorded stamps)"
+            } else {
+                " (stamps re-timed to the wall clock)"
+            },
+            if undecodable > 0 {
+                format!(", {undecodable} not valid messages sent as recorded")
+            } else {
+                String::new()
+            }
         );
         let _ = session.close().await;
         anyhow::Ok(())

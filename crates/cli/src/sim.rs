@@ -119,8 +119,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         return Ok(());
     }
     let speed = if args.fast { f64::INFINITY } else { args.speed };
-    // Stamps follow scenario time: only at ×1 can they be moved to "now" without running ahead of
-    // the receiver's clock (a live server refuses stamps far in its future).
+    // At a finite speed the stamps are re-timed onto the wall clock (scenario time ×speed), so a
+    // live server takes them; `--fast` keeps the scenario's own stamps, for recorders only.
+    if !speed.is_finite() {
+        eprintln!(
+            "warning: --fast publishes the scenario's own stamps as fast as possible; a live \
+             `sarmap serve` drops them as late (counted as tracker_late / late_frame). Use \
+             --speed N to re-time them to the wall clock, or --record FILE."
+        );
+    }
     let rt = tokio::runtime::Runtime::new()?;
     rt.block_on(async {
         let session = sarmap_bus::open(&args.bus.config()).await?;
@@ -138,7 +145,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             RealtimeOptions {
                 speed,
                 looped: args.looped,
-                restamp_to_now: speed == 1.0,
+                restamp_to_now: speed.is_finite(),
             },
         )
         .await?;

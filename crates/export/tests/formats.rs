@@ -86,6 +86,9 @@ fn map() -> (VictimsSnapshot, RobotsSnapshot, EnuFrame) {
             last_seen_ns: Some(T0),
             accepted: 1,
             rejected: 0,
+            rejected_by_reason: Default::default(),
+            dropped: 0,
+            dropped_by_reason: Default::default(),
             cameras: vec![],
         }],
     };

@@ -1977,6 +1977,23 @@ impl Fusion {
                     last_seen_ns: r.last_seen_ns,
                     accepted: self.counters.accepted(id),
                     rejected: self.counters.rejected(id),
+                    rejected_by_reason: self
+                        .counters
+                        .robots
+                        .get(id)
+                        .map(|c| c.rejected.clone())
+                        .unwrap_or_default(),
+                    dropped: self
+                        .counters
+                        .robots
+                        .get(id)
+                        .map_or(0, |c| c.dropped.values().sum()),
+                    dropped_by_reason: self
+                        .counters
+                        .robots
+                        .get(id)
+                        .map(|c| c.dropped.clone())
+                        .unwrap_or_default(),
                     cameras: r.cameras.keys().cloned().collect(),
                 }
             })

@@ -6,6 +6,7 @@
 use crate::messages::{GeoPoint, PoseSource};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 
 /// Crew-facing life cycle of a victim.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize, JsonSchema)]
@@ -158,6 +159,15 @@ pub struct RobotState {
     pub accepted: u64,
     /// Messages rejected.
     pub rejected: u64,
+    /// Messages rejected, per reason label (docs/protocol.md says what each means).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub rejected_by_reason: BTreeMap<String, u64>,
+    /// Detections of accepted frames not placed on the map.
+    #[serde(default)]
+    pub dropped: u64,
+    /// Detections dropped, per reason label (docs/protocol.md says what each means).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub dropped_by_reason: BTreeMap<String, u64>,
     /// Cameras with a known model.
     pub cameras: Vec<String>,
 }

@@ -439,12 +439,15 @@ pub(crate) async fn healthz(State(s): State<AppState>) -> impl IntoResponse {
 #[utoipa::path(get, path = "/metrics", tag = "operations", responses((status = 200, description = "Prometheus text exposition", content_type = "text/plain")))]
 pub(crate) async fn metrics(State(s): State<AppState>) -> impl IntoResponse {
     s.sync_queue_metrics();
+    let mut body = s.metrics.render();
+    let counters = s.fusion().counters().clone();
+    crate::metrics::render_fusion(&mut body, &counters);
     (
         [(
             header::CONTENT_TYPE,
             "text/plain; version=0.0.4; charset=utf-8",
         )],
-        s.metrics.render(),
+        body,
     )
 }
 

@@ -195,7 +195,10 @@ pub(crate) fn snapshot_victims(mission: &str, f: &Fusion) -> VictimsSnapshot {
 pub(crate) fn snapshot_robots(cfg: &ServerConfig, metrics: &Metrics, f: &Fusion) -> RobotsSnapshot {
     let mut robots: Vec<RobotState> = f.robots();
     for r in &mut robots {
-        r.rejected += metrics.rejected_by(&r.robot);
+        // The server's count holds fusion's refusals and those before fusion (undecodable,
+        // oversized, bad key): adding fusion's own again counted its refusals twice.
+        r.rejected_by_reason = metrics.rejected_reasons(&r.robot);
+        r.rejected = r.rejected_by_reason.values().sum();
     }
     for rc in &cfg.robots {
         if !robots.iter().any(|r| r.robot == rc.id) {
@@ -209,6 +212,9 @@ pub(crate) fn snapshot_robots(cfg: &ServerConfig, metrics: &Metrics, f: &Fusion)
                 last_seen_ns: None,
                 accepted: 0,
                 rejected: metrics.rejected_by(&rc.id),
+                rejected_by_reason: metrics.rejected_reasons(&rc.id),
+                dropped: 0,
+                dropped_by_reason: Default::default(),
                 cameras: rc.cameras.iter().map(|c| c.camera.clone()).collect(),
             });
         }
@@ -219,6 +225,19 @@ pub(crate) fn snapshot_robots(cfg: &ServerConfig, metrics: &Metrics, f: &Fusion)
         mission: cfg.mission.clone(),
         stamp_ns: sarmap_bus::now_ns(),
         robots,
+    }
+}
+
+/// Logs the first detection of each robot dropped for each reason (every one is counted in
+/// `/metrics` and `/api/v1/robots`; the log says that it started and why).
+pub(crate) fn log_drop_notices(notices: Vec<sarmap_fusion::DropNotice>) {
+    for n in notices {
+        tracing::warn!(
+            robot = %n.robot,
+            reason = n.reason,
+            "detections dropped (first one; all counted in sarmap_detections_dropped_total): {}",
+            n.detail
+        );
     }
 }
 
@@ -358,7 +377,9 @@ impl Core {
         }
         fusion.advance(now_ns);
         let visible: Vec<i64> = fusion.last_applied_stamps().collect();
+        let notices = fusion.take_drop_notices();
         drop(fusion);
+        log_drop_notices(notices);
         let done = sarmap_bus::now_ns();
         m.fusion.observe_ns((t_fusion.elapsed().as_nanos()) as i64);
         for (stamp, recv) in applied_stamps {

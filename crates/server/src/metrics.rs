@@ -185,6 +185,19 @@ impl Metrics {
             .unwrap_or(0)
     }
 
+    /// Rejections of one robot per reason.
+    pub fn rejected_reasons(&self, robot: &str) -> BTreeMap<String, u64> {
+        self.rejected
+            .lock()
+            .map(|m| {
+                m.iter()
+                    .filter(|((r, _), _)| r == robot)
+                    .map(|((_, why), c)| (why.clone(), *c))
+                    .collect()
+            })
+            .unwrap_or_default()
+    }
+
     /// Total rejections of `reason` over every robot.
     pub fn rejected_total(&self, reason: &str) -> u64 {
         self.rejected
@@ -318,6 +331,36 @@ impl Metrics {
             "Fusion (ingest and advance) time per batch.",
         );
         out
+    }
+}
+
+/// Appends fusion's per-detection counters: detections dropped by robot and reason, and
+/// detections placed by localization method.
+pub fn render_fusion(out: &mut String, c: &sarmap_fusion::Counters) {
+    let _ = writeln!(
+        out,
+        "# HELP sarmap_detections_dropped_total Detections of accepted frames not placed on the map, by robot and reason.\n# TYPE sarmap_detections_dropped_total counter"
+    );
+    for (robot, rc) in &c.robots {
+        for (reason, n) in &rc.dropped {
+            let _ = writeln!(
+                out,
+                "sarmap_detections_dropped_total{{robot=\"{}\",reason=\"{}\"}} {n}",
+                esc(robot),
+                esc(reason)
+            );
+        }
+    }
+    let _ = writeln!(
+        out,
+        "# HELP sarmap_detections_localized_total Detections placed on the ground, by method.\n# TYPE sarmap_detections_localized_total counter"
+    );
+    for (method, n) in &c.localized {
+        let _ = writeln!(
+            out,
+            "sarmap_detections_localized_total{{method=\"{}\"}} {n}",
+            esc(method)
+        );
     }
 }
 

@@ -280,13 +280,51 @@ async fn hostile_messages_are_counted_and_change_nothing() {
             Encoding::Json,
         ),
     ];
-    for _ in 0..3 {
+    // A well-formed frame of a class the server does not know: accepted, its detection dropped.
+    let last_frame = run
+        .messages
+        .iter()
+        .rev()
+        .find_map(|(_, m)| match m {
+            Message::Detections(d) if d.robot == "drone" && !d.detections.is_empty() => {
+                Some(d.clone())
+            }
+            _ => None,
+        })
+        .unwrap();
+    for i in 0..3u64 {
         for (k, b, e) in &sends {
             p.put_raw(k, b.clone(), *e, Block).await.unwrap();
         }
+        let mut cone = last_frame.clone();
+        cone.frame += 1000 + i;
+        cone.stamp_ns += 1_000_000 * (i as i64 + 1);
+        cone.detections.truncate(1);
+        cone.detections[0].class = "traffic cone".into();
+        p.publish(&Message::Detections(cone)).await.unwrap();
     }
     tokio::time::sleep(Duration::from_millis(500)).await;
     let (_, m) = http(addr, "GET", "/metrics", None).await;
+    assert_eq!(
+        metric(
+            &m,
+            "sarmap_detections_dropped_total{robot=\"drone\",reason=\"unknown_class\"}"
+        ),
+        3.0,
+        "{m}"
+    );
+    let robots = get_json(addr, "/api/v1/robots").await;
+    let drone = robots["robots"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["robot"] == "drone")
+        .unwrap()
+        .clone();
+    assert_eq!(drone["dropped_by_reason"]["unknown_class"], 3, "{drone}");
+    assert_eq!(drone["rejected_by_reason"]["malformed"], 3, "{drone}");
+    // Each refusal once: malformed, not_finite, oversized and bad_key, three times each.
+    assert_eq!(drone["rejected"], 12, "{drone}");
     for (robot, reason) in [
         ("drone", "malformed"),
         ("drone", "not_finite"),
@@ -320,10 +358,11 @@ async fn hostile_messages_are_counted_and_change_nothing() {
         "hostile traffic changed the map"
     );
     let rec_after = get_json(addr, "/api/v1/mission").await["record"]["observations"].clone();
-    // Only the intruder's well-formed pose reaches the record (the pipeline refuses it there).
+    // Only the intruder's well-formed pose (the pipeline refuses it there) and the cone frames
+    // reach the record.
     assert_eq!(
         rec_after.as_u64().unwrap(),
-        rec_before.as_u64().unwrap() + 3
+        rec_before.as_u64().unwrap() + 6
     );
     server.shutdown().await;
 }

@@ -11,7 +11,10 @@ pub struct RealtimeOptions {
     pub speed: f64,
     /// Loop the run forever (stamps and frame numbers keep increasing across loops).
     pub looped: bool,
-    /// Shift the stamps so the run starts now (what a live agent would stamp).
+    /// Re-time the stamps onto the wall clock at publish: the run starts now and its time runs
+    /// ×`speed` (what a live agent would stamp, so a live server accepts them at any finite
+    /// speed; motion looks `speed` times faster). Refused with an infinite speed, where no
+    /// wall-clock time exists to stamp with.
     pub restamp_to_now: bool,
 }
 
@@ -40,6 +43,15 @@ pub async fn publish_realtime(
             reason: format!("{} must be > 0", opts.speed),
         });
     }
+    if opts.restamp_to_now && !opts.speed.is_finite() {
+        return Err(SimError::Invalid {
+            field: "speed".into(),
+            reason: "as fast as possible has no wall-clock time to stamp with: a live server \
+                     would refuse or drop the scenario's own stamps as late; use a finite speed \
+                     (stamps re-timed to now) or record to a file"
+                .into(),
+        });
+    }
     let span = (run.end_ns - run.start_ns).max(1);
     let frames = run.frame_span();
     let mut count = 0u64;
@@ -51,9 +63,15 @@ pub async fn publish_realtime(
         0
     };
     loop {
-        let dt = shift0 + lap * span;
         for (t, m) in &run.messages {
             let rel = (t - run.start_ns + lap * span) as f64 / 1e9;
+            // Scenario time maps onto the wall clock through the same affine map for every
+            // message, so poses and detections stay consistent at any speed.
+            let dt = if opts.restamp_to_now {
+                shift0 + run.start_ns + (rel / opts.speed * 1e9) as i64 - t
+            } else {
+                lap * span
+            };
             if opts.speed.is_finite() {
                 let due = wall0 + std::time::Duration::from_secs_f64((rel / opts.speed).max(0.0));
                 tokio::time::sleep_until(due).await;
