@@ -7,11 +7,16 @@
 //! identity switches for several targets); [`evaluate_scenario`] repeats over seeds and reports
 //! mean ± sd. Positions are ENU metres.
 
+pub mod foreign;
+pub mod foreign_eval;
 pub mod metrics;
+pub mod trajectory;
 
 use std::collections::BTreeMap;
 
-use sarmap_fusion::{Fusion, FusionConfig, Localized, RobotConfig, RobotKind};
+use sarmap_fusion::{
+    Fusion, FusionConfig, IngestOutcome, Localized, Rejection, RobotConfig, RobotKind,
+};
 use sarmap_protocol::Message;
 use sarmap_sim::{Scenario, SimError, SimRun, Truth, scenario::Motion};
 use serde::{Deserialize, Serialize};
@@ -31,6 +36,9 @@ pub enum EvalError {
     /// Recording problem.
     #[error("recording: {0}")]
     Record(#[from] sarmap_record::RecordError),
+    /// A foreign data folder could not be imported.
+    #[error("foreign data: {0}")]
+    Foreign(#[from] foreign::ForeignError),
 }
 
 /// The fusion configuration type (re-exported so callers need not depend on sarmap-fusion).
@@ -57,6 +65,10 @@ pub struct FusionOutput {
     pub accepted: u64,
     /// Messages rejected (any reason).
     pub rejected: u64,
+    /// The pipeline's counters at the end (per-robot rejections, skipped detections and
+    /// localization failures by reason).
+    #[serde(default)]
+    pub counters: sarmap_fusion::Counters,
 }
 
 /// Fusion configuration for a scenario: its mission, its robots (drone when hovering or flying,
@@ -101,15 +113,32 @@ pub fn run_fusion(
     messages: &[(i64, Message)],
     cfg: FusionConfig,
 ) -> Result<FusionOutput, EvalError> {
+    run_fusion_observed(messages, cfg, |_, _, _| {})
+}
+
+/// What [`run_fusion_observed`] shows its observer for one message: the message and what
+/// ingesting it did.
+pub type Ingested<'a> = (&'a Message, &'a Result<IngestOutcome, Rejection>);
+
+/// [`run_fusion`], calling `observe(pipeline, recv_ns, Some((message, outcome)))` after each
+/// message has been ingested and the clock advanced to its receive time (what a display polling
+/// the map would see then), and `observe(pipeline, last recv_ns, None)` after the final flush.
+pub fn run_fusion_observed(
+    messages: &[(i64, Message)],
+    cfg: FusionConfig,
+    mut observe: impl FnMut(&Fusion, i64, Option<Ingested<'_>>),
+) -> Result<FusionOutput, EvalError> {
     let mut f = Fusion::new(cfg).map_err(|e| EvalError::Fusion(e.to_string()))?;
     let mut out = FusionOutput::default();
     let mut next_snap = messages.first().map_or(0, |(t, _)| *t);
     for (t, m) in messages {
-        match f.ingest(m, *t) {
+        let res = f.ingest(m, *t);
+        match &res {
             Ok(_) => out.accepted += 1,
             Err(_) => out.rejected += 1,
         }
         f.advance(*t);
+        observe(&f, *t, Some((m, &res)));
         out.localizations.extend(f.drain_localizations());
         if *t >= next_snap {
             out.snapshots.push((*t, live_positions(&f)));
@@ -117,6 +146,7 @@ pub fn run_fusion(
         }
     }
     f.flush();
+    observe(&f, messages.last().map_or(0, |(t, _)| *t), None);
     out.localizations.extend(f.drain_localizations());
     out.victims = f.victims();
     for v in &out.victims {
@@ -124,6 +154,7 @@ pub fn run_fusion(
             out.histories.insert(v.id, h);
         }
     }
+    out.counters = f.counters().clone();
     Ok(out)
 }
 
@@ -468,7 +499,8 @@ pub struct MeanSd {
     pub n: usize,
 }
 
-fn mean_sd(v: &[f64]) -> Option<MeanSd> {
+/// Mean and sample sd of `v`; `None` when empty.
+pub fn mean_sd(v: &[f64]) -> Option<MeanSd> {
     if v.is_empty() {
         return None;
     }
