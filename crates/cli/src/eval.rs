@@ -9,15 +9,25 @@ use sarmap_eval::{MeanSd, ScenarioReport, evaluate_scenario};
 #[path = "eval_other.rs"]
 mod eval_other;
 
+#[path = "eval_foreign.rs"]
+pub mod eval_foreign;
+
 /// Arguments of `sarmap eval`.
 #[derive(clap::Args)]
 pub struct Args {
     /// Built-in scenario, TOML file, `cyberzoo` (all five CyberZoo scenarios), a `.mcap`
-    /// recording, or `keypoints`, `terrain`, `altitude`.
+    /// recording, `cyberzoo-foreign` (with `--data`), or `keypoints`, `terrain`, `altitude`.
     pub scenario: String,
-    /// Seeds 0..N.
-    #[arg(long, default_value_t = 5)]
-    pub seeds: u64,
+    /// Seeds 0..N (default 5); for `cyberzoo-foreign` the seed folders to use, `100,101` or
+    /// `100-102` (default: all).
+    #[arg(long)]
+    pub seeds: Option<String>,
+    /// `cyberzoo-foreign`: the data folder (or one scenario or clip folder in it).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// `cyberzoo-foreign`: robot sets, `ground`, `air`, `both` (comma-separated) or `all`.
+    #[arg(long, default_value = "all")]
+    pub robots: String,
     /// Print JSON instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -98,7 +108,26 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if name.ends_with(".mcap") {
         return eval_recording(&args);
     }
-    anyhow::ensure!(args.seeds > 0, "--seeds must be at least 1");
+    if name == "cyberzoo-foreign" {
+        let data = args
+            .data
+            .as_deref()
+            .context("cyberzoo-foreign needs --data DIR (e.g. ../shared/data/cyberzoo-foreign)")?;
+        return eval_foreign::run(
+            data,
+            args.seeds.as_deref(),
+            &args.robots,
+            args.json,
+            args.duration,
+        );
+    }
+    let seeds: u64 = match &args.seeds {
+        None => 5,
+        Some(s) => s
+            .parse()
+            .with_context(|| format!("--seeds {s:?}: a number of seeds (0..N) expected"))?,
+    };
+    anyhow::ensure!(seeds > 0, "--seeds must be at least 1");
     let names: Vec<String> = if name == "cyberzoo" {
         sarmap_sim::CYBERZOO.iter().map(|s| s.to_string()).collect()
     } else {
@@ -113,7 +142,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             s.markers.retain(|m| m.drop_s < d);
         }
         let want_dump = args.dump_measurements.is_some();
-        let r = evaluate_scenario(&s, args.seeds, want_dump.then_some(&mut dumps))
+        let r = evaluate_scenario(&s, seeds, want_dump.then_some(&mut dumps))
             .with_context(|| format!("evaluating {n}"))?;
         if !args.json {
             print_report(&r);
