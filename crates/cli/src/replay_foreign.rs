@@ -196,9 +196,23 @@ pub fn run(args: ForeignReplay<'_>, bus: &sarmap_bus::BusConfig) -> anyhow::Resu
             .filter(|v| v.last_seen_ns >= epoch_ns)
             .count();
         let mut capture =
-            foreign_eval::score_shown(&clip, args.robots, &log.shown, epoch_ns, Clock::Capture)?;
+            foreign_eval::score_shown(
+            &clip,
+            args.robots,
+            &log.shown,
+            epoch_ns,
+            Clock::Capture,
+            args.duration_s,
+        )?;
         let mut display =
-            foreign_eval::score_shown(&clip, args.robots, &log.shown, epoch_ns, Clock::Display)?;
+            foreign_eval::score_shown(
+            &clip,
+            args.robots,
+            &log.shown,
+            epoch_ns,
+            Clock::Display,
+            args.duration_s,
+        )?;
         capture.victims = victims;
         display.victims = victims;
         let mine: Vec<RobotState> = serde_json::from_value::<Vec<RobotState>>(

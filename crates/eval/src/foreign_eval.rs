@@ -207,7 +207,14 @@ pub fn evaluate_clip(
         }
         log.observe(t, &f.victims(), i64::MIN);
     })?;
-    let score = score_shown(clip, set, &log.shown, opts.epoch_ns, Clock::Capture)?;
+    let score = score_shown(
+        clip,
+        set,
+        &log.shown,
+        opts.epoch_ns,
+        Clock::Capture,
+        duration_s,
+    )?;
     Ok((
         ClipScore {
             victims: out.victims.len(),
@@ -219,20 +226,28 @@ pub fn evaluate_clip(
     ))
 }
 
-/// Scores display samples of a clip on one clock (the victims, tally and counters are left
-/// empty for the caller).
+/// Scores display samples of a clip on one clock against the truth up to `duration_s` (a cut
+/// clip is not scored where nothing was sent); the victims, tally and counters are left empty
+/// for the caller.
 pub fn score_shown(
     clip: &Clip,
     set: &str,
     shown: &[Shown],
     epoch_ns: i64,
     clock: Clock,
+    duration_s: Option<f64>,
 ) -> Result<ClipScore, EvalError> {
     let radius = clip.radius_m.ok_or_else(|| {
         EvalError::Fusion(format!("{}: no radius in the scenario name", clip.label()))
     })?;
     let est = estimates(shown, epoch_ns, clock);
-    let held = trajectory::evaluate(&est, &clip.truth, radius, T0_S)?;
+    let truth: Vec<[f64; 3]> = clip
+        .truth
+        .iter()
+        .filter(|g| duration_s.is_none_or(|d| g[0] < d))
+        .copied()
+        .collect();
+    let held = trajectory::evaluate(&est, &truth, radius, T0_S)?;
     Ok(ClipScore {
         scenario: clip.scenario.clone(),
         seed: clip.seed,
