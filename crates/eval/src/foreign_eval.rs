@@ -29,22 +29,31 @@ pub const ROBOT_SETS: [(&str, Option<RobotKind>); 3] = [
     ("both", None),
 ];
 
+fn clip_err(clip: &Clip, reason: String) -> EvalError {
+    EvalError::Foreign(foreign::ForeignError::Format {
+        what: clip.label(),
+        reason,
+    })
+}
+
 /// The robot ids of a robot set (`ground`, `air`, `both`) of a clip.
 pub fn robot_set(clip: &Clip, set: &str) -> Result<Vec<String>, EvalError> {
     let kind = ROBOT_SETS
         .iter()
         .find(|(n, _)| *n == set)
-        .ok_or_else(|| EvalError::Fusion(format!("unknown robot set {set:?} (ground, air, both)")))?
+        .ok_or_else(|| {
+            clip_err(
+                clip,
+                format!("unknown robot set {set:?} (ground, air, both)"),
+            )
+        })?
         .1;
     let ids = match kind {
         Some(k) => clip.ids_of(k),
         None => clip.robots.iter().map(|r| r.calib.robot.clone()).collect(),
     };
     if ids.is_empty() {
-        return Err(EvalError::Fusion(format!(
-            "{}: no robot for the set {set:?}",
-            clip.label()
-        )));
+        return Err(clip_err(clip, format!("no robot for the set {set:?}")));
     }
     Ok(ids)
 }
@@ -238,7 +247,10 @@ pub fn score_shown(
     duration_s: Option<f64>,
 ) -> Result<ClipScore, EvalError> {
     let radius = clip.radius_m.ok_or_else(|| {
-        EvalError::Fusion(format!("{}: no radius in the scenario name", clip.label()))
+        clip_err(
+            clip,
+            "no circle radius in the scenario name (r<radius>...)".into(),
+        )
     })?;
     let est = estimates(shown, epoch_ns, clock);
     let truth: Vec<[f64; 3]> = clip

@@ -70,6 +70,16 @@ pub enum MetricsError {
         /// The time before it.
         prev: f64,
     },
+    /// Estimates are not in time order.
+    #[error("estimate times must not decrease: t[{index}] = {t} after {prev}")]
+    UnsortedEstimates {
+        /// Index of the offending sample.
+        index: usize,
+        /// Its time.
+        t: f64,
+        /// The time before it.
+        prev: f64,
+    },
     /// A polygon needs at least three vertices.
     #[error("trajectory polygon needs at least 3 points, got {n}")]
     TooFewVertices {

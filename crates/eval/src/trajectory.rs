@@ -48,7 +48,7 @@ pub struct Held {
 pub fn sample_hold(est: &[(f64, Point)], t: &[f64]) -> Result<Vec<Option<Point>>, MetricsError> {
     for (i, w) in est.windows(2).enumerate() {
         if w[1].0 < w[0].0 || w[1].0.is_nan() {
-            return Err(MetricsError::UnsortedTruth {
+            return Err(MetricsError::UnsortedEstimates {
                 index: i + 1,
                 t: w[1].0,
                 prev: w[0].0,
