@@ -29,8 +29,8 @@ pub const CAMERA_ID: &str = "cam0";
 /// Why a foreign folder could not be imported.
 #[derive(Debug, thiserror::Error)]
 pub enum ForeignError {
-    /// A file could not be read.
-    #[error("reading {path}: {source}")]
+    /// A file could not be read (the cause is the error's source).
+    #[error("reading {path}")]
     Io {
         /// File.
         path: PathBuf,
