@@ -116,6 +116,7 @@ async fn folder_of_frames_to_victim_over_http() {
         id: "drone1".into(),
         kind: RobotKind::Drone,
         cameras: vec![],
+        noise: None,
     }];
     cfg.zenoh = sarmap_bus::BusConfig::loopback(server_port, &[]);
     cfg.http.bind = "127.0.0.1:0".into();

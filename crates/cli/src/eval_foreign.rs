@@ -179,11 +179,36 @@ pub fn run(
         );
     }
     let clips = foreign::list_clips(data, seeds.as_deref())?;
+    // Each robot's detector noise, measured on the folder's calibration clip as a live server's
+    // `[[robots]] noise` would be set; the fleet default without one.
+    let noise = match foreign::find_calibration(data) {
+        Some(dir) => {
+            let n = foreign::estimate_noise(&foreign::load_clip(&dir)?);
+            eprintln!(
+                "detector noise from {} (server config form):",
+                dir.display()
+            );
+            for (id, v) in &n {
+                eprintln!(
+                    "  [[robots]] id = {id:?} ... noise = {{ pixel_sigma = {:.2}, box_sigma_rel = {:.4} }}",
+                    v.pixel_sigma, v.box_sigma_rel
+                );
+            }
+            n
+        }
+        None => {
+            eprintln!(
+                "no calibration clip beside {}: fleet default noise",
+                data.display()
+            );
+            Default::default()
+        }
+    };
     let mut scores: Vec<ClipScore> = Vec::new();
     for (_, _, dir) in &clips {
         let clip = foreign::load_clip(dir)?;
         for set in &sets {
-            let (s, _) = foreign_eval::evaluate_clip(&clip, set, duration)
+            let (s, _) = foreign_eval::evaluate_clip(&clip, set, duration, &noise)
                 .with_context(|| format!("evaluating {} ({set})", clip.label()))?;
             scores.push(s);
         }

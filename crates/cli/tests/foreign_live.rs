@@ -77,7 +77,21 @@ fn live_replay_scores_like_the_offline_eval() {
     let http: SocketAddr = format!("127.0.0.1:{}", sarmap_bus::free_loopback_port().unwrap())
         .parse()
         .unwrap();
-    // The clip's robots with their kinds, as an integrator configures them; defaults otherwise.
+    // The clip's robots with their kinds and the detector noise measured on the calibration
+    // clip, as an integrator configures them (the offline eval uses the same); defaults otherwise.
+    let noise = sarmap_eval::foreign::estimate_noise(
+        &sarmap_eval::foreign::load_clip(
+            &sarmap_eval::foreign::find_calibration(std::path::Path::new(clip_s)).unwrap(),
+        )
+        .unwrap(),
+    );
+    let n = |id: &str| {
+        let v = noise[id];
+        format!(
+            "noise = {{ pixel_sigma = {:?}, box_sigma_rel = {:?} }}",
+            v.pixel_sigma, v.box_sigma_rel
+        )
+    };
     let cfg = dir.join("sarmap.toml");
     std::fs::write(
         &cfg,
@@ -86,9 +100,11 @@ fn live_replay_scores_like_the_offline_eval() {
 [[robots]]
 id = "ground"
 kind = "ground"
+{ground}
 [[robots]]
 id = "air"
 kind = "drone"
+{air}
 [zenoh]
 listen = ["tcp/127.0.0.1:{zport}"]
 [http]
@@ -96,7 +112,9 @@ bind = "{http}"
 [store]
 path = "{db}"
 "#,
-            db = dir.join("mission.db").display()
+            db = dir.join("mission.db").display(),
+            ground = n("ground"),
+            air = n("air"),
         ),
     )
     .unwrap();

@@ -13,6 +13,7 @@
 //! yaw only, facing where the camera looks) and the camera → body rotation, so the camera → world
 //! rotation the server composes is `R_wc` exactly. Pixels share the protocol's corner convention.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion};
@@ -469,6 +470,79 @@ pub fn messages(
     Ok(out.into_iter().map(|(t, _, m)| (t, m)).collect())
 }
 
+/// Detector noise of each robot of a calibration clip, measured against its truth as a
+/// tracker's measurement noise is measured (the folder's `calibration/` clip exists for this):
+/// each box is compared with the box of the true ball (0.21 m sphere at 0.105 m, projected with
+/// the robot's nominal camera); boxes whose centre is more than three radii from it are clutter
+/// and left out. The size noise gives `box_sigma_rel` (per edge: the width's relative spread
+/// / √2); what the centre scatters beyond the edges' share is `pixel_sigma` (a drone's wobble,
+/// seen in the image: it moves the whole box). Robots with fewer than 20 matched boxes are left
+/// out (the fleet default applies).
+pub fn estimate_noise(calibration: &Clip) -> BTreeMap<String, sarmap_fusion::DetectionNoise> {
+    let mut out = BTreeMap::new();
+    for r in &calibration.robots {
+        let c = &r.calib;
+        let rwc = nalgebra::Matrix3::from_fn(|i, j| c.r_wc[i][j]);
+        let centre = nalgebra::Vector3::from(c.position);
+        let (mut dc2, mut ds2, mut size_sum, mut n) = (0.0, 0.0, 0.0, 0usize);
+        for f in &r.frames {
+            let i = calibration
+                .truth
+                .partition_point(|p| p[0] < f.stamp)
+                .min(calibration.truth.len() - 1);
+            let p = nalgebra::Vector3::new(calibration.truth[i][1], calibration.truth[i][2], 0.105);
+            let pc = rwc.transpose() * (p - centre);
+            if pc.z <= 0.1 {
+                continue;
+            }
+            let (u, v) = (c.fx * pc.x / pc.z + c.cx, c.fy * pc.y / pc.z + c.cy);
+            let rad = c.fx * 0.105 / pc.z;
+            let Some(b) = f.detections.iter().map(|d| d.bbox).min_by(|a, b| {
+                let da = ((a[0] + a[2]) / 2.0 - u).hypot((a[1] + a[3]) / 2.0 - v);
+                let db = ((b[0] + b[2]) / 2.0 - u).hypot((b[1] + b[3]) / 2.0 - v);
+                da.total_cmp(&db)
+            }) else {
+                continue;
+            };
+            let (du, dv) = ((b[0] + b[2]) / 2.0 - u, (b[1] + b[3]) / 2.0 - v);
+            if du.hypot(dv) > 3.0 * rad {
+                continue;
+            }
+            let size = 2.0 * rad;
+            dc2 += 0.5 * (du * du + dv * dv);
+            let (dw, dh) = ((b[2] - b[0]) / size - 1.0, (b[3] - b[1]) / size - 1.0);
+            ds2 += 0.5 * (dw * dw + dh * dh);
+            size_sum += size;
+            n += 1;
+        }
+        if n < 20 {
+            continue;
+        }
+        let nf = n as f64;
+        let box_sigma_rel = (ds2 / nf).sqrt() / std::f64::consts::SQRT_2;
+        let edge_px = box_sigma_rel * size_sum / nf;
+        // The centre averages two edges: their share of its variance is edge²/2.
+        let pixel_sigma = (dc2 / nf - 0.5 * edge_px * edge_px).max(0.0).sqrt();
+        out.insert(
+            c.robot.clone(),
+            sarmap_fusion::DetectionNoise {
+                pixel_sigma,
+                box_sigma_rel,
+            },
+        );
+    }
+    out
+}
+
+/// The calibration clip that belongs to a data, scenario or clip folder: `calibration/` in it
+/// or in one of its two parents.
+pub fn find_calibration(data: &Path) -> Option<PathBuf> {
+    data.ancestors()
+        .take(3)
+        .map(|p| p.join("calibration"))
+        .find(|p| p.join("gt.csv").is_file())
+}
+
 /// Fusion configuration for a clip: its robots with their kinds (drone / ground), unbounded
 /// track history; everything else the server's defaults.
 pub fn fusion_config(clip: &Clip, mission: &str) -> FusionConfig {
@@ -484,6 +558,7 @@ pub fn fusion_config(clip: &Clip, mission: &str) -> FusionConfig {
             id: r.calib.robot.clone(),
             kind: r.kind,
             cameras: Vec::new(),
+            noise: None,
         })
         .collect();
     cfg

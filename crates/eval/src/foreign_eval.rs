@@ -181,10 +181,15 @@ pub struct ClipScore {
 
 /// Runs a clip's robot set through the pipeline in-process (the server's fusion, offline, every
 /// message received at its capture time) and scores what a display would have shown.
+///
+/// `noise`: per-robot detector noise (from [`foreign::estimate_noise`] on the folder's
+/// calibration clip, as a live server's `[[robots]] noise` would hold it); robots not in it get
+/// the fleet default.
 pub fn evaluate_clip(
     clip: &Clip,
     set: &str,
     duration_s: Option<f64>,
+    noise: &BTreeMap<String, sarmap_fusion::DetectionNoise>,
 ) -> Result<(ClipScore, Vec<Shown>), EvalError> {
     let robots = robot_set(clip, set)?;
     let opts = ImportOptions {
@@ -192,7 +197,10 @@ pub fn evaluate_clip(
         ..ImportOptions::default()
     };
     let msgs = foreign::messages(clip, &robots, &opts)?;
-    let cfg = foreign::fusion_config(clip, "foreign");
+    let mut cfg = foreign::fusion_config(clip, "foreign");
+    for r in &mut cfg.robots {
+        r.noise = noise.get(&r.id).copied();
+    }
     let mut log = DisplayLog::default();
     let mut tally: BTreeMap<String, RobotTally> = robots
         .iter()

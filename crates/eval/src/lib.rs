@@ -88,6 +88,7 @@ pub fn fusion_config_for(s: &Scenario) -> FusionConfig {
             id: r.id.clone(),
             kind: robot_kind(r),
             cameras: Vec::new(),
+            noise: None,
         })
         .collect();
     cfg

@@ -290,7 +290,7 @@ fn rust_metrics_equal_metrics_py_on_the_same_estimates() {
     // The pipeline's own display samples (whatever they are today), and two hostile sequences:
     // every raw box centre pushed through the air homography (noisy, many self-crossings, a
     // clutter jump or two), and a second "victim" alternating far outside the circle.
-    let (_, shown) = foreign_eval::evaluate_clip(&clip, "both", None).unwrap();
+    let (_, shown) = foreign_eval::evaluate_clip(&clip, "both", None, &Default::default()).unwrap();
     let pipeline = foreign_eval::estimates(&shown, foreign::OFFLINE_EPOCH_NS, Clock::Capture);
     let air = clip.robot("air").unwrap();
     let h = Matrix3::from_row_slice(&air.calib.homography_image_to_ground.concat());

@@ -45,6 +45,21 @@ pub struct RobotConfig {
     /// Optional static camera models (used until the robot publishes its own `CameraInfo`).
     #[serde(default)]
     pub cameras: Vec<CameraInfo>,
+    /// This robot's detector noise, when it differs from the fleet default (`pixel_sigma`,
+    /// `box_sigma_rel`): measured on a calibration clip, as a tracker's measurement noise is.
+    #[serde(default)]
+    pub noise: Option<DetectionNoise>,
+}
+
+/// One-sigma noise of a detector's boxes, as the localization's covariance models it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DetectionNoise {
+    /// Constant part of a box edge's or reference point's noise, px (includes unmodelled pose
+    /// wobble seen in the image).
+    pub pixel_sigma: f64,
+    /// Part of a box edge's noise proportional to the box size.
+    pub box_sigma_rel: f64,
 }
 
 /// Where the point localized for a class sits relative to the ground.

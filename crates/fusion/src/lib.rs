@@ -29,8 +29,8 @@ use sarmap_tracking::{TrackEvent, TrackId, Tracker, TrackingError};
 use serde::{Deserialize, Serialize};
 
 pub use config::{
-    ClassConfig, FusionConfig, ObjectShape, RaisedPoint, ReferenceHeight, RobotConfig, RobotKind,
-    TerrainGridConfig, default_classes,
+    ClassConfig, DetectionNoise, FusionConfig, ObjectShape, RaisedPoint, ReferenceHeight,
+    RobotConfig, RobotKind, TerrainGridConfig, default_classes,
 };
 pub use localize::{Estimate2, Method};
 
@@ -335,6 +335,8 @@ struct FrameWindow {
 #[derive(Debug, Clone)]
 struct RobotEntry {
     kind: RobotKind,
+    /// Detector noise (the robot's own, else the fleet default).
+    noise: DetectionNoise,
     cameras: BTreeMap<String, CameraEntry>,
     poses: VecDeque<PoseSample>,
     last_pose: Option<RobotPose>,
@@ -492,6 +494,10 @@ fn pose_class(c: sarmap_pose::PoseClass) -> sarmap_protocol::PoseClass {
 /// Reference pixel of a detection and its height above the ground.
 struct Reference {
     px: Point2<f64>,
+    /// The point is the lowest silhouette point of a sphere of this radius resting on the floor
+    /// (0: not a silhouette point), seen by a low, level camera: its ray grazes the sphere and
+    /// meets the floor `r (1 − cos α) / sin α` short of the contact point (α its depression).
+    tangent_sphere_r: f64,
     raised_m: f64,
     /// One-sigma uncertainty of `raised_m`, m.
     raised_sigma_m: f64,
@@ -589,7 +595,23 @@ impl Fusion {
             if r.id.is_empty() {
                 return Err(cfg_err("robots.id", "\"\"", "must not be empty"));
             }
-            let mut entry = RobotEntry::new(r.kind);
+            let noise = r.noise.unwrap_or(DetectionNoise {
+                pixel_sigma: cfg.pixel_sigma,
+                box_sigma_rel: cfg.box_sigma_rel,
+            });
+            for (what, v) in [
+                ("pixel_sigma", noise.pixel_sigma),
+                ("box_sigma_rel", noise.box_sigma_rel),
+            ] {
+                if !(v.is_finite() && v >= 0.0) {
+                    return Err(cfg_err(
+                        &format!("robots[{}].noise.{what}", r.id),
+                        v,
+                        "must be finite and >= 0",
+                    ));
+                }
+            }
+            let mut entry = RobotEntry::new(r.kind, noise);
             for c in &r.cameras {
                 c.validate().map_err(|e| {
                     cfg_err(
@@ -697,8 +719,16 @@ impl Fusion {
                     format!("robot {robot:?} is not in the configuration"),
                 ));
             }
-            self.robots
-                .insert(robot.clone(), RobotEntry::new(self.cfg.unknown_robot_kind));
+            self.robots.insert(
+                robot.clone(),
+                RobotEntry::new(
+                    self.cfg.unknown_robot_kind,
+                    DetectionNoise {
+                        pixel_sigma: self.cfg.pixel_sigma,
+                        box_sigma_rel: self.cfg.box_sigma_rel,
+                    },
+                ),
+            );
         }
         let stamp = msg.stamp_ns();
         let ahead_s = (stamp as f64 - recv_ns as f64) * 1e-9;
@@ -1126,12 +1156,14 @@ impl Fusion {
         match class.reference_height {
             ReferenceHeight::Feet => Reference {
                 px: Point2::new(bx, by),
+                tangent_sphere_r: 0.0,
                 raised_m: 0.0,
                 raised_sigma_m: 0.0,
                 label: "bottom",
             },
             ReferenceHeight::Centre => Reference {
                 px: Point2::new(cx, cy),
+                tangent_sphere_r: 0.0,
                 raised_m: 0.0,
                 raised_sigma_m: 0.0,
                 label: "centre",
@@ -1139,18 +1171,21 @@ impl Fusion {
             ReferenceHeight::CentreAboveGround(r) => match self.cfg.raised_point {
                 RaisedPoint::CentreCorrected => Reference {
                     px: Point2::new(cx, cy),
+                    tangent_sphere_r: 0.0,
                     raised_m: r,
                     raised_sigma_m: 0.0,
                     label: "centre_raised",
                 },
                 RaisedPoint::CentreUncorrected => Reference {
                     px: Point2::new(cx, cy),
+                    tangent_sphere_r: 0.0,
                     raised_m: 0.0,
                     raised_sigma_m: 0.0,
                     label: "centre",
                 },
                 RaisedPoint::Bottom => Reference {
                     px: Point2::new(bx, by),
+                    tangent_sphere_r: 0.0,
                     raised_m: 0.0,
                     raised_sigma_m: 0.0,
                     label: "bottom",
@@ -1166,6 +1201,7 @@ impl Fusion {
                     {
                         return Reference {
                             px: Point2::new(x, y),
+                            tangent_sphere_r: 0.0,
                             raised_m: LYING_CENTRE_HEIGHT_M,
                             raised_sigma_m: 0.03,
                             label: "hips",
@@ -1173,6 +1209,7 @@ impl Fusion {
                     }
                     return Reference {
                         px: Point2::new(cx, cy),
+                        tangent_sphere_r: 0.0,
                         raised_m: LYING_CENTRE_HEIGHT_M,
                         raised_sigma_m: 0.03,
                         label: "centre_raised",
@@ -1194,6 +1231,7 @@ impl Fusion {
                     if let Some((x, y)) = ankles {
                         return Reference {
                             px: Point2::new(x, y),
+                            tangent_sphere_r: 0.0,
                             raised_m: ANKLE_HEIGHT_FRACTION * height,
                             raised_sigma_m: 0.01,
                             label: "ankles",
@@ -1206,6 +1244,7 @@ impl Fusion {
                     {
                         return Reference {
                             px: Point2::new((a.0 + b.0) / 2.0, (a.1 + b.1) / 2.0),
+                            tangent_sphere_r: 0.0,
                             raised_m: HIP_HEIGHT_FRACTION * height,
                             raised_sigma_m: HIP_HEIGHT_FRACTION
                                 * height
@@ -1216,6 +1255,7 @@ impl Fusion {
                 }
                 Reference {
                     px: Point2::new(bx, by),
+                    tangent_sphere_r: 0.0,
                     raised_m: 0.0,
                     raised_sigma_m: 0.0,
                     label: "bottom",
@@ -1232,6 +1272,7 @@ impl Fusion {
         class: &ClassConfig,
         cam: &PinholeCamera,
         person: Option<&PersonInfo>,
+        noise: &DetectionNoise,
     ) -> Option<(f64, f64, Point2<f64>)> {
         let b = d.bbox;
         let (cx, cy) = b.center();
@@ -1281,7 +1322,7 @@ impl Fusion {
             let ray = cam.pixel_to_ray(&Point2::new(cx, cy)).ok()?;
             // Mean of two sides, each with its own box noise.
             let side_px = theta * cam.focal_px();
-            let sigma_px = self.cfg.pixel_sigma.hypot(self.cfg.box_sigma_rel * side_px);
+            let sigma_px = noise.pixel_sigma.hypot(noise.box_sigma_rel * side_px);
             let rel = class.size_sigma_rel.hypot(sigma_px / side_px);
             let depth = range * ray.z;
             return Some((depth, depth * rel, Point2::new(cx, cy)));
@@ -1297,7 +1338,7 @@ impl Fusion {
         let size = (r - l).norm().max((bt - t).norm());
         let depth = sarmap_geometry::pinhole_distance(class.size_m, cam.focal_px(), size).ok()?;
         let sigma_px =
-            self.cfg.pixel_sigma.hypot(self.cfg.box_sigma_rel * size) * std::f64::consts::SQRT_2;
+            noise.pixel_sigma.hypot(noise.box_sigma_rel * size) * std::f64::consts::SQRT_2;
         let rel = class.size_sigma_rel.hypot(sigma_px / size);
         Some((depth, depth * rel, Point2::new(cx, cy)))
     }
@@ -1327,7 +1368,20 @@ impl Fusion {
             // No camera centre: the floor point, biased outward by r·d/h, is all there is.
             self.fail("raised_point_correction");
         }
-        localize::by_homography(h, &reference.px, sigma_px)
+        let mut e = localize::by_homography(h, &reference.px, sigma_px)?;
+        if reference.tangent_sphere_r > 0.0
+            && let Some(c) = cam_to_world
+        {
+            let foot = nalgebra::Vector2::new(c.translation.vector.x, c.translation.vector.y);
+            let off = e.p - foot;
+            let d = off.norm();
+            let hc = c.translation.vector.z - cam.ground_z;
+            if d > 1e-6 && hc > 0.0 {
+                let alpha = hc.atan2(d);
+                e.p += off / d * (reference.tangent_sphere_r * (1.0 - alpha.cos()) / alpha.sin());
+            }
+        }
+        Ok(e)
     }
 
     /// Ray-cast estimate over the terrain map (flat prior elsewhere), and the ground height used.
@@ -1406,14 +1460,47 @@ impl Fusion {
         } else {
             None
         };
-        let reference = self.reference(d, class, person.as_ref());
+        let mut reference = self.reference(d, class, person.as_ref());
         let b = d.bbox;
-        let sigma_px = self
-            .cfg
+        let noise = self.robots.get(&f.robot).map_or(
+            DetectionNoise {
+                pixel_sigma: self.cfg.pixel_sigma,
+                box_sigma_rel: self.cfg.box_sigma_rel,
+            },
+            |r| r.noise,
+        );
+        let sigma_px = noise
             .pixel_sigma
-            .hypot(self.cfg.box_sigma_rel * (b.width() * b.height()).sqrt());
+            .hypot(noise.box_sigma_rel * (b.width() * b.height()).sqrt());
         // Camera pose: the robot's pose when known, else the homography's own.
         let cam_to_world = body.map(|(p, _)| p * cam.cam_to_body).or(cam.h_pose);
+        if reference.label == "centre_raised"
+            && class.shape == ObjectShape::Sphere
+            && let Some(c2w) = &cam_to_world
+        {
+            // A camera less than twice the sphere's centre height sees that centre nearly edge-on
+            // to its plane (0.10 m camera, 0.105 m ball: |h − r| = 5 mm, so a pixel moves it
+            // metres); the box bottom grazes the sphere and meets the floor next to the contact
+            // point, conditioned by the whole camera height. Only for a level camera, whose image
+            // bottom is the sphere's lowest silhouette point.
+            let floor = if cam.homography.is_some() {
+                cam.ground_z
+            } else {
+                self.grid.config().prior_z
+            };
+            let h = c2w.translation.vector.z - floor;
+            let down = c2w.rotation * nalgebra::Vector3::y();
+            if h > 0.0 && (h - reference.raised_m) / h < 0.5 && down.z < -0.9 {
+                let (bx, by) = b.bottom_center();
+                reference = Reference {
+                    px: Point2::new(bx, by),
+                    tangent_sphere_r: reference.raised_m,
+                    raised_m: 0.0,
+                    raised_sigma_m: 0.0,
+                    label: "bottom_tangent",
+                };
+            }
+        }
         let geometric = if let Some(h) = &cam.homography {
             self.by_homography(h, cam, cam_to_world.as_ref(), &reference, sigma_px)
                 .map(|e| (e, Method::Homography, cam.ground_z))
@@ -1434,7 +1521,7 @@ impl Fusion {
             && let Some(c2w) = cam_to_world
         {
             ranged = self
-                .pinhole_depth(d, class, &cam.model, person.as_ref())
+                .pinhole_depth(d, class, &cam.model, person.as_ref(), &noise)
                 .and_then(|(depth, dsig, px)| {
                     let e = localize::by_pinhole(&cam.model, &c2w, &px, depth, dsig, sigma_px)?;
                     // Height of the ranged point and its sigma, to check it against the
@@ -2104,9 +2191,10 @@ impl Fusion {
 }
 
 impl RobotEntry {
-    fn new(kind: RobotKind) -> Self {
+    fn new(kind: RobotKind, noise: DetectionNoise) -> Self {
         Self {
             kind,
+            noise,
             cameras: BTreeMap::new(),
             poses: VecDeque::new(),
             last_pose: None,

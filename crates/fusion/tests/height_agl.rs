@@ -46,6 +46,7 @@ fn localize(height_agl_m: Option<f64>) -> [f64; 3] {
             id: "drone".into(),
             kind: RobotKind::Drone,
             cameras: vec![camera()],
+            noise: None,
         }],
         ..FusionConfig::default()
     })

@@ -194,6 +194,7 @@ fn persons_localized_classified_and_completed() {
             id: "ugv".into(),
             kind: RobotKind::Ground,
             cameras: vec![],
+            noise: None,
         }],
         localization_log: 100_000,
         ..FusionConfig::default()

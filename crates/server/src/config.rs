@@ -211,11 +211,13 @@ impl ServerConfig {
                     id: "drone".into(),
                     kind: RobotKind::Drone,
                     cameras: vec![],
+                    noise: None,
                 },
                 RobotConfig {
                     id: "ugv".into(),
                     kind: RobotKind::Ground,
                     cameras: vec![],
+                    noise: None,
                 },
             ],
             demo: DemoConfig {

@@ -26,6 +26,7 @@ pub fn generate(cfg: &ServerConfig) -> Result<(SimRun, Vec<RobotConfig>), Server
                 RobotKind::Ground
             },
             cameras: vec![],
+            noise: None,
         })
         .collect();
     let run = sc

@@ -240,11 +240,13 @@ pub fn config() -> FusionConfig {
                 id: "drone".into(),
                 kind: RobotKind::Drone,
                 cameras: vec![],
+                noise: None,
             },
             RobotConfig {
                 id: "ugv".into(),
                 kind: RobotKind::Ground,
                 cameras: vec![],
+                noise: None,
             },
         ],
         ..FusionConfig::default()

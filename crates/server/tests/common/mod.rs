@@ -24,11 +24,13 @@ pub fn config(mission: &str, zenoh_port: u16, db: &Path) -> ServerConfig {
             id: "ugv".into(),
             kind: RobotKind::Ground,
             cameras: vec![],
+            noise: None,
         },
         RobotConfig {
             id: "drone".into(),
             kind: RobotKind::Drone,
             cameras: vec![],
+            noise: None,
         },
     ];
     cfg.zenoh = BusConfig::loopback(zenoh_port, &[]);
