@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
-# Installs what the tests need, then runs every test: Rust (unit, integration, real Zenoh on
-# loopback, real SQLite files, real ONNX Runtime), Python (example publisher, Rerun recording,
-# evaluation scripts) and the browser tests (Playwright driving Debian's headless Chromium).
+# Installs what the tests need, checks formatting and clippy (warnings are errors), then runs
+# every test: Rust (unit, integration, real Zenoh on loopback, real SQLite files, real ONNX
+# Runtime), Python (example publisher, Rerun recording, evaluation scripts, run by the Rust tests)
+# and the browser tests (Playwright driving Debian's headless Chromium).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash deploy/install-test-deps.sh
@@ -16,16 +17,14 @@ export CARGO_TERM_COLOR=never
 
 echo "==> cargo fmt --check"
 cargo fmt --all -- --check
+echo "==> cargo clippy"
+cargo clippy --workspace --all-targets --locked -- -D warnings
 echo "==> cargo test"
 cargo test --workspace --locked
 # `cargo test` built target/debug/sarmap for the CLI's integration tests; the browser tests use
 # that binary (a separate `cargo build --bin sarmap` would resolve features differently and
 # rebuild half the dependency tree).
 test -x target/debug/sarmap || { echo "target/debug/sarmap missing after cargo test" >&2; exit 1; }
-if compgen -G "tests/python/test_*.py" >/dev/null; then
-  echo "==> pytest"
-  .venv/bin/python -m pytest -q tests/python
-fi
 if [ -f tests/web/package.json ]; then
   echo "==> browser tests"
   (cd tests/web && SARMAP_BIN="$PWD/../../target/debug/sarmap" node --test --test-concurrency=1)
