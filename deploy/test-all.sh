@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Installs what the tests need, checks formatting and clippy (warnings are errors), then runs
 # every test: Rust (unit, integration, real Zenoh on loopback, real SQLite files, real ONNX
-# Runtime), Python (example publisher, Rerun recording, evaluation scripts, run by the Rust tests)
+# Runtime), Python (the example publisher and the Rerun recording reader, run by the Rust tests)
 # and the browser tests (Playwright driving Debian's headless Chromium).
 set -euo pipefail
 cd "$(dirname "$0")/.."
