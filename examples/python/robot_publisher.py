@@ -94,6 +94,8 @@ def main() -> None:
     ap.add_argument("--camera", default="front")
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--fps", type=float, default=15.0)
+    ap.add_argument("--wait-s", type=float, default=10.0,
+                    help="wait up to this long for the base station's subscription before publishing")
     args = ap.parse_args()
 
     conf = zenoh.Config()
@@ -102,9 +104,18 @@ def main() -> None:
     conf.insert_json5("connect/endpoints", json.dumps([args.connect]))
     base = f"sarmap/@v1/{args.mission}/{args.robot}"
     with zenoh.open(conf) as session:
-        time.sleep(0.5)  # let the link come up and declarations propagate
         put = lambda key, msg: session.put(key, json.dumps(msg), encoding=zenoh.Encoding.APPLICATION_JSON)
-        put(f"{base}/camera/{args.camera}", camera_info(args.robot, args.camera))
+        camera_key = f"{base}/camera/{args.camera}"
+        # The camera model goes out once: wait until the base station's subscription has reached
+        # this session (it crosses the link after the link is up), else it is published to nobody.
+        probe = session.declare_publisher(camera_key)
+        deadline = time.monotonic() + args.wait_s
+        while not probe.matching_status.matching and time.monotonic() < deadline:
+            time.sleep(0.01)
+        if not probe.matching_status.matching:
+            print(f"no base station subscribed after {args.wait_s} s; publishing anyway")
+        probe.undeclare()
+        put(camera_key, camera_info(args.robot, args.camera))
         for i in range(args.frames):
             put(f"{base}/pose", robot_pose(args.robot))
             put(f"{base}/detections/{args.camera}", detection_frame(args.robot, args.camera, i))

@@ -27,6 +27,10 @@ function freePort() {
 }
 
 let server = null, httpPort = 0, zenohPort = 0, browser = null, base = '';
+// Deadlines for conditions, far beyond what a loaded machine needs: they bound how long a failing
+// test takes, they do not measure speed.
+const WAIT_MS = 60000;
+const WAIT = { timeout: WAIT_MS };
 
 async function startServer() {
   server = spawn(BIN, ['serve', '--demo', '--db', DB, '--http', `127.0.0.1:${httpPort}`,
@@ -35,12 +39,12 @@ async function startServer() {
   server.stdout.on('data', (d) => { log += d; });
   server.stderr.on('data', (d) => { log += d; });
   const t0 = Date.now();
-  while (Date.now() - t0 < 30000) {
+  while (Date.now() - t0 < WAIT_MS) {
     if (server.exitCode !== null) throw new Error(`sarmap serve exited ${server.exitCode}:\n${log}`);
     try { const r = await fetch(`${base}/healthz`); if (r.ok) return; } catch { /* not up yet */ }
     await new Promise((r) => setTimeout(r, 200));
   }
-  throw new Error(`sarmap serve did not answer /healthz in 30 s:\n${log}`);
+  throw new Error(`sarmap serve did not answer /healthz in ${WAIT_MS / 1000} s:\n${log}`);
 }
 async function stopServer(signal = 'SIGKILL') {
   if (!server || server.exitCode !== null) return;
@@ -57,6 +61,7 @@ async function closePages(...pages) {
 }
 async function newPage() {
   const ctx = await browser.newContext({ viewport: { width: 1024, height: 768 } }); // tablet, landscape
+  ctx.setDefaultTimeout(WAIT_MS);
   const page = await ctx.newPage();
   page.on('pageerror', (e) => pageErrors.push(`${e.message}\n${e.stack}`));
   await page.goto(base + '/');
@@ -83,12 +88,13 @@ after(async () => {
 
 test('victims from the simulated stream appear on the map where the API puts them', async () => {
   const page = await newPage();
-  await page.waitForSelector('#conn.on', { timeout: 15000 });
-  await page.waitForSelector('g.victim', { timeout: 20000 });
+  await page.waitForSelector('#conn.on', WAIT);
+  await page.waitForSelector('g.victim', WAIT);
   // Each marker's screen position, inverted through the page's view transform, must match the
   // position the page was given (transform check, 1 cm) and, read back to back with the API,
-  // lie within 0.5 m of where the API puts the victim (targets move ~0.6 m/s in the demo, so a
-  // few tries absorb the push interval).
+  // lie within 0.5 m of where the API puts the victim (targets move ~0.6 m/s in the demo: the
+  // page lags the API by a push interval and, on a loaded machine, more; tries go on until one
+  // reading agrees or the deadline passes, never for a fixed count).
   // Queried inside the page function, in one task: with $$eval a live push can redraw the map
   // between the query and the function, and detached markers measure as zero-size boxes at 0,0.
   const readMarkers = () => page.evaluate(() => [...document.querySelectorAll('g.victim')].map((g) => {
@@ -98,7 +104,7 @@ test('victims from the simulated stream appear on the map where the API puts the
     return { id: Number(g.dataset.id), x, y, dx: Number(g.dataset.x), dy: Number(g.dataset.y) };
   }));
   let onScreen = [], worst = Infinity, detail = '';
-  for (let attempt = 0; attempt < 20 && worst >= 0.5; attempt++) {
+  for (const t0 = Date.now(); worst >= 0.5 && Date.now() - t0 < WAIT_MS;) {
     const apiVictims = (await api('/victims')).victims;
     onScreen = await readMarkers();
     assert.ok(apiVictims.length > 0);
@@ -127,8 +133,8 @@ test('victims from the simulated stream appear on the map where the API puts the
 
 test('a crew action in one browser shows in another and survives a server restart', async () => {
   const a = await newPage(), b = await newPage();
-  await a.waitForSelector('#list li', { timeout: 20000 });
-  await b.waitForSelector('#list li', { timeout: 20000 });
+  await a.waitForSelector('#list li', WAIT);
+  await b.waitForSelector('#list li', WAIT);
   const id = Number(await a.$eval('#list li', (li) => li.dataset.victimId));
   await a.click(`#list li[data-victim-id="${id}"]`);
   await a.click('#detail button.confirm');
@@ -138,25 +144,25 @@ test('a crew action in one browser shows in another and survives a server restar
   // (as when the crew member reaches for Save): the typed text must survive one.
   await a.$eval('#note', (el) => el.blur());
   const stamp0 = await a.evaluate(() => window.__sarmap.state.stamp);
-  await a.waitForFunction((s) => window.__sarmap.state.stamp > s, stamp0, { timeout: 10000 });
+  await a.waitForFunction((s) => window.__sarmap.state.stamp > s, stamp0, WAIT);
   assert.equal(await a.inputValue('#note'), 'two people, one trapped');
   await a.click('#noteform button');
-  await b.waitForSelector(`#list li[data-victim-id="${id}"][data-status="confirmed"]`, { timeout: 10000 });
-  await b.waitForFunction((vid) => document.querySelector(`#list li[data-victim-id="${vid}"] .badge.urgent`), id, { timeout: 10000 });
+  await b.waitForSelector(`#list li[data-victim-id="${id}"][data-status="confirmed"]`, WAIT);
+  await b.waitForFunction((vid) => document.querySelector(`#list li[data-victim-id="${vid}"] .badge.urgent`), id, WAIT);
   await b.click(`#list li[data-victim-id="${id}"]`);
   await b.waitForFunction((t) => [...document.querySelectorAll('#detail dd')].some((d) => d.textContent === t),
-    'two people, one trapped', { timeout: 10000 });
+    'two people, one trapped', WAIT);
   const v = (await api(`/victims/${id}`)).victim;
   assert.equal(v.status, 'confirmed');
   assert.equal(v.priority, 'urgent');
   assert.equal(v.note, 'two people, one trapped');
 
   await stopServer('SIGKILL');
-  await b.waitForSelector('#conn.off', { timeout: 10000 });
+  await b.waitForSelector('#conn.off', WAIT);
   await startServer();
-  await b.waitForSelector('#conn.on', { timeout: 20000 }); // reconnects by itself
+  await b.waitForSelector('#conn.on', WAIT); // reconnects by itself
   await b.reload();
-  await b.waitForSelector(`#list li[data-victim-id="${id}"][data-status="confirmed"]`, { timeout: 15000 });
+  await b.waitForSelector(`#list li[data-victim-id="${id}"][data-status="confirmed"]`, WAIT);
   const after = (await api(`/victims/${id}`)).victim;
   assert.equal(after.status, 'confirmed');
   assert.equal(after.note, 'two people, one trapped');
@@ -165,8 +171,8 @@ test('a crew action in one browser shows in another and survives a server restar
 
 test('a tap on a marker, a row or a button counts even when a live redraw falls between press and release', async () => {
   const page = await newPage();
-  await page.waitForSelector('#conn.on', { timeout: 15000 });
-  await page.waitForSelector('#list li', { timeout: 20000 });
+  await page.waitForSelector('#conn.on', WAIT);
+  await page.waitForSelector('#list li', WAIT);
   await page.waitForSelector('g.victim circle.marker');
   const redraw = () => page.evaluate(() => window.__sarmap.render());
   // Press, force the redraw a live push would do, release: the sequence that lost taps when each
@@ -178,39 +184,77 @@ test('a tap on a marker, a row or a button counts even when a live redraw falls 
     await page.mouse.up();
   };
   const shown = (vid) => page.waitForFunction((i) => !document.getElementById('detail').hidden &&
-    document.getElementById('dettitle')?.textContent.startsWith(`V${i} `), vid, { timeout: 5000 });
+    document.getElementById('dettitle')?.textContent.startsWith(`V${i} `), vid, WAIT);
+  // Live pushes move the markers (and could move rows) between the test measuring a target and
+  // its press landing, by more the more loaded the machine is. So each tap is judged by what was
+  // really under the pointer at press and at release, read in the page at those moments (capture
+  // phase, before the page's own handlers), and a tap that did not land squarely on one target
+  // is tried again rather than counted.
+  const tapOn = async (measure, landed) => {
+    const seen = [];
+    for (let attempt = 0; attempt < 10; attempt++) {
+      const box = await measure();
+      await page.evaluate(() => {
+        const under = (e) => {
+          const hits = document.elementsFromPoint(e.clientX, e.clientY);
+          return {
+            markers: hits.filter((h) => h.matches('g.victim circle.marker')).map((h) => Number(h.closest('g.victim').dataset.id)),
+            row: hits.find((h) => h.matches('#list li'))?.dataset.victimId ?? null,
+            button: hits.find((h) => h.matches('#detail .actions button'))?.classList[0] ?? null,
+          };
+        };
+        window.__tap = {};
+        window.addEventListener('pointerdown', (e) => { window.__tap.press = under(e); }, { capture: true, once: true });
+        window.addEventListener('pointerup', (e) => { window.__tap.release = under(e); }, { capture: true, once: true });
+      });
+      await tapAcrossRedraw(box);
+      const hit = await (await page.waitForFunction(() => window.__tap.release && window.__tap, null, WAIT)).jsonValue();
+      const got = landed(hit);
+      if (got != null) return got;
+      seen.push(hit);
+    }
+    assert.fail(`no tap landed squarely on its target in 10 tries: ${JSON.stringify(seen)}`);
+  };
 
   // Marker: after Fit, one on the map (not under a map control) whose centre is nearer to it than
-  // to any other marker by a margin (a tap picks the nearest marker centre within 22 px).
+  // to any other marker by a margin (a tap picks the nearest marker centre within 22 px). The tap
+  // must select the one marker under the pointer at release (alone there, it is the nearest).
   await page.click('#fit');
-  const target = await page.evaluate(() => {
-    const gs = [...document.querySelectorAll('g.victim')];
-    const map = document.getElementById('map');
-    const c = gs.map((g) => { const r = g.querySelector('circle.marker').getBoundingClientRect(); return [r.x + r.width / 2, r.y + r.height / 2, r]; });
-    for (const [i, g] of gs.entries()) {
-      const [x, y, r] = c[i];
-      const clear = c.every(([ox, oy], j) => j === i || Math.hypot(ox - x, oy - y) > 12);
-      if (clear && map.contains(document.elementFromPoint(x, y))) {
-        return { id: Number(g.dataset.id), box: { x: r.x, y: r.y, width: r.width, height: r.height } };
+  const markerBox = async () => {
+    // A try that hit two markers may have opened one of them: closed, so that only this try's
+    // tap can open the detail checked below.
+    const target = await page.evaluate(() => {
+      if (!document.getElementById('detail').hidden) document.getElementById('closedet')?.click();
+      const gs = [...document.querySelectorAll('g.victim')];
+      const map = document.getElementById('map');
+      const c = gs.map((g) => { const r = g.querySelector('circle.marker').getBoundingClientRect(); return [r.x + r.width / 2, r.y + r.height / 2, r]; });
+      for (const [i] of gs.entries()) {
+        const [x, y, r] = c[i];
+        const clear = c.every(([ox, oy], j) => j === i || Math.hypot(ox - x, oy - y) > 12);
+        if (clear && map.contains(document.elementFromPoint(x, y))) return { x: r.x, y: r.y, width: r.width, height: r.height };
       }
-    }
-    return gs.map((g, i) => `${g.dataset.id}@${c[i][0].toFixed(0)},${c[i][1].toFixed(0)}`).join(' ');
-  });
-  assert.equal(typeof target, 'object', `no victim marker clear of the others and of the controls: ${target}`);
-  await tapAcrossRedraw(target.box);
-  await shown(target.id);
+      return gs.map((g, i) => `${g.dataset.id}@${c[i][0].toFixed(0)},${c[i][1].toFixed(0)}`).join(' ');
+    });
+    assert.equal(typeof target, 'object', `no victim marker clear of the others and of the controls: ${target}`);
+    return target;
+  };
+  const markerId = await tapOn(markerBox, (hit) => (hit.release.markers.length === 1 ? hit.release.markers[0] : null));
+  await shown(markerId);
   await page.click('#closedet');
 
   // Row, then a status button of its detail that changes the status (the earlier test may have
-  // confirmed this victim already).
-  const row = await page.$('#list li');
-  const rowId = Number(await row.getAttribute('data-victim-id'));
-  const next = (await row.getAttribute('data-status')) === 'confirmed' ? 'rescued' : 'confirmed';
-  await tapAcrossRedraw(await row.boundingBox());
+  // confirmed this victim already). A row or a button counts when the same one was under the
+  // pointer at press and at release (a click needs both on the same element).
+  const sameAtBoth = (key) => (hit) => (hit.press?.[key] != null && hit.press[key] === hit.release[key] ? hit.release[key] : null);
+  const rowId = Number(await tapOn(() => page.$('#list li').then((row) => row.boundingBox()), sameAtBoth('row')));
   await shown(rowId);
+  const next = (await page.getAttribute(`#list li[data-victim-id="${rowId}"]`, 'data-status')) === 'confirmed' ? 'rescued' : 'confirmed';
   const button = next === 'confirmed' ? 'confirm' : 'rescued';
-  await tapAcrossRedraw(await page.$eval(`#detail button.${button}`, (b) => { const r = b.getBoundingClientRect(); return { x: r.x, y: r.y, width: r.width, height: r.height }; }));
-  await page.waitForSelector(`#list li[data-victim-id="${rowId}"][data-status="${next}"]`, { timeout: 10000 });
+  // Another button caught by a layout shift would change the status too; only the intended one
+  // ends the tries, so the status is `next` in the end whatever was hit on the way.
+  await tapOn(() => page.$eval(`#detail button.${button}`, (b) => { const r = b.getBoundingClientRect(); return { x: r.x, y: r.y, width: r.width, height: r.height }; }),
+    (hit) => (sameAtBoth('button')(hit) === button ? button : null));
+  await page.waitForSelector(`#list li[data-victim-id="${rowId}"][data-status="${next}"]`, WAIT);
   assert.equal((await api(`/victims/${rowId}`)).victim.status, next);
   await closePages(page);
 });

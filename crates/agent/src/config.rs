@@ -79,7 +79,7 @@ pub struct AgentConfig {
     /// reconnects gets them within this delay).
     #[serde(default = "default_period")]
     pub republish_period_s: f64,
-    /// At start, wait up to this long for a configured peer/router to connect, seconds.
+    /// At start, wait up to this long for a base station's subscription to arrive, seconds.
     #[serde(default = "default_connect_wait")]
     pub connect_wait_s: f64,
     /// Zenoh session.

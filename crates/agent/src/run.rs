@@ -170,7 +170,13 @@ pub async fn run(
     let publisher =
         Publisher::new(session.clone(), &cfg.mission, enc).drop_detections_when_congested(true);
     if !cfg.zenoh.connect.is_empty() {
-        wait_for_link(&session, Duration::from_secs_f64(cfg.connect_wait_s)).await;
+        let key = sarmap_protocol::KeyExpr::new(
+            &cfg.mission,
+            &cfg.robot,
+            sarmap_protocol::keys::Topic::Camera(cfg.camera.clone()),
+        )?
+        .to_string();
+        wait_for_link(&session, &key, Duration::from_secs_f64(cfg.connect_wait_s)).await;
     }
 
     let model_cfg = cfg.model.clone();
@@ -362,21 +368,22 @@ pub async fn run(
     Ok(stats)
 }
 
-/// Waits (bounded) until a peer or router is connected, so the first camera model and frames
-/// are not published into the void. A robot out of radio range starts anyway after `max`.
-async fn wait_for_link(session: &sarmap_bus::zenoh::Session, max: Duration) {
-    let t0 = Instant::now();
-    while t0.elapsed() < max {
-        let info = session.info();
-        if info.peers_zid().await.next().is_some() || info.routers_zid().await.next().is_some() {
-            return;
+/// Waits (bounded) until a base station's subscription to this robot's camera key has reached
+/// the session, so the first camera model and frames are not published into the void (a link
+/// being up is not enough: declarations cross it after the handshake). A robot out of radio
+/// range starts anyway after `max`.
+async fn wait_for_link(session: &sarmap_bus::zenoh::Session, key: &str, max: Duration) {
+    match sarmap_bus::wait_for_subscriber(session, key, max).await {
+        Ok(true) => {}
+        Ok(false) => tracing::warn!(
+            waited_s = max.as_secs_f64(),
+            key,
+            "no base station subscribed yet; publishing anyway (Zenoh keeps retrying)"
+        ),
+        Err(e) => {
+            tracing::warn!(error = %e, "cannot tell whether a base station is subscribed; publishing anyway")
         }
-        tokio::time::sleep(Duration::from_millis(20)).await;
     }
-    tracing::warn!(
-        waited_s = max.as_secs_f64(),
-        "no Zenoh peer or router connected yet; publishing anyway (Zenoh keeps retrying)"
-    );
 }
 
 fn pipe_cfg(p: &Pipeline) -> PipelineConfig {

@@ -61,6 +61,7 @@ robot = "drone1"
 camera = "cam0"
 mission = "m1"
 encoding = "cbor"
+connect_wait_s = 60.0
 [zenoh]
 mode = "peer"
 listen = ["tcp/127.0.0.1:{agent_port}"]
@@ -100,7 +101,7 @@ position_enu = [1.0, 2.0, 30.0]
             .unwrap();
         assert_eq!((stats.processed, stats.dropped, stats.published), (2, 0, 2));
         let mut msgs = Vec::new();
-        let deadline = tokio::time::Instant::now() + Duration::from_secs(5);
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(60);
         while msgs
             .iter()
             .filter(|m| matches!(m, Message::Detections(_)))

@@ -145,7 +145,7 @@ camera = "down"
 mission = "{mission}"
 encoding = "cbor"
 republish_period_s = 0.2
-connect_wait_s = 5.0
+connect_wait_s = 60.0
 [zenoh]
 mode = "peer"
 listen = ["tcp/127.0.0.1:{agent_port}"]

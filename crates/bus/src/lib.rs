@@ -212,6 +212,39 @@ impl Publisher {
     }
 }
 
+/// Waits until `session` knows of a subscriber matching `key` (its declaration has arrived, so
+/// a put on `key` now reaches it), checking every 10 ms for at most `max`; returns whether one
+/// did. A link being up is not enough: declarations cross it after the handshake.
+pub async fn wait_for_subscriber(
+    session: &zenoh::Session,
+    key: &str,
+    max: std::time::Duration,
+) -> Result<bool, BusError> {
+    let zerr = |op: &'static str, e: zenoh::Error| BusError::Zenoh {
+        op,
+        key: key.to_string(),
+        detail: e.to_string(),
+    };
+    let publisher = session
+        .declare_publisher(key.to_string())
+        .await
+        .map_err(|e| zerr("declare_publisher", e))?;
+    let deadline = tokio::time::Instant::now() + max;
+    loop {
+        let status = publisher
+            .matching_status()
+            .await
+            .map_err(|e| zerr("matching_status", e))?;
+        if status.matching() {
+            return Ok(true);
+        }
+        if tokio::time::Instant::now() >= deadline {
+            return Ok(false);
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(10)).await;
+    }
+}
+
 /// One payload as received, before decoding.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RawSample {

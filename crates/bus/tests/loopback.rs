@@ -31,9 +31,17 @@ async fn pair() -> (zenoh::Session, zenoh::Session) {
     (sa, sb)
 }
 
-async fn wait_connected() {
-    // Peers need a moment to exchange declarations after the TCP link is up.
-    tokio::time::sleep(Duration::from_millis(500)).await;
+/// Until the robot's session knows the server's subscription (declarations cross the link after
+/// it is up, later the more loaded the machine is).
+async fn wait_connected(robot: &zenoh::Session) {
+    let key = "sarmap/@v1/m1/ugv1/pose";
+    let known = sarmap_bus::wait_for_subscriber(robot, key, Duration::from_secs(60))
+        .await
+        .unwrap();
+    assert!(
+        known,
+        "no subscriber for {key} reached the robot's session in 60 s"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -42,11 +50,11 @@ async fn messages_cross_between_two_peers_in_both_encodings() {
     let mut sub = subscribe(&server, &keys::mission_selector("m1"), 64)
         .await
         .unwrap();
-    wait_connected().await;
+    wait_connected(&robot).await;
     for (i, enc) in [Encoding::Json, Encoding::Cbor].into_iter().enumerate() {
         let publisher = Publisher::new(robot.clone(), "m1", enc);
         publisher.publish(&pose(i as i64)).await.unwrap();
-        let s = tokio::time::timeout(Duration::from_secs(5), sub.rx.recv())
+        let s = tokio::time::timeout(Duration::from_secs(60), sub.rx.recv())
             .await
             .unwrap()
             .unwrap();
@@ -63,7 +71,7 @@ async fn server_output_is_invisible_to_the_robot_selector() {
     let mut sub = subscribe(&server, &keys::mission_selector("m1"), 64)
         .await
         .unwrap();
-    wait_connected().await;
+    wait_connected(&robot).await;
     let p = Publisher::new(robot.clone(), "m1", Encoding::Json);
     p.publish_value(
         &keys::server_key("m1", keys::ServerTopic::Victims),
@@ -72,7 +80,7 @@ async fn server_output_is_invisible_to_the_robot_selector() {
     .await
     .unwrap();
     p.publish(&pose(7)).await.unwrap();
-    let s = tokio::time::timeout(Duration::from_secs(5), sub.rx.recv())
+    let s = tokio::time::timeout(Duration::from_secs(60), sub.rx.recv())
         .await
         .unwrap()
         .unwrap();
@@ -88,13 +96,13 @@ async fn a_slow_consumer_drops_and_counts_instead_of_blocking() {
     let sub = subscribe(&server, &keys::mission_selector("m1"), 4)
         .await
         .unwrap();
-    wait_connected().await;
+    wait_connected(&robot).await;
     let p = Publisher::new(robot.clone(), "m1", Encoding::Cbor);
     for i in 0..50 {
         p.publish(&pose(i)).await.unwrap();
     }
     // Never read: the queue holds 4, the rest are counted as dropped, and publishing never stalled.
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(5);
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(60);
     while sub.stats.received.load(Ordering::Relaxed) < 50 && tokio::time::Instant::now() < deadline
     {
         tokio::time::sleep(Duration::from_millis(20)).await;

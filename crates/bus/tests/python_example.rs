@@ -49,13 +49,29 @@ async fn python_example_publisher_is_understood() {
             "20",
             "--fps",
             "50",
+            "--wait-s",
+            "60",
         ])
         .status()
         .await
         .unwrap();
     assert!(status.success(), "python example failed: {status}");
     let (mut cameras, mut poses, mut frames) = (0, 0, 0);
-    while let Ok(Some(s)) = tokio::time::timeout(Duration::from_millis(500), sub.rx.recv()).await {
+    // Until everything sent has arrived (a deadline, not a quiet period: on a loaded machine the
+    // last samples can trail the publisher's exit), then whatever else is already queued.
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(60);
+    loop {
+        let s = if cameras < 1 || poses < 20 || frames < 20 {
+            match tokio::time::timeout_at(deadline, sub.rx.recv()).await {
+                Ok(Some(s)) => s,
+                _ => break,
+            }
+        } else {
+            match sub.rx.try_recv() {
+                Ok(s) => s,
+                Err(_) => break,
+            }
+        };
         let (_, msg) = decode_message(&s.key, &s.payload, s.encoding)
             .unwrap_or_else(|e| panic!("{}: {e}", s.key));
         match msg {

@@ -164,9 +164,10 @@ async fn published_mission_is_read_back_from_the_rrd() {
         mode: RerunMode::Save,
         path: rrd.clone(),
         detections_hz: 5.0,
-        // Slow enough that the 2nd and 3rd snapshots surely arrive within one period however
-        // loaded the machine: the 3rd must replace the 2nd and be logged at shutdown.
-        victims_hz: 0.2,
+        // One period (100 s) outlasts the whole test however loaded the machine: the 2nd and
+        // 3rd snapshots arrive within it, so the 3rd must replace the 2nd and be logged at
+        // shutdown.
+        victims_hz: 0.01,
         ..RerunConfig::default()
     };
     let (stop, stop_rx) = tokio::sync::watch::channel(false);
@@ -177,18 +178,28 @@ async fn published_mission_is_read_back_from_the_rrd() {
     let stats = bridge.stats.clone();
     let publ = Publisher::new(pub_session.clone(), MISSION, Encoding::Json);
 
-    // The camera model until the bridge has one: subscriptions take a moment to propagate.
+    // Until every subscription of the bridge has reached the publishing session (they cross the
+    // link after it is up): from then on nothing published is lost, so the counts are exact.
+    let wait = Duration::from_secs(60);
+    for key in [
+        KeyExpr::for_message(MISSION, &Message::Camera(camera()))
+            .unwrap()
+            .to_string(),
+        server_key(MISSION, ServerTopic::Victims),
+        server_key(MISSION, ServerTopic::Terrain),
+    ] {
+        let known = sarmap_bus::wait_for_subscriber(&pub_session, &key, wait)
+            .await
+            .unwrap();
+        assert!(known, "the bridge's subscription for {key} never arrived");
+    }
+    publ.publish(&Message::Camera(camera())).await.unwrap();
     let t = Instant::now();
     while stats.received.load(Ordering::Relaxed) == 0 {
-        assert!(
-            t.elapsed() < Duration::from_secs(20),
-            "bridge never received"
-        );
-        publ.publish(&Message::Camera(camera())).await.unwrap();
-        tokio::time::sleep(Duration::from_millis(50)).await;
+        assert!(t.elapsed() < wait, "bridge never received");
+        tokio::time::sleep(Duration::from_millis(20)).await;
     }
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    let base = stats.received.load(Ordering::Relaxed);
+    let base = 1;
 
     publ.publish(&Message::Pose(pose())).await.unwrap();
     for i in 0..10 {
@@ -266,26 +277,18 @@ async fn published_mission_is_read_back_from_the_rrd() {
         .unwrap();
     let sent = 1 + 10 + 1 + 3 + 1;
 
-    // Wait until everything arrived and the count settled.
+    // Until everything arrived (nothing else is sent, so no quiet period is needed).
     let t = Instant::now();
-    let mut last = (0, Instant::now());
     loop {
         let n = stats.received.load(Ordering::Relaxed);
-        if n != last.0 {
-            last = (n, Instant::now());
-        }
-        if n >= base + sent && last.1.elapsed() > Duration::from_millis(500) {
+        if n >= base + sent {
             break;
         }
-        assert!(
-            t.elapsed() < Duration::from_secs(30),
-            "bridge received {n} of {}",
-            base + sent
-        );
-        tokio::time::sleep(Duration::from_millis(50)).await;
+        assert!(t.elapsed() < wait, "bridge received {n} of {}", base + sent);
+        tokio::time::sleep(Duration::from_millis(20)).await;
     }
     stop.send(true).unwrap();
-    tokio::time::timeout(Duration::from_secs(10), bridge.task)
+    tokio::time::timeout(wait, bridge.task)
         .await
         .unwrap()
         .unwrap();

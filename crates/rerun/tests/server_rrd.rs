@@ -5,8 +5,11 @@
 
 mod common;
 
+use sarmap_protocol::VictimsSnapshot;
+use sarmap_protocol::keys::{ServerTopic, server_key};
 use sarmap_rerun::RerunMode;
 use sarmap_server::{Server, ServerConfig};
+use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -25,19 +28,34 @@ async fn server_demo_mission_is_saved_and_complete_after_shutdown() {
     cfg.ingest.publish_interval_ms = 50;
     cfg.rerun.mode = RerunMode::Save;
     cfg.rerun.path = rrd.clone();
+    let victims_key = server_key(&cfg.mission, ServerTopic::Victims);
     let server = Server::start(cfg).await.unwrap();
+    // The server's pushes, heard on its own session as the bridge hears them (local delivery to
+    // both in the same put): the last one is what the recording must end with.
+    let mut pushes = sarmap_bus::subscribe(&server.session, &victims_key, 100_000)
+        .await
+        .unwrap();
+    let decode = |s: &sarmap_bus::RawSample| -> VictimsSnapshot {
+        serde_json::from_slice(&s.payload).unwrap()
+    };
     let t = Instant::now();
-    while server.shared.victims_snapshot().victims.is_empty() {
-        assert!(
-            t.elapsed() < Duration::from_secs(60),
-            "the demo never produced a victim"
-        );
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
-    tokio::time::sleep(Duration::from_millis(1500)).await;
-    let final_map = server.shared.victims_snapshot();
+    let mut final_map = loop {
+        let left = Duration::from_secs(60).saturating_sub(t.elapsed());
+        match tokio::time::timeout(left, pushes.rx.recv()).await {
+            Ok(Some(s)) => {
+                let snap = decode(&s);
+                if !snap.victims.is_empty() {
+                    break snap;
+                }
+            }
+            _ => panic!("the demo never pushed a victim in 60 s"),
+        }
+    };
     server.shutdown().await;
-    // What the publisher pushed last is what the map held at shutdown: nothing changes after.
+    while let Ok(s) = pushes.rx.try_recv() {
+        final_map = decode(&s);
+    }
+    assert_eq!(pushes.stats.dropped.load(Ordering::Relaxed), 0);
     assert!(rrd.exists());
 
     let Some(doc) = common::read_rrd(&rrd) else {
@@ -72,13 +90,10 @@ async fn server_demo_mission_is_saved_and_complete_after_shutdown() {
         .filter(|n| n.starts_with("/world/victims/") && n.matches('/').count() == 3)
         .collect();
     assert!(!victims.is_empty(), "no victim entity: {names:?}");
-    // The recording ends with the server's final map (the rate limit's pending snapshot is
-    // logged at shutdown); the publisher pushes every 50 ms, so allow that much movement.
+    // The recording ends with the server's last push (the rate limit's pending snapshot is
+    // logged at shutdown): every victim in it, where it put it.
     let mut checked = 0;
     for v in &final_map.victims {
-        if final_map.stamp_ns - v.first_seen_ns < 1_000_000_000 {
-            continue; // may be newer than the last push
-        }
         let e = format!("/world/victims/{}", v.id);
         let rows = ents
             .get(&e)
@@ -93,14 +108,14 @@ async fn server_demo_mission_is_saved_and_complete_after_shutdown() {
         let (x, y) = (p[0][0].as_f64().unwrap(), p[0][1].as_f64().unwrap());
         let d = (x - v.position_enu[0]).hypot(y - v.position_enu[1]);
         assert!(
-            d < 0.3,
-            "victim {} at ({x}, {y}) in the rrd, {:?} in the map",
+            d < 1e-3,
+            "victim {} at ({x}, {y}) in the rrd, {:?} in the last push",
             v.id,
             v.position_enu
         );
         checked += 1;
     }
-    assert!(checked > 0, "no victim old enough to compare");
+    assert!(checked > 0, "no victim in the last push");
     assert!(
         names
             .iter()

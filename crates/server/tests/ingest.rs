@@ -52,6 +52,15 @@ async fn play(session: &sarmap_bus::zenoh::Session, mission: &str, run: &SimRun)
     publish_realtime(&p, run, opts).await.unwrap();
 }
 
+/// The newest capture stamp in `run`.
+fn newest(run: &SimRun) -> i64 {
+    run.messages
+        .iter()
+        .map(|(_, m)| m.stamp_ns())
+        .max()
+        .unwrap()
+}
+
 fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
 }
@@ -61,10 +70,10 @@ async fn two_robots_one_ball_over_zenoh_and_http() {
     let dir = tempfile::tempdir().unwrap();
     let port = free_port();
     let server = start(config("zoo", port, &dir.path().join("m.db"))).await;
-    let pubs = publisher_session(port).await;
+    let pubs = publisher_session(port, "zoo").await;
     let run = cyberzoo_run("zoo", 8.0, false);
     play(&pubs, "zoo", &run).await;
-    tokio::time::sleep(Duration::from_millis(400)).await;
+    settled(&server, run.messages.len(), newest(&run)).await;
 
     let v = get_json(server.http_addr, "/api/v1/victims").await;
     let victims = v["victims"].as_array().unwrap();
@@ -166,7 +175,7 @@ async fn three_victims_keep_three_stable_ids() {
     let dir = tempfile::tempdir().unwrap();
     let port = free_port();
     let server = start(config("zoo3", port, &dir.path().join("m.db"))).await;
-    let pubs = publisher_session(port).await;
+    let pubs = publisher_session(port, "zoo3").await;
     let run = cyberzoo_run("zoo3", 8.0, true);
     let addr = server.http_addr;
     let poll = tokio::spawn(async move {
@@ -174,7 +183,7 @@ async fn three_victims_keep_three_stable_ids() {
         get_json(addr, "/api/v1/victims").await
     });
     play(&pubs, "zoo3", &run).await;
-    tokio::time::sleep(Duration::from_millis(400)).await;
+    settled(&server, run.messages.len(), newest(&run)).await;
     let mid = poll.await.unwrap();
     let end = get_json(addr, "/api/v1/victims").await;
     let ids = |v: &serde_json::Value| -> Vec<u64> {
@@ -228,10 +237,10 @@ async fn hostile_messages_are_counted_and_change_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let port = free_port();
     let server = start(config("h", port, &dir.path().join("m.db"))).await;
-    let pubs = publisher_session(port).await;
+    let pubs = publisher_session(port, "h").await;
     let run = cyberzoo_run("h", 3.0, false);
     play(&pubs, "h", &run).await;
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    settled(&server, run.messages.len(), newest(&run)).await;
     let addr = server.http_addr;
     let before = get_json(addr, "/api/v1/victims").await;
     let rec_before = get_json(addr, "/api/v1/mission").await["record"]["observations"].clone();
@@ -285,8 +294,15 @@ async fn hostile_messages_are_counted_and_change_nothing() {
             p.put_raw(k, b.clone(), *e, Block).await.unwrap();
         }
     }
-    tokio::time::sleep(Duration::from_millis(500)).await;
-    let (_, m) = http(addr, "GET", "/metrics", None).await;
+    // Until every hostile message has been dealt with (18 more than the run).
+    let t0 = tokio::time::Instant::now();
+    let m = loop {
+        let (_, m) = http(addr, "GET", "/metrics", None).await;
+        if handled(&m) >= (run.messages.len() + 3 * sends.len()) as u64 || t0.elapsed() > WAIT {
+            break m;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
     for (robot, reason) in [
         ("drone", "malformed"),
         ("drone", "not_finite"),
@@ -335,10 +351,10 @@ async fn crew_actions_are_recorded_pushed_and_replayed() {
     let db = dir.path().join("m.db");
     let port = free_port();
     let server = start(config("c", port, &db)).await;
-    let pubs = publisher_session(port).await;
+    let pubs = publisher_session(port, "c").await;
     let run = cyberzoo_run("c", 3.0, false);
     play(&pubs, "c", &run).await;
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    settled(&server, run.messages.len(), newest(&run)).await;
     let addr = server.http_addr;
     let v = get_json(addr, "/api/v1/victims").await;
     let id = v["victims"][0]["id"].as_u64().unwrap();
@@ -401,7 +417,7 @@ async fn crew_actions_are_recorded_pushed_and_replayed() {
     .await;
     assert_eq!(st, 400);
 
-    let pushed = tokio::time::timeout(Duration::from_secs(5), async {
+    let pushed = tokio::time::timeout(WAIT, async {
         while let Some(Ok(m)) = ws.next().await {
             let Ok(t) = m.into_text() else { continue };
             let j: serde_json::Value = serde_json::from_str(&t).unwrap();
@@ -496,10 +512,10 @@ async fn map_kml_needs_an_origin_and_places_every_victim() {
         alt_m: 0.0,
     });
     let server = start(cfg).await;
-    let pubs = publisher_session(port).await;
+    let pubs = publisher_session(port, "k1").await;
     let run = cyberzoo_run("k1", 3.0, false);
     play(&pubs, "k1", &run).await;
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    settled(&server, run.messages.len(), newest(&run)).await;
     let victims = get_json(server.http_addr, "/api/v1/victims").await;
     let n = victims["victims"].as_array().unwrap().len();
     assert!(n >= 1, "{victims}");
@@ -531,10 +547,10 @@ async fn timeline_rebuilds_the_map_as_it_stood() {
     let dir = tempfile::tempdir().unwrap();
     let port = free_port();
     let server = start(config("tl", port, &dir.path().join("m.db"))).await;
-    let pubs = publisher_session(port).await;
+    let pubs = publisher_session(port, "tl").await;
     let run = cyberzoo_run("tl", 4.0, false);
     play(&pubs, "tl", &run).await;
-    tokio::time::sleep(Duration::from_millis(400)).await;
+    settled(&server, run.messages.len(), newest(&run)).await;
     let addr = server.http_addr;
     let span = get_json(addr, "/api/v1/timeline").await;
     let (t0, t1) = (

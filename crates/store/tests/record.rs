@@ -210,7 +210,7 @@ fn background_checkpoints_move_the_wal_into_the_database_and_lose_nothing() {
     // ~10 MB went through the WAL. The writer's own automatic checkpoint is off, so only the
     // background thread can have copied it into the main file.
     let main_len = || std::fs::metadata(&path).unwrap().len();
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
     while main_len() < 8_000_000 && std::time::Instant::now() < deadline {
         std::thread::sleep(std::time::Duration::from_millis(20));
     }

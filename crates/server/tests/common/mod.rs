@@ -6,6 +6,7 @@ use sarmap_bus::BusConfig;
 use sarmap_server::config::{RobotConfig, RobotKind};
 use sarmap_server::{Server, ServerConfig};
 use std::path::Path;
+use std::time::Duration;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
 /// A TCP port free on loopback right now (for Zenoh endpoints).
@@ -44,21 +45,79 @@ pub async fn start(cfg: ServerConfig) -> Server {
     Server::start(cfg).await.unwrap()
 }
 
-/// A publisher session connected to the server's Zenoh port; waits until the link is up.
-pub async fn publisher_session(server_port: u16) -> sarmap_bus::zenoh::Session {
+/// Deadline for anything the tests wait on: far beyond what a loaded machine needs, so it only
+/// bounds how long a failing test takes.
+pub const WAIT: Duration = Duration::from_secs(60);
+
+/// A publisher session connected to the server's Zenoh port; returns once the server's
+/// subscription to `mission` has reached it (declarations cross the link after it is up), so
+/// nothing published from then on is lost.
+pub async fn publisher_session(server_port: u16, mission: &str) -> sarmap_bus::zenoh::Session {
     let s = sarmap_bus::open(&BusConfig::loopback(free_port(), &[server_port]))
         .await
         .unwrap();
-    for _ in 0..100 {
-        let peers = s.info().peers_zid().await.count();
-        if peers > 0 {
+    let key = format!("sarmap/@v1/{mission}/probe/pose");
+    let known = sarmap_bus::wait_for_subscriber(&s, &key, WAIT)
+        .await
+        .unwrap();
+    assert!(
+        known,
+        "the server's subscription for {key} did not reach the publisher in {WAIT:?}"
+    );
+    s
+}
+
+/// Robot messages the server has dealt with: accepted, rejected (at decoding or by the
+/// pipeline) or dropped from a full ingest queue.
+pub fn handled(metrics: &str) -> u64 {
+    let sum = |prefix: &str| -> u64 {
+        metrics
+            .lines()
+            .filter(|l| l.starts_with(prefix))
+            .filter_map(|l| l.rsplit(' ').next()?.parse::<u64>().ok())
+            .sum()
+    };
+    sum("sarmap_messages_accepted_total{")
+        + sum("sarmap_messages_rejected_total{")
+        + metric(metrics, "sarmap_queue_dropped_total ") as u64
+}
+
+/// Waits until the server has dealt with `sent` robot messages and its map has been advanced
+/// past `newest_stamp_ns` by the reordering window (every measurement released into the
+/// tracks): the state a test may then check no longer depends on how fast the machine is.
+pub async fn settled(server: &Server, sent: usize, newest_stamp_ns: i64) {
+    let addr = server.http_addr;
+    let t0 = tokio::time::Instant::now();
+    loop {
+        let (_, m) = http(addr, "GET", "/metrics", None).await;
+        if handled(&m) >= sent as u64 {
             break;
         }
-        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+        assert!(
+            t0.elapsed() < WAIT,
+            "the server dealt with {} of {sent} messages in {WAIT:?}:\n{m}",
+            handled(&m)
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
     }
-    // Subscriber declarations propagate after the link: give them a moment.
-    tokio::time::sleep(std::time::Duration::from_millis(300)).await;
-    s
+    // The map releases a measurement once a tick at least the reordering window after its
+    // capture has been applied. A tick counted after `now` has passed that point may still have
+    // read the clock before; the one counted after it started later, and was applied by the time
+    // a third one is counted (the pipeline runs one batch or tick at a time).
+    let window_ns = (ServerConfig::default().fusion.tracker.reorder_window_s * 1e9) as i64;
+    while sarmap_bus::now_ns() <= newest_stamp_ns + window_ns {
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    let ticks = || async {
+        get_json(addr, "/api/v1/mission").await["record"]["ticks"]
+            .as_u64()
+            .unwrap()
+    };
+    let k0 = ticks().await;
+    while ticks().await < k0 + 3 {
+        assert!(t0.elapsed() < WAIT, "the pipeline stopped ticking");
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
 }
 
 /// `GET` or `POST` over HTTP/1.1 with `Connection: close`; returns (status, body).
