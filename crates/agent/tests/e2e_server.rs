@@ -122,6 +122,10 @@ async fn folder_of_frames_to_victim_over_http() {
     cfg.store.path = dir.path().join("mission.db");
     cfg.ingest.tick_ms = 20;
     cfg.ingest.publish_interval_ms = 50;
+    // The live tracker refuses a frame that reaches it more than its reordering window (0.1 s by
+    // default) after capture; on a loaded machine inference alone can take that long. This test
+    // is about where the person lands, not about the latency budget.
+    cfg.fusion.tracker.reorder_window_s = 2.0;
     assert!(!cfg.demo.enabled);
     let server = Server::start(cfg).await.unwrap();
 
@@ -199,7 +203,7 @@ orientation = {}
     let t0 = Instant::now();
     let mut last = serde_json::Value::Null;
     let mut found = None;
-    while t0.elapsed() < Duration::from_secs(25) {
+    while t0.elapsed() < Duration::from_secs(60) {
         let (status, body) = http_get(server.http_addr, "/api/v1/victims").await;
         assert_eq!(status, 200, "{body}");
         last = serde_json::from_str(&body).unwrap();
@@ -218,16 +222,10 @@ orientation = {}
             break;
         }
         assert!(persons.len() <= 1, "one person, one victim: {last}");
-        if let Ok(Some(st)) = agent.try_wait()
-            && persons.is_empty()
-            && t0.elapsed() > Duration::from_secs(2)
-        {
-            // The agent finished; give the server a last tick before failing below.
-            tokio::time::sleep(Duration::from_millis(500)).await;
-            let (_, body) = http_get(server.http_addr, "/api/v1/victims").await;
-            last = serde_json::from_str(&body).unwrap();
+        // A failed agent fails now; one that finished may still have frames on their way to
+        // the map, so polling goes on until the deadline.
+        if let Ok(Some(st)) = agent.try_wait() {
             assert!(st.success(), "agent exited with {st}");
-            break;
         }
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
