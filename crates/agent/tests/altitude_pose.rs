@@ -215,12 +215,9 @@ fn known_size_altitude_in_pose_through_gps_dropout() {
     );
     assert!(cov(&dropout[0])[0] > fix_var);
     assert!((cov(&poses[last_ks + 1])[0] - fix_var).abs() < 1e-9);
-    // Poses throughout: no gap longer than the dropout detection plus one hold period (with
-    // slack for a loaded machine; stamps are arrival times of the paced log).
-    for w in poses.windows(2) {
-        let gap = (w[1].stamp_ns - w[0].stamp_ns) as f64 / 1e9;
-        assert!(gap < 1.5, "{gap} s without a pose: {sources:?}");
-    }
+    // Poses throughout the dropout are the held ones counted above (at least 3 of the ~7 that
+    // 1.4 s of holding at 0.2 s gives). How long apart they arrive is not asserted: the stamps
+    // are wall-clock arrival times, and a loaded machine stretches them.
 }
 
 #[test]

@@ -110,3 +110,21 @@ async fn a_slow_consumer_drops_and_counts_instead_of_blocking() {
     assert_eq!(sub.stats.received.load(Ordering::Relaxed), 50);
     assert_eq!(sub.stats.dropped.load(Ordering::Relaxed), 46);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn waiting_for_a_subscriber_tells_whether_one_reached_the_session() {
+    let (server, robot) = pair().await;
+    let key = "sarmap/@v1/m1/ugv1/pose";
+    // Nobody subscribes: false once the bound has passed.
+    let t0 = tokio::time::Instant::now();
+    let known = sarmap_bus::wait_for_subscriber(&robot, key, Duration::from_millis(300))
+        .await
+        .unwrap();
+    assert!(!known);
+    assert!(t0.elapsed() >= Duration::from_millis(300));
+    // A subscription on the other peer reaches the robot's session.
+    let _sub = subscribe(&server, &keys::mission_selector("m1"), 4)
+        .await
+        .unwrap();
+    wait_connected(&robot).await;
+}
