@@ -24,9 +24,14 @@ pub struct Args {
     /// Write the localized measurement streams (for tests/eval/stonesoup_compare.py).
     #[arg(long)]
     pub dump_measurements: Option<PathBuf>,
-    /// Annotation file (keypoints evaluation).
+    /// COCO keypoints file (`keypoints`; default: the shared slice,
+    /// ../shared/data/coco-keypoints/person_keypoints_val2017_slice.json).
     #[arg(long)]
     pub annotations: Option<PathBuf>,
+    /// Trials per cell and condition (`terrain`, default 1000) or frames per height
+    /// (`altitude`, default 200): smaller is faster and noisier.
+    #[arg(long)]
+    pub trials: Option<usize>,
     /// Override the scenario duration, seconds.
     #[arg(long)]
     pub duration: Option<f64>,
@@ -93,8 +98,12 @@ fn print_report(r: &ScenarioReport) {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let name = args.scenario.as_str();
     if matches!(name, "keypoints" | "terrain" | "altitude") {
-        return eval_other::run(name, args.json, args.annotations);
+        return eval_other::run(&args);
     }
+    anyhow::ensure!(
+        args.annotations.is_none() && args.trials.is_none(),
+        "--annotations and --trials apply to `sarmap eval keypoints|terrain|altitude` only"
+    );
     if name.ends_with(".mcap") {
         return eval_recording(&args);
     }

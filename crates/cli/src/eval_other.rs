@@ -1,7 +1,108 @@
-//! `sarmap eval keypoints|terrain|altitude` (the lead replaces this file).
+//! `sarmap eval keypoints|terrain|altitude`: the library crates' own evaluations (pose completion
+//! on COCO annotations, terrain elevation from markers, altitude from vehicles), printed as the
+//! tables quoted in docs/pose.md, docs/terrain.md and docs/localization.md, or as JSON.
 
-/// Runs one of the other evaluations.
-pub fn run(name: &str, json: bool, annotations: Option<std::path::PathBuf>) -> anyhow::Result<()> {
-    let _ = (json, annotations);
-    anyhow::bail!("`sarmap eval {name}` is not wired up yet")
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+
+use super::Args;
+
+/// Where `sarmap eval keypoints` looks without `--annotations`: the shared COCO slice, seen from
+/// the repository root (docs/assumptions.md: commands run from there).
+const DEFAULT_ANNOTATIONS: &str =
+    "../shared/data/coco-keypoints/person_keypoints_val2017_slice.json";
+
+/// Runs one of the library evaluations named by `args.scenario`.
+pub fn run(args: &Args) -> anyhow::Result<()> {
+    let name = args.scenario.as_str();
+    // Flags of the scenario evaluation mean nothing here; say so instead of ignoring them.
+    anyhow::ensure!(
+        args.duration.is_none() && args.dump_measurements.is_none(),
+        "--duration and --dump-measurements apply to scenario evaluations, not `sarmap eval {name}`"
+    );
+    anyhow::ensure!(
+        name == "keypoints" || args.annotations.is_none(),
+        "--annotations applies to `sarmap eval keypoints` only"
+    );
+    anyhow::ensure!(
+        name != "keypoints" || args.trials.is_none(),
+        "--trials applies to `sarmap eval terrain` and `sarmap eval altitude` only"
+    );
+    if let Some(t) = args.trials {
+        anyhow::ensure!(t > 0, "--trials must be at least 1");
+    }
+    match name {
+        "keypoints" => keypoints(args),
+        "terrain" => terrain(args),
+        "altitude" => altitude(args),
+        other => anyhow::bail!("no library evaluation called {other:?}"),
+    }
+}
+
+fn keypoints(args: &Args) -> anyhow::Result<()> {
+    let path = args
+        .annotations
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(DEFAULT_ANNOTATIONS));
+    let text = read_annotations(&path)?;
+    let report = sarmap_pose::evaluate(&text, &sarmap_pose::EvalOptions::default())
+        .with_context(|| format!("evaluating keypoint completion on {}", path.display()))?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!("annotations: {}", path.display());
+        print!("{report}");
+    }
+    Ok(())
+}
+
+fn read_annotations(path: &Path) -> anyhow::Result<String> {
+    std::fs::read_to_string(path).with_context(|| {
+        format!(
+            "reading the COCO keypoints file {} (give one with --annotations FILE)",
+            path.display()
+        )
+    })
+}
+
+fn terrain(args: &Args) -> anyhow::Result<()> {
+    let mut grid_opts = sarmap_terrain::EvalOptions::default();
+    if let Some(t) = args.trials {
+        grid_opts.trials = t;
+    }
+    let grid = sarmap_terrain::evaluate_grid(&grid_opts).context("terrain grid evaluation")?;
+    let rough = sarmap_terrain::evaluate_rough_terrain(&sarmap_terrain::RoughOptions::default())
+        .context("rough-terrain evaluation, drone distance on")?;
+    let rough_ground = sarmap_terrain::evaluate_rough_terrain(&sarmap_terrain::RoughOptions {
+        with_drone: false,
+        ..Default::default()
+    })
+    .context("rough-terrain evaluation, ground robot alone")?;
+    if args.json {
+        let js = serde_json::json!({
+            "grid": grid,
+            "rough": rough,
+            "rough_ground_only": rough_ground,
+        });
+        println!("{}", serde_json::to_string_pretty(&js)?);
+    } else {
+        println!("{grid}\n\n{rough}\n{rough_ground}");
+    }
+    Ok(())
+}
+
+fn altitude(args: &Args) -> anyhow::Result<()> {
+    let mut opts = sarmap_navigation::eval::AltitudeEvalOptions::default();
+    if let Some(t) = args.trials {
+        opts.frames_per_height = t;
+    }
+    let report =
+        sarmap_navigation::eval::evaluate_altitude(&opts).context("altitude evaluation")?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!("{report}");
+    }
+    Ok(())
 }

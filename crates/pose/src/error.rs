@@ -48,6 +48,21 @@ pub enum PoseError {
         /// Samples needed.
         need: usize,
     },
+    /// An evaluation half holds fewer usable persons than the evaluation needs.
+    #[error(
+        "keypoint evaluation needs at least {need} usable persons with {half} annotation ids \
+         (>= {min_labelled} labelled points and all four torso points), found {have}"
+    )]
+    TooFewPersons {
+        /// Which half: "even" (fitting) or "odd" (evaluated).
+        half: &'static str,
+        /// Usable persons found.
+        have: usize,
+        /// Usable persons needed.
+        need: usize,
+        /// Labelled points a person needs to count.
+        min_labelled: usize,
+    },
     /// A fitted model is malformed (wrong dimensions, non-finite or non-positive-definite values).
     #[error("invalid shape model: {0}")]
     InvalidModel(String),

@@ -17,6 +17,15 @@ use crate::rules::{AFFINE_RULE_SETS, RuleCompleter, RuleTable};
 use crate::skeleton::{Joint, Skeleton};
 use crate::{Completer, PoseError};
 
+/// Fewest usable persons each half of the split must hold: the plain Gaussian prior needs 20
+/// samples (10 persons and their mirror images), and fewer evaluated persons give no meaningful
+/// statistics.
+pub const MIN_PERSONS_PER_HALF: usize = 10;
+
+/// Fitting persons per mixture component: the shape fit needs 20 samples per component and every
+/// person gives two (itself and its mirror image).
+const FIT_PERSONS_PER_COMPONENT: usize = 10;
+
 /// Masking regimes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -179,14 +188,22 @@ impl fmt::Display for Report {
         )?;
         for r in &self.regimes {
             for s in &r.stats {
+                // A regime no evaluated person can be masked in (no labels there) has no errors.
+                let num = |v: f64, w: usize| {
+                    if v.is_finite() {
+                        format!("{v:>w$.3}")
+                    } else {
+                        format!("{:>w$}", "-")
+                    }
+                };
                 writeln!(
                     f,
-                    "{:<11} {:<24} {:>6.3} {:>7.3} {:>6.3} {:>6.1}% {:>7}",
+                    "{:<11} {:<24} {} {} {} {:>6.1}% {:>7}",
                     r.regime.label(),
                     s.completer,
-                    s.mean,
-                    s.median,
-                    s.p90,
+                    num(s.mean, 6),
+                    num(s.median, 7),
+                    num(s.p90, 6),
                     100.0 * s.filled_share,
                     s.hidden
                 )?;
@@ -314,6 +331,25 @@ pub fn evaluate_annotations(anns: &[Annotation], opts: &EvalOptions) -> Result<R
     if let Some(n) = opts.max_fit_persons {
         fit_learned.truncate(n);
     }
+    for (half, have) in [("even", fit.len()), ("odd", eval.len())] {
+        if have < MIN_PERSONS_PER_HALF {
+            return Err(PoseError::TooFewPersons {
+                half,
+                have,
+                need: MIN_PERSONS_PER_HALF,
+                min_labelled: opts.min_labelled,
+            });
+        }
+    }
+    // A small file cannot support the full mixture: use as many components as it can fit (the
+    // completer's name says how many), down to one.
+    let mut opts = opts.clone();
+    opts.mixture.components = opts
+        .mixture
+        .components
+        .min(fit_learned.len() / FIT_PERSONS_PER_COMPONENT)
+        .max(1);
+    let opts = &opts;
     let completers = build_completers(&fit, &fit_learned, opts)?;
     let mut regimes = Vec::new();
     for regime in Regime::ALL {

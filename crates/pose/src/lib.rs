@@ -20,7 +20,7 @@ pub use classify::{PoseClass, PoseEstimate, View, classify};
 pub use coco::{Annotation, parse_annotations};
 pub use distance::{BodySizes, DistanceEstimate, Measure, distance};
 pub use error::PoseError;
-pub use eval::{EvalOptions, Regime, Report, evaluate};
+pub use eval::{EvalOptions, MIN_PERSONS_PER_HALF, Regime, Report, evaluate};
 pub use gaussian::{FitOptions, GaussianCompleter, ShapeModel};
 pub use rng::SplitMix64;
 pub use rules::{RuleCompleter, RuleTable};

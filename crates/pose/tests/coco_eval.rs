@@ -69,3 +69,73 @@ fn full_evaluation_learned_prior_beats_plain_gaussian_in_every_regime() {
     let js = serde_json::to_value(&r).unwrap();
     assert_eq!(js["regimes"].as_array().unwrap().len(), 5);
 }
+
+/// The real slice cut down to its first `even` usable persons with even ids and `odd` with odd
+/// ids (usable: >= 10 labelled points and the four torso points), as a COCO JSON string.
+fn cut(json: &str, even: usize, odd: usize) -> String {
+    let v: serde_json::Value = serde_json::from_str(json).unwrap();
+    let usable = |a: &serde_json::Value| {
+        let kp: Vec<f64> = a["keypoints"]
+            .as_array()
+            .map(|k| k.iter().map(|x| x.as_f64().unwrap()).collect())
+            .unwrap_or_default();
+        kp.len() == 51
+            && kp.chunks(3).filter(|p| p[2] > 0.0).count() >= 10
+            && [5, 6, 11, 12].iter().all(|&j| kp[3 * j + 2] > 0.0)
+    };
+    let mut anns: Vec<&serde_json::Value> = v["annotations"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|a| usable(a))
+        .collect();
+    anns.sort_by_key(|a| a["id"].as_u64().unwrap());
+    anns.dedup_by_key(|a| a["id"].as_u64().unwrap());
+    let pick = |parity: u64, n: usize| {
+        anns.iter()
+            .filter(move |a| a["id"].as_u64().unwrap() % 2 == parity)
+            .take(n)
+            .cloned()
+            .cloned()
+    };
+    let kept: Vec<serde_json::Value> = pick(0, even).chain(pick(1, odd)).collect();
+    serde_json::json!({ "images": v["images"], "annotations": kept }).to_string()
+}
+
+#[test]
+fn small_files_work_down_to_the_stated_minimum_and_fail_clearly_below_it() {
+    let Some(json) = data() else { return };
+    let min = sarmap_pose::MIN_PERSONS_PER_HALF;
+    // At the minimum the mixture shrinks to what 10 persons support (one component).
+    let r = evaluate(&cut(&json, min, min), &EvalOptions::default()).unwrap();
+    assert_eq!((r.fit_persons, r.eval_persons), (min, min));
+    assert!(
+        r.get(Regime::Head, "mixture+gaussian (K=1)").is_some(),
+        "{r}"
+    );
+    for regime in Regime::ALL {
+        let s = r.get(regime, "gaussian").unwrap();
+        assert!(
+            s.hidden > 0 && s.mean.is_finite() && s.mean < 2.0,
+            "{regime:?}: {s:?}"
+        );
+    }
+    // 40 fitting persons support four components.
+    let r = evaluate(&cut(&json, 40, min), &EvalOptions::default()).unwrap();
+    assert!(
+        r.get(Regime::Head, "mixture+gaussian (K=4)").is_some(),
+        "{r}"
+    );
+    for (even, odd, half) in [(min - 1, min, "even"), (min, min - 1, "odd")] {
+        let err = evaluate(&cut(&json, even, odd), &EvalOptions::default()).unwrap_err();
+        assert!(
+            matches!(err, sarmap_pose::PoseError::TooFewPersons { half: h, have, need, .. }
+                if h == half && have == min - 1 && need == min),
+            "{err}"
+        );
+        assert!(
+            err.to_string().contains("at least 10 usable persons"),
+            "{err}"
+        );
+    }
+}
