@@ -81,6 +81,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             cfg.store.path.display()
         );
     }
+    // The server refuses a record of another mission; so does its export, or the map would go
+    // out under the wrong mission id (CoT uids, KML names).
+    let found = sarmap_store::Store::open(&cfg.store.path, cfg.store.durability)
+        .and_then(|s| s.meta("mission"))
+        .with_context(|| format!("reading the mission of {}", cfg.store.path.display()))?;
+    if let Some(found) = found
+        && found != cfg.mission
+    {
+        bail!(
+            "mission record {} holds mission {found:?}, not {:?} (pass --config with that mission)",
+            cfg.store.path.display(),
+            cfg.mission
+        );
+    }
     let origin = match &args.origin {
         Some(s) => {
             let p: Vec<f64> = s
@@ -103,6 +117,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             alt_m: g.alt_m,
         }),
     };
+    // The rebuilt victims carry WGS84 positions from the config's origin: an override has to
+    // reach the rebuild too, or victims and robots would sit on different origins.
+    if let Some(g) = origin {
+        cfg.origin = Some(sarmap_protocol::GeoPoint {
+            lat_deg: g.lat_deg,
+            lon_deg: g.lon_deg,
+            alt_m: g.alt_m,
+        });
+    }
     let frame = match origin {
         Some(g) => Some(EnuFrame::try_new(g).with_context(|| format!("origin {g:?}"))?),
         None => None,

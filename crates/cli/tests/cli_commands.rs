@@ -204,11 +204,20 @@ fn victims(addr: SocketAddr) -> Vec<serde_json::Value> {
         .unwrap_or_default()
 }
 
-fn observations(addr: SocketAddr) -> u64 {
-    victims(addr)
-        .iter()
-        .filter_map(|v| v["observations"].as_u64())
-        .sum()
+/// Messages the server accepted or rejected, summed over robots, kinds and reasons (from
+/// /metrics): every message it received and decoded.
+fn judged(addr: SocketAddr) -> u64 {
+    http(addr, "/metrics")
+        .map(|(_, body)| {
+            body.lines()
+                .filter(|l| {
+                    l.starts_with("sarmap_messages_accepted_total{")
+                        || l.starts_with("sarmap_messages_rejected_total{")
+                })
+                .filter_map(|l| l.rsplit(' ').next()?.parse::<u64>().ok())
+                .sum()
+        })
+        .unwrap_or(0)
 }
 
 /// The CyberZoo 1 m scenario cut to `secs` seconds, as a scenario TOML file.
@@ -348,7 +357,10 @@ fn parse_help(text: &str) -> (Vec<String>, BTreeSet<String>) {
             "Arguments" if t.starts_with('<') => {
                 args.push(t[1..t.find('>').unwrap()].to_string());
             }
-            "Options" if t.starts_with('-') => {
+            // Flag lines (`--long` or `-s, --long`), not the `- value:` lists under them.
+            "Options"
+                if t.starts_with("--") || (t.starts_with('-') && t.get(2..4) == Some(", ")) =>
+            {
                 let long = t
                     .split([' ', ','])
                     .find(|w| w.starts_with("--"))
@@ -413,7 +425,7 @@ fn help_lists_exactly_the_commands_and_flags_this_file_runs() {
 }
 
 /// `sarmap <cmd> ... --flag` as the docs and README write it, per command: inline code spans
-/// and code-block lines (with their `[--flag ...]` continuation lines).
+/// and code lines, with their `[--flag ...]` continuation lines.
 fn documented_flags() -> Vec<(String, String, String)> {
     let cmds: Vec<&str> = covered().keys().copied().collect();
     let mut files: Vec<PathBuf> = std::fs::read_dir(repo().join("docs"))
@@ -426,11 +438,9 @@ fn documented_flags() -> Vec<(String, String, String)> {
     let mut out = Vec::new();
     for f in files {
         let text = std::fs::read_to_string(&f).unwrap();
-        let mut fenced = false;
         let mut current: Option<String> = None;
         for (n, line) in text.lines().enumerate() {
             if line.trim_start().starts_with("```") {
-                fenced = !fenced;
                 current = None;
                 continue;
             }
@@ -453,7 +463,8 @@ fn documented_flags() -> Vec<(String, String, String)> {
             if segments.is_empty() {
                 let t = line.trim_start();
                 match &current {
-                    Some(c) if fenced && (t.starts_with('[') || t.starts_with("--")) => {
+                    // A continuation line (code blocks, fenced or indented, wrap long usages).
+                    Some(c) if t.starts_with('[') || t.starts_with("--") => {
                         segments.push((c.clone(), line));
                     }
                     _ => current = None,
@@ -522,7 +533,7 @@ fn wrote_messages(stderr: &str) -> u64 {
 }
 
 #[test]
-fn sim_replay_and_serve_build_a_map_that_export_writes_in_every_format() {
+fn sim_and_serve_build_a_map_that_export_writes_in_every_format() {
     let dir = tmp("serve");
     let scenario = short_scenario(&dir, 5.0);
     let sc = scenario.to_str().unwrap();
@@ -615,38 +626,42 @@ fn sim_replay_and_serve_build_a_map_that_export_writes_in_every_format() {
     assert!(victims(addr).is_empty(), "nothing published yet");
     assert!(s1.stderr().contains("INFO"), "--log info: {}", s1.stderr());
 
-    // replay (client mode, as fast as possible) onto the server's --listen endpoint.
-    let (_, e) = ok(&[
-        "replay",
-        rec.to_str().unwrap(),
-        "--speed",
-        "0",
-        "--mode",
-        "client",
-        "--connect",
-        &endpoint(zport),
-    ]);
-    assert!(e.contains(&format!("replayed {n_sim} messages")), "{e}");
-    wait_until("victims from the replayed recording", 90, || {
-        !victims(addr).is_empty()
-    });
-    let after_replay = observations(addr);
-    // sim --fast live over the bus, another seed: more observations of the same ball.
+    // sim --fast over the bus: scenario-time stamps, every message received and judged.
     let (_, e) = ok(&[
         "sim",
         sc,
         "--seed",
-        "4",
+        "9",
         "--fast",
         "--mission",
         "clitest",
         "--connect",
         &endpoint(zport),
     ]);
-    assert!(e.contains("published "), "{e}");
-    wait_until("observations from the live sim", 90, || {
-        observations(addr) > after_replay
+    assert!(e.contains(&format!("published {n_sim} messages")), "{e}");
+    wait_until("the fast sim's messages accepted", 90, || {
+        judged(addr) == n_sim
     });
+    // sim in real time (the default --speed 1, stamped with the wall clock: a live server ages
+    // its tracks on that clock) onto the server's --listen endpoint.
+    let (_, e) = ok(&[
+        "sim",
+        sc,
+        "--seed",
+        "4",
+        "--speed",
+        "1",
+        "--mission",
+        "clitest",
+        "--connect",
+        &endpoint(zport),
+    ]);
+    assert!(e.contains("published "), "{e}");
+    wait_until("victims from the live sim", 90, || {
+        !victims(addr).is_empty()
+    });
+    let v = &victims(addr)[0];
+    assert_eq!(v["class"], "sports ball", "{v}");
     s1.signal("-TERM");
     let (st, e) = s1.finish(60);
     assert!(st.success(), "SIGTERM is a clean shutdown: {e}");
@@ -683,7 +698,7 @@ fn sim_replay_and_serve_build_a_map_that_export_writes_in_every_format() {
         .unwrap();
     assert!((lon2 - 20.0).abs() < 0.01, "{gj2}");
     let e = fails(&[
-        "export", "--db", dbs, "--format", "geojson", "--origin", "1,2",
+        "export", "--db", dbs, "--config", cfgs, "--format", "geojson", "--origin", "1,2",
     ]);
     assert!(e.contains("expected lat,lon,alt"), "{e}");
     // Without an origin: local ENU GeoJSON, and the formats that need the globe say so.
@@ -765,10 +780,10 @@ fn sim_replay_and_serve_build_a_map_that_export_writes_in_every_format() {
         "export", "--db", dbs, "--config", cfgs, "--format", "cot", "--tak", &tak_addr,
     ]);
     let pushed = reader.join().unwrap();
-    let n_events = cot.lines().filter(|l| l.starts_with("<event")).count();
+    let n_events = cot.matches("<event ").count();
     assert!(n_events >= 3, "a victim and two robots: {cot}");
     assert!(e.contains(&format!("pushed {n_events} CoT events")), "{e}");
-    assert_eq!(pushed.matches("<event").count(), n_events);
+    assert_eq!(pushed.matches("<event ").count(), n_events);
     let e = fails(&[
         "export",
         "--db",
@@ -899,6 +914,82 @@ fn record_captures_the_demo_mission_and_a_looping_sim() {
         );
     }
     drop(sim);
+
+    // replay (client mode, 4x) into a recorder: the same records, no faster than 4x.
+    let (_, e) = ok(&[
+        "sim",
+        sc,
+        "--seed",
+        "2",
+        "--mission",
+        "rp",
+        "--record",
+        dir.join("orig.mcap").to_str().unwrap(),
+    ]);
+    let n_orig = wrote_messages(&e);
+    let orig = sarmap_record::read(&dir.join("orig.mcap")).unwrap();
+    let span = |r: &[sarmap_record::Record]| {
+        (r.last().unwrap().recv_ns - r.first().unwrap().recv_ns) as f64 * 1e-9
+    };
+    let again = dir.join("again.mcap");
+    let t0 = Instant::now();
+    loop {
+        let rp = port();
+        let recorder = Proc::spawn(
+            &[
+                "record",
+                "--out",
+                again.to_str().unwrap(),
+                "--mission",
+                "rp",
+                "--duration",
+                "8",
+                "--listen",
+                &endpoint(rp),
+            ],
+            &[],
+        );
+        recorder.wait_for_stderr("recording", 60);
+        let (_, e) = ok(&[
+            "replay",
+            dir.join("orig.mcap").to_str().unwrap(),
+            "--speed",
+            "4",
+            "--mode",
+            "client",
+            "--connect",
+            &endpoint(rp),
+        ]);
+        assert!(e.contains(&format!("replayed {n_orig} messages")), "{e}");
+        let (st, e) = recorder.finish(60);
+        assert!(st.success(), "{e}");
+        if wrote_messages(&e) == n_orig {
+            break;
+        }
+        // Everything published reaches a subscriber that is up, unless the recording window
+        // closed first on a loaded machine: try again.
+        assert!(
+            t0.elapsed() < Duration::from_secs(180),
+            "replay never delivered all {n_orig} messages: {e}"
+        );
+    }
+    let got = sarmap_record::read(&again).unwrap();
+    let key_payload = |r: &[sarmap_record::Record]| -> Vec<(String, Vec<u8>)> {
+        r.iter()
+            .map(|x| (x.key.clone(), x.payload.clone()))
+            .collect()
+    };
+    assert_eq!(
+        key_payload(&got),
+        key_payload(&orig),
+        "replay publishes the exact payloads in order"
+    );
+    assert!(
+        span(&got) >= 0.95 * span(&orig) / 4.0,
+        "--speed 4 keeps the relative timing: {} s recorded for {} s",
+        span(&got),
+        span(&orig)
+    );
     let e = fails(&[
         "replay",
         dir.join("none.mcap").to_str().unwrap(),
@@ -906,7 +997,7 @@ fn record_captures_the_demo_mission_and_a_looping_sim() {
         "0",
     ]);
     assert!(!e.is_empty());
-    let e = fails(&["replay", looped.to_str().unwrap(), "--speed", "-1"]);
+    let e = fails(&["replay", looped.to_str().unwrap(), "--speed=-1"]);
     assert!(e.contains("must be >= 0"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
