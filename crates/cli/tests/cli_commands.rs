@@ -839,8 +839,11 @@ fn record_captures_the_demo_mission_and_a_looping_sim() {
         ],
         &[("SARMAP_CONFIG", cfg.to_str().unwrap())],
     );
-    wait_until("victims of the demo mission", 120, || {
-        !victims(addr).is_empty()
+    // A victim seen 30 times: seconds of demo traffic have gone out over the bus by then.
+    wait_until("a victim of the demo mission seen 30 times", 120, || {
+        victims(addr)
+            .iter()
+            .any(|v| v["observations"].as_u64().unwrap_or(0) >= 30)
     });
     let m = get_json(addr, "/api/v1/mission").unwrap();
     assert_eq!(m["mission"], "demo2", "config from SARMAP_CONFIG");
