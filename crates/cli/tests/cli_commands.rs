@@ -294,7 +294,25 @@ fn covered() -> BTreeMap<&'static str, (Vec<&'static str>, Vec<&'static str>)> {
             "record",
             (vec![], with_bus(&["out", "mission", "duration"])),
         ),
-        ("replay", (vec!["FILE"], with_bus(&["speed"]))),
+        // The cyberzoo-foreign flags run in tests/foreign_live.rs.
+        (
+            "replay",
+            (
+                vec!["FILE"],
+                with_bus(&[
+                    "speed",
+                    "keep-stamps",
+                    "format",
+                    "robots",
+                    "http",
+                    "mission",
+                    "poll-ms",
+                    "duration",
+                    "json",
+                    "out",
+                ]),
+            ),
+        ),
         (
             "eval",
             (
@@ -302,6 +320,8 @@ fn covered() -> BTreeMap<&'static str, (Vec<&'static str>, Vec<&'static str>)> {
                 vec![
                     "seeds",
                     "json",
+                    "data",
+                    "robots",
                     "dump-measurements",
                     "annotations",
                     "trials",
@@ -958,6 +978,7 @@ fn record_captures_the_demo_mission_and_a_looping_sim() {
             dir.join("orig.mcap").to_str().unwrap(),
             "--speed",
             "4",
+            "--keep-stamps",
             "--mode",
             "client",
             "--connect",

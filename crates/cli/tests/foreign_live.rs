@@ -136,6 +136,7 @@ path = "{db}"
         );
         std::thread::sleep(Duration::from_millis(100));
     }
+    let samples = dir.join("samples.json");
     // 10 s of the clip (8 s scored) with both robots.
     let live = sarmap(&[
         "replay",
@@ -150,8 +151,20 @@ path = "{db}"
         &format!("tcp/127.0.0.1:{zport}"),
         "--http",
         &http.to_string(),
+        "--mission",
+        "foreign",
+        "--poll-ms",
+        "20",
+        "--out",
+        samples.to_str().unwrap(),
         "--json",
     ]);
+    let written: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&samples).unwrap()).unwrap();
+    assert!(
+        written.as_array().is_some_and(|a| !a.is_empty()) || written.is_object(),
+        "display samples written: {written}"
+    );
     let offline = sarmap(&[
         "eval",
         "cyberzoo-foreign",

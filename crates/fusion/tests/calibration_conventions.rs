@@ -83,6 +83,7 @@ fn run_low_camera(c: &Cam, homography: [[f64; 3]; 3]) -> (Fusion, Vec<(i64, Poin
         id: "ugv".into(),
         kind: RobotKind::Ground,
         cameras: vec![],
+        noise: None,
     }];
     let mut f = Fusion::new(cfg).unwrap();
     let mut info = camera_info(c, true);
