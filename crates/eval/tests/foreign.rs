@@ -360,3 +360,46 @@ fn rust_metrics_equal_metrics_py_on_the_same_estimates() {
     }
     assert!(checked >= 2, "too few sequences had errors to compare");
 }
+
+/// The foreign-stream aim on the three development seeds of every scenario: both robots fused,
+/// with each robot's detector noise measured on the folder's calibration clip, at or below Stone
+/// Soup's RMSE/r and extreme deviation (means over the same seeds, from the README), and exactly
+/// one victim for the one ball in every run. Before the homography-sign, low-camera and noise
+/// fixes: 16-27 % RMSE/r and two victims in some runs of r1.00 and r1.25.
+#[test]
+fn fused_foreign_streams_beat_stone_soup_with_one_victim() {
+    let Some(d) = data() else { return };
+    let noise = foreign::estimate_noise(
+        &foreign::load_clip(&foreign::find_calibration(&d).unwrap()).unwrap(),
+    );
+    let refs =
+        foreign::parse_reference_table(&std::fs::read_to_string(d.join("README.md")).unwrap());
+    for scenario in [
+        "r0.75",
+        "r1.00",
+        "r1.25",
+        "r1.25-obstacles",
+        "r1.25-cluttered",
+    ] {
+        let (mut rmse, mut max) = (0.0, 0.0);
+        let seeds = [100, 101, 102];
+        for seed in seeds {
+            let clip = foreign::load_clip(&d.join(scenario).join(format!("seed{seed}"))).unwrap();
+            let (score, _) = foreign_eval::evaluate_clip(&clip, "both", None, &noise).unwrap();
+            assert_eq!(score.victims, 1, "{scenario}/seed{seed}");
+            let e = score.held.errors.unwrap();
+            rmse += e.rmse_r_pct / seeds.len() as f64;
+            max += e.max_err_m / seeds.len() as f64;
+        }
+        let ss = refs
+            .iter()
+            .find(|r| r.scenario == scenario && r.tracker == "stonesoup")
+            .unwrap();
+        eprintln!(
+            "{scenario}: RMSE/r {rmse:.1} % (Stone Soup {:.1}), max {max:.2} m ({:.2})",
+            ss.rmse_r_pct.0, ss.max_err_m.0
+        );
+        assert!(rmse <= ss.rmse_r_pct.0, "{scenario}: {rmse} vs {ss:?}");
+        assert!(max <= ss.max_err_m.0, "{scenario}: {max} vs {ss:?}");
+    }
+}
