@@ -81,6 +81,7 @@ fn bench(c: &mut Criterion) {
                     id: "drone".into(),
                     kind: RobotKind::Drone,
                     cameras: vec![drone_camera()],
+                    noise: None,
                 }],
                 ..FusionConfig::default()
             };
@@ -155,6 +156,7 @@ fn many_robots(c: &mut Criterion) {
                 id: id.clone(),
                 kind: RobotKind::Fixed,
                 cameras: vec![shifted_camera(id, 50.0 * i as f64)],
+                noise: None,
             })
             .collect(),
         ..FusionConfig::default()

@@ -90,6 +90,7 @@ async fn main() {
             id: format!("r{i}"),
             kind: RobotKind::Fixed,
             cameras: vec![],
+            noise: None,
         })
         .collect();
     // The server gets a runtime of its own, as in `sarmap serve`: the generator's publishing
