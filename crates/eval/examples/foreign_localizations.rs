@@ -8,8 +8,8 @@ use std::collections::BTreeMap;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
-    let dir = args.next().ok_or_else(|| "usage: CLIP_DIR ROBOT")?;
-    let robot = args.next().ok_or_else(|| "usage: CLIP_DIR ROBOT")?;
+    let dir = args.next().ok_or("usage: CLIP_DIR ROBOT")?;
+    let robot = args.next().ok_or("usage: CLIP_DIR ROBOT")?;
     let clip = sarmap_eval::foreign::load_clip(std::path::Path::new(&dir))?;
     let opts = sarmap_eval::foreign::ImportOptions::default();
     let msgs = sarmap_eval::foreign::messages(&clip, std::slice::from_ref(&robot), &opts)?;
