@@ -313,7 +313,9 @@ struct RobotEntry {
     poses: VecDeque<PoseSample>,
     last_pose: Option<RobotPose>,
     last_seen_ns: Option<i64>,
-    frames: BTreeMap<String, FrameWindow>,
+    /// Frame windows per (camera, stream): a detection frame and the marker sightings of one
+    /// image carry the same frame number, so each stream is de-duplicated on its own.
+    frames: BTreeMap<(String, String), FrameWindow>,
 }
 
 #[derive(Debug, Clone, Default)]
@@ -819,10 +821,13 @@ impl Fusion {
         })
     }
 
+    /// Duplicate, late and restart rules for one frame of `stream` (a message kind, or one
+    /// marker's sightings) of a camera.
     fn check_frame(
         &mut self,
         robot: &str,
         camera: &str,
+        stream: &str,
         frame: u64,
         stamp: i64,
     ) -> Result<(), (&'static str, String)> {
@@ -830,7 +835,10 @@ impl Fusion {
         let Some(r) = self.robots.get_mut(robot) else {
             return Err(("unknown_robot", robot.to_owned()));
         };
-        let w = r.frames.entry(camera.to_owned()).or_default();
+        let w = r
+            .frames
+            .entry((camera.to_owned(), stream.to_owned()))
+            .or_default();
         if w.seen.is_empty() {
             w.newest_stamp = stamp;
             w.max_frame = frame;
@@ -848,7 +856,7 @@ impl Fusion {
         if w.seen.contains(&frame) {
             return Err((
                 "duplicate_frame",
-                format!("frame {frame} of camera {camera} already received"),
+                format!("{stream} of frame {frame} of camera {camera} already received"),
             ));
         }
         if stamp < w.newest_stamp - late_ns {
@@ -902,7 +910,7 @@ impl Fusion {
             ));
         }
         let kind = robot.kind;
-        self.check_frame(&f.robot, &f.camera, f.frame, f.stamp_ns)?;
+        self.check_frame(&f.robot, &f.camera, "detections", f.frame, f.stamp_ns)?;
         let body = self.pose_at(&f.robot, f.stamp_ns);
         let mut out = IngestOutcome {
             kind: "detections",
@@ -1416,7 +1424,14 @@ impl Fusion {
                 format!("no camera model yet for {}/{}", s.robot, s.camera),
             ));
         };
-        self.check_frame(&s.robot, &s.camera, s.frame, s.stamp_ns)?;
+        // One image may show several dropped markers, each its own sighting of the same frame.
+        // An id no drop announced joins the unidentified stream, so made-up ids cannot grow the
+        // frame windows without bound.
+        let stream = match &s.marker {
+            Some(m) if self.markers.contains_key(m) => format!("marker_sighting/{m}"),
+            _ => "marker_sighting".to_owned(),
+        };
+        self.check_frame(&s.robot, &s.camera, &stream, s.frame, s.stamp_ns)?;
         let c2w = match self.pose_at(&s.robot, s.stamp_ns) {
             Some((p, _)) => p * cam.cam_to_body,
             None => match cam.h_pose {
