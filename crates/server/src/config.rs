@@ -37,6 +37,61 @@ pub enum ConfigError {
         /// What is wrong.
         reason: &'static str,
     },
+    /// A setting written where the server does not read it (each setting has one place).
+    #[error("config key `{key}` is not read there: set `{instead}` instead")]
+    Misplaced {
+        /// The key as written.
+        key: &'static str,
+        /// The key that holds this setting.
+        instead: &'static str,
+    },
+    /// The fusion pipeline refuses a value (checked on load, before anything starts).
+    #[error("config key `{key}`: {detail}")]
+    Fusion {
+        /// Key, with its table (`fusion.min_score`, `origin`, `robots[ugv].cameras`).
+        key: String,
+        /// The value and what is wrong with it.
+        detail: String,
+    },
+}
+
+/// `[fusion]` keys of `FusionConfig` that the server sets from its own keys: writing them in
+/// `[fusion]` is refused, with the key that holds the setting.
+const SERVER_OWNED_FUSION_KEYS: [(&str, &str, &str); 4] = [
+    ("mission", "fusion.mission", "mission"),
+    ("origin", "fusion.origin", "origin"),
+    ("robots", "fusion.robots", "robots"),
+    (
+        "accept_unknown_robots",
+        "fusion.accept_unknown_robots",
+        "ingest.accept_unknown_robots",
+    ),
+];
+
+impl From<sarmap_fusion::FusionError> for ConfigError {
+    fn from(e: sarmap_fusion::FusionError) -> Self {
+        use sarmap_fusion::FusionError;
+        let (key, detail) = match e {
+            FusionError::Config {
+                field,
+                value,
+                reason,
+            } => {
+                // The server's own keys are top-level; every other one lives in `[fusion]`.
+                let top = field == "origin" || field.starts_with("robots");
+                let key = if top {
+                    field
+                } else {
+                    format!("fusion.{field}")
+                };
+                (key, format!("{value}: {reason}"))
+            }
+            FusionError::Tracking(e) => ("fusion.tracker".to_string(), e.to_string()),
+            FusionError::Terrain(e) => ("fusion.terrain_grid".to_string(), e.to_string()),
+            other => ("fusion".to_string(), other.to_string()),
+        };
+        ConfigError::Fusion { key, detail }
+    }
 }
 
 pub use sarmap_fusion::{RobotConfig, RobotKind};
@@ -138,6 +193,15 @@ impl Default for DemoConfig {
     }
 }
 
+/// WGS84 origin of the embedded demo mission: a placeholder near TU Delft's CyberZoo, where the
+/// research ran the demo's experiment, not a surveyed point (docs/assumptions.md). With it every
+/// export format works on the demo's record; a config file has no origin unless it sets one.
+pub const DEMO_ORIGIN: GeoPoint = GeoPoint {
+    lat_deg: 51.99,
+    lon_deg: 4.375,
+    alt_m: 43.0,
+};
+
 /// The whole server configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -183,12 +247,26 @@ impl Default for ServerConfig {
 }
 
 impl ServerConfig {
-    /// Parses a TOML document.
+    /// Parses a TOML document and checks every value, the fusion pipeline's included.
     pub fn from_toml(text: &str, path: &Path) -> Result<Self, ConfigError> {
-        let cfg: ServerConfig = toml::from_str(text).map_err(|source| ConfigError::Parse {
+        let parse = |source| ConfigError::Parse {
             path: path.to_path_buf(),
             source,
-        })?;
+        };
+        let cfg: ServerConfig = toml::from_str(text).map_err(parse)?;
+        // `FusionConfig` has these keys, so serde takes them; refuse them by name (a value equal
+        // to the default would pass `check`).
+        let doc: toml::Table = toml::from_str(text).map_err(parse)?;
+        if let Some(toml::Value::Table(fusion)) = doc.get("fusion") {
+            for (key, written, instead) in SERVER_OWNED_FUSION_KEYS {
+                if fusion.contains_key(key) {
+                    return Err(ConfigError::Misplaced {
+                        key: written,
+                        instead,
+                    });
+                }
+            }
+        }
         cfg.check()?;
         Ok(cfg)
     }
@@ -203,9 +281,10 @@ impl ServerConfig {
     }
 
     /// The embedded default of `sarmap serve` without a config: the demo mission with its two
-    /// robots, simulated and published over an in-process Zenoh peer.
+    /// robots, simulated and published over an in-process Zenoh peer, at [`DEMO_ORIGIN`].
     pub fn embedded_demo() -> Self {
         ServerConfig {
+            origin: Some(DEMO_ORIGIN),
             robots: vec![
                 RobotConfig {
                     id: "drone".into(),
@@ -226,8 +305,28 @@ impl ServerConfig {
         }
     }
 
-    /// Checks values serde cannot.
+    /// Checks values serde cannot, the fusion pipeline's included (by building it once, so the
+    /// rules are the pipeline's own): a bad value stops `sarmap serve` before anything starts.
     pub fn check(&self) -> Result<(), ConfigError> {
+        // Set in code rather than parsed: the server would overwrite them, so refuse them.
+        let d = sarmap_fusion::FusionConfig::default();
+        let f = &self.fusion;
+        for (set, (_, written, instead)) in [
+            f.mission != d.mission,
+            f.origin != d.origin,
+            f.robots != d.robots,
+            f.accept_unknown_robots != d.accept_unknown_robots,
+        ]
+        .into_iter()
+        .zip(SERVER_OWNED_FUSION_KEYS)
+        {
+            if set {
+                return Err(ConfigError::Misplaced {
+                    key: written,
+                    instead,
+                });
+            }
+        }
         if !sarmap_protocol::validate::is_valid_id(&self.mission) {
             return Err(ConfigError::Invalid {
                 key: "mission",
@@ -277,6 +376,14 @@ impl ServerConfig {
                 reason: "must be an IP:port socket address",
             });
         }
+        if self.demo.enabled && !sarmap_sim::BUILTIN.contains(&self.demo.scenario.as_str()) {
+            return Err(ConfigError::Invalid {
+                key: "demo.scenario",
+                value: self.demo.scenario.clone(),
+                reason: "not a built-in scenario (see config/sarmap.toml)",
+            });
+        }
+        sarmap_fusion::Fusion::new(crate::fusion_config(self))?;
         Ok(())
     }
 }

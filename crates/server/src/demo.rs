@@ -8,13 +8,20 @@ use sarmap_sim::{Scenario, SimRun};
 use tokio::sync::watch;
 use tokio::task::JoinHandle;
 
-/// Generates the demo run and the robots it needs that the config does not list (a robot with
-/// hover settings is a drone, every other one a ground robot).
-pub fn generate(cfg: &ServerConfig) -> Result<(SimRun, Vec<RobotConfig>), ServerError> {
+fn scenario(cfg: &ServerConfig) -> Result<Scenario, ServerError> {
     let mut sc =
         Scenario::builtin(&cfg.demo.scenario).map_err(|e| ServerError::Demo(e.to_string()))?;
     sc.mission = cfg.mission.clone();
-    let extra = sc
+    Ok(sc)
+}
+
+/// The robots the demo publishes as that the config does not list (a robot with hover settings
+/// is a drone, every other one a ground robot); none when the demo is off.
+pub fn robots(cfg: &ServerConfig) -> Result<Vec<RobotConfig>, ServerError> {
+    if !cfg.demo.enabled {
+        return Ok(vec![]);
+    }
+    Ok(scenario(cfg)?
         .robots
         .iter()
         .filter(|r| !cfg.robots.iter().any(|c| c.id == r.id))
@@ -27,11 +34,14 @@ pub fn generate(cfg: &ServerConfig) -> Result<(SimRun, Vec<RobotConfig>), Server
             },
             cameras: vec![],
         })
-        .collect();
-    let run = sc
+        .collect())
+}
+
+/// Generates the demo run (its robots: [`robots`]).
+pub fn generate(cfg: &ServerConfig) -> Result<SimRun, ServerError> {
+    scenario(cfg)?
         .generate(cfg.demo.seed)
-        .map_err(|e| ServerError::Demo(e.to_string()))?;
-    Ok((run, extra))
+        .map_err(|e| ServerError::Demo(e.to_string()))
 }
 
 /// Publishes `run` in a loop on `session` until shutdown.

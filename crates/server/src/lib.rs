@@ -281,6 +281,24 @@ impl Decoded {
     }
 }
 
+/// The protocol's decoding and validation plus the server's mission rule, or (robot, reason,
+/// detail) of the refusal: live ingest applies it before the record, the replay of the record
+/// again, so both hand the pipeline the same messages.
+fn decode_for_mission(
+    mission: &str,
+    key: &str,
+    payload: &[u8],
+    encoding: Option<sarmap_protocol::Encoding>,
+) -> Result<sarmap_protocol::Message, (String, &'static str, String)> {
+    match decode_message(key, payload, encoding) {
+        Err(e) => Err((claimed_robot(key), e.reason_label(), e.to_string())),
+        Ok((k, _)) if k.mission != mission => {
+            Err((k.robot.clone(), "wrong_mission", format!("key {key}")))
+        }
+        Ok((_, msg)) => Ok(msg),
+    }
+}
+
 /// Decodes and validates a batch; runs beside the sequencer (it needs no state), so the
 /// sequencer's time goes to the record and the map only.
 fn decode_batch(mission: &str, batch: Vec<RawSample>) -> Decoded {
@@ -289,12 +307,9 @@ fn decode_batch(mission: &str, batch: Vec<RawSample>) -> Decoded {
     let mut msgs = Vec::with_capacity(batch.len());
     let mut rejects = Vec::new();
     for s in batch {
-        match decode_message(&s.key, &s.payload, s.encoding) {
-            Err(e) => rejects.push((claimed_robot(&s.key), e.reason_label(), e.to_string())),
-            Ok((k, _)) if k.mission != mission => {
-                rejects.push((k.robot.clone(), "wrong_mission", format!("key {}", s.key)));
-            }
-            Ok((_, msg)) => {
+        match decode_for_mission(mission, &s.key, &s.payload, s.encoding) {
+            Err(r) => rejects.push(r),
+            Ok(msg) => {
                 entries.push(Entry::Observation(Observation {
                     key: s.key,
                     payload: s.payload,
@@ -474,7 +489,8 @@ impl Core {
 /// With `until_ns`, entries after that instant (receive time, crew-action stamp, tick time) are
 /// left out, which gives the map as it stood then (the UI timeline, `sarmap export --at-ns`).
 /// `on_accept(robot, kind)` sees every observation the pipeline accepts again. Returns the
-/// number of entries read.
+/// number of entries read. Build `fusion` with [`pipeline`], so that what live ingest refused
+/// is refused again here.
 pub fn replay_record(
     store: &Store,
     fusion: &mut Fusion,
@@ -483,17 +499,22 @@ pub fn replay_record(
 ) -> Result<u64, ServerError> {
     let mut problems = 0u64;
     let after = |t: i64| until_ns.is_some_and(|u| t > u);
+    let mission = fusion.config().mission.clone();
     let n = store.replay(|rec| match rec.entry {
         Entry::Observation(o) if after(o.recv_ns) => {}
-        Entry::Observation(o) => match decode_message(&o.key, &o.payload, o.encoding) {
-            Ok((_, msg)) => {
+        Entry::Observation(o) => match decode_for_mission(&mission, &o.key, &o.payload, o.encoding)
+        {
+            Ok(msg) => {
                 if let Ok(outcome) = fusion.ingest(&msg, o.recv_ns) {
                     on_accept(msg.robot(), outcome.kind);
                 }
             }
-            Err(e) => {
+            Err((_, _, detail)) => {
                 problems += 1;
-                tracing::warn!(seq = rec.seq, "recorded observation no longer decodes: {e}");
+                tracing::warn!(
+                    seq = rec.seq,
+                    "recorded observation refused on replay: {detail}"
+                );
             }
         },
         Entry::CrewAction { json, .. } => {
@@ -522,21 +543,49 @@ pub fn replay_record(
 }
 
 /// A fresh pipeline with the map rebuilt from the record at `cfg.store.path` up to `until_ns`
-/// (all of it with `None`). Robots added at run time are accepted: everything in the record was
-/// accepted once.
+/// (all of it with `None`), accepting exactly what the live server accepted (see [`pipeline`]):
+/// the timeline and `sarmap export` show no robot the live map refused. `cfg` must be the
+/// configuration the server ran with; a record of another mission is refused.
 pub fn rebuild_from_record(
     cfg: &ServerConfig,
     until_ns: Option<i64>,
 ) -> Result<Fusion, ServerError> {
-    let mut fcfg = fusion_config(cfg);
-    fcfg.accept_unknown_robots = true;
-    let mut fusion = Fusion::new(fcfg)?;
+    let mut fusion = pipeline(cfg)?;
     let store = Store::open(&cfg.store.path, cfg.store.durability)?;
+    // Read-only here (no `ensure_mission`): exporting must not bind an empty file to a mission.
+    if let Some(found) = store.meta("mission")?
+        && found != cfg.mission
+    {
+        return Err(sarmap_store::StoreError::WrongMission {
+            path: cfg.store.path.clone(),
+            found,
+            expected: cfg.mission.clone(),
+        }
+        .into());
+    }
     replay_record(&store, &mut fusion, until_ns, |_, _| {})?;
     Ok(fusion)
 }
 
-/// Builds the fusion configuration from the server's (top-level keys win over `[fusion]`).
+/// The configuration the server runs with: `cfg` plus the robots the built-in demo publishes
+/// as that `cfg` does not list (when the demo is on). Applying it twice changes nothing.
+pub fn effective_config(cfg: &ServerConfig) -> Result<ServerConfig, ServerError> {
+    let mut c = cfg.clone();
+    c.robots.extend(demo::robots(cfg)?);
+    Ok(c)
+}
+
+/// A fresh pipeline with the server's one acceptance rule: the robots of [`effective_config`],
+/// `ingest.accept_unknown_robots` and every `[fusion]` setting. Live ingest, the replay at
+/// start, the timeline and `sarmap export` all build their pipeline here, so a message refused
+/// live is refused wherever the record is read again.
+pub fn pipeline(cfg: &ServerConfig) -> Result<Fusion, ServerError> {
+    Ok(Fusion::new(fusion_config(&effective_config(cfg)?))?)
+}
+
+/// Builds the fusion configuration from the server's: `[fusion]` with the mission, origin,
+/// robots and `ingest.accept_unknown_robots` (which `[fusion]` may not hold, see
+/// [`ServerConfig::check`]).
 pub fn fusion_config(cfg: &ServerConfig) -> sarmap_fusion::FusionConfig {
     let mut f = cfg.fusion.clone();
     f.mission = cfg.mission.clone();
@@ -562,26 +611,26 @@ impl Server {
     /// Opens the record, replays it, subscribes, and starts serving.
     pub async fn start(mut cfg: ServerConfig) -> Result<Server, ServerError> {
         cfg.check()?;
+        cfg = effective_config(&cfg)?;
         let demo_run = if cfg.demo.enabled {
             let c = cfg.clone();
-            let (run, extra) = tokio::task::spawn_blocking(move || demo::generate(&c))
+            let run = tokio::task::spawn_blocking(move || demo::generate(&c))
                 .await
                 .map_err(|e| ServerError::Demo(format!("generator task: {e}")))??;
-            cfg.robots.extend(extra);
             Some(run)
         } else {
             None
         };
         let store_cfg = cfg.store.clone();
         let mission = cfg.mission.clone();
-        let fcfg = fusion_config(&cfg);
+        let pcfg = cfg.clone();
         // Opening and replaying is blocking work (disk, CPU): off the async workers.
         let opened = tokio::task::spawn_blocking(move || -> Result<_, ServerError> {
             let mut store = Store::open(&store_cfg.path, store_cfg.durability)?;
             store.ensure_mission(&mission)?;
             // The server is the one long-lived writer: keep WAL checkpoints out of its commits.
             store.checkpoint_in_background(Duration::from_millis(250))?;
-            let mut fusion = Fusion::new(fcfg)?;
+            let mut fusion = pipeline(&pcfg)?;
             let metrics = Metrics::default();
             let t0 = Instant::now();
             let n = replay_record(&store, &mut fusion, None, |robot, kind| {

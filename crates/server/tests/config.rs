@@ -55,11 +55,155 @@ fn typos_and_bad_values_are_refused() {
 }
 
 #[test]
+fn server_keys_written_in_fusion_are_refused_with_their_place() {
+    // `FusionConfig` has these keys, so `[fusion]` parsed them; before 2026-12-16 the server then
+    // overwrote them with its own keys, silently.
+    let p = Path::new("inline.toml");
+    for (text, written, place) in [
+        ("[fusion]\nmission = \"m2\"", "fusion.mission", "mission"),
+        (
+            "[fusion]\norigin = { lat_deg = 52.0, lon_deg = 4.37, alt_m = 0.0 }",
+            "fusion.origin",
+            "origin",
+        ),
+        (
+            "[[fusion.robots]]\nid = \"ugv\"\nkind = \"ground\"",
+            "fusion.robots",
+            "robots",
+        ),
+        // Equal to the default: refused all the same, it is still the wrong place.
+        ("[fusion]\nrobots = []", "fusion.robots", "robots"),
+        (
+            "[fusion]\naccept_unknown_robots = true",
+            "fusion.accept_unknown_robots",
+            "ingest.accept_unknown_robots",
+        ),
+    ] {
+        let e = ServerConfig::from_toml(text, p).unwrap_err();
+        assert!(
+            matches!(e, ConfigError::Misplaced { key, instead } if key == written && instead == place),
+            "{text}: {e}"
+        );
+        let msg = e.to_string();
+        assert!(
+            msg.contains(&format!("`{written}`")) && msg.contains(&format!("`{place}`")),
+            "{msg}"
+        );
+    }
+    // Set in code instead of parsed: `check` refuses it too.
+    let mut cfg = ServerConfig::default();
+    cfg.fusion.accept_unknown_robots = true;
+    let e = cfg.check().unwrap_err();
+    assert!(
+        matches!(
+            e,
+            ConfigError::Misplaced {
+                instead: "ingest.accept_unknown_robots",
+                ..
+            }
+        ),
+        "{e}"
+    );
+    // The one place of each setting works.
+    let cfg = ServerConfig::from_toml(
+        "mission = \"m2\"\norigin = { lat_deg = 52.0, lon_deg = 4.37, alt_m = 0.0 }\n\
+         [[robots]]\nid = \"ugv\"\nkind = \"ground\"\n[ingest]\naccept_unknown_robots = true",
+        p,
+    )
+    .unwrap();
+    let f = sarmap_server::fusion_config(&cfg);
+    assert_eq!(f.mission, "m2");
+    assert_eq!(f.origin.unwrap().lat_deg, 52.0);
+    assert_eq!(f.robots.len(), 1);
+    assert!(f.accept_unknown_robots);
+}
+
+#[test]
+fn bad_fusion_values_are_refused_when_the_config_is_loaded() {
+    // Before 2026-12-16 these loaded, and `sarmap serve` failed only once the demo had been
+    // generated and the record opened.
+    let p = Path::new("inline.toml");
+    for (text, key, detail) in [
+        ("[fusion]\nmin_score = 1.5", "fusion.min_score", "1.5"),
+        ("[fusion]\npixel_sigma = -1.0", "fusion.pixel_sigma", "-1"),
+        (
+            "[fusion.tracker]\nsource_timeout_s = 0.0",
+            "fusion.tracker",
+            "source_timeout_s",
+        ),
+        (
+            "[fusion.terrain_grid]\nrows = 0",
+            "fusion.terrain_grid",
+            "rows",
+        ),
+        (
+            "[[fusion.classes]]\nname = \"cone\"\nsize_m = -0.5\nreference_height = \"feet\"",
+            "fusion.classes[cone].size_m",
+            "-0.5",
+        ),
+        (
+            "origin = { lat_deg = 95.0, lon_deg = 4.37, alt_m = 0.0 }",
+            "origin",
+            "95",
+        ),
+    ] {
+        let e = ServerConfig::from_toml(text, p).unwrap_err();
+        match &e {
+            ConfigError::Fusion { key: k, detail: d } => {
+                assert_eq!(k, key, "{text}: {e}");
+                assert!(d.contains(detail), "{text}: {e}");
+            }
+            other => panic!("{text}: expected a fusion value error, got {other}"),
+        }
+    }
+    let e = ServerConfig::from_toml("[demo]\nenabled = true\nscenario = \"moon\"", p).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            ConfigError::Invalid {
+                key: "demo.scenario",
+                ..
+            }
+        ),
+        "{e}"
+    );
+}
+
+#[tokio::test]
+async fn a_bad_fusion_value_stops_the_server_before_anything_starts() {
+    // The demo on and a value the pipeline refuses: the start fails on the config, before the
+    // demo is generated or the record is opened (it used to fail after both).
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("never.db");
+    let mut cfg = ServerConfig::embedded_demo();
+    cfg.store.path = db.clone();
+    cfg.http.bind = "127.0.0.1:0".into();
+    cfg.fusion.min_score = 2.0;
+    let e = sarmap_server::Server::start(cfg).await.err().unwrap();
+    assert!(
+        matches!(
+            e,
+            sarmap_server::ServerError::Config(ConfigError::Fusion { ref key, .. })
+                if key == "fusion.min_score"
+        ),
+        "{e}"
+    );
+    assert!(
+        !db.exists(),
+        "the record was opened before the config was checked"
+    );
+}
+
+#[test]
 fn embedded_demo_is_valid() {
     let c = ServerConfig::embedded_demo();
     c.check().unwrap();
     assert!(c.demo.enabled);
     assert_eq!(c.robots.len(), 2);
+    // Its placeholder origin lets every export work (docs/assumptions.md); a config file has
+    // none unless it sets one.
+    assert_eq!(c.origin, Some(sarmap_server::config::DEMO_ORIGIN));
+    assert_eq!(ServerConfig::default().origin, None);
 }
 
 /// Prints the `[fusion]` defaults (used to write config/sarmap.toml): `-- --ignored --nocapture`.
