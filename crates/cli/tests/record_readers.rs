@@ -64,16 +64,27 @@ fn sarmap(args: &[&str]) -> Command {
     c
 }
 
-fn spawn(mut c: Command) -> Child {
-    c.stdout(Stdio::null())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .unwrap()
+/// A child process killed when dropped, so a failing assertion leaves no server behind.
+struct Proc(Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
 }
 
-fn stop(mut child: Child) {
-    child.kill().unwrap();
-    child.wait().unwrap();
+fn spawn(mut c: Command) -> Proc {
+    Proc(
+        c.stdout(Stdio::null())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .unwrap(),
+    )
+}
+
+fn stop(p: Proc) {
+    drop(p);
 }
 
 /// Sum of the samples of a Prometheus family whose labels contain every one of `labels`.
@@ -260,9 +271,12 @@ path = "{db}"
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// An XML element's name and attributes.
+type Element = (String, Vec<(String, String)>);
+
 /// Names and attributes of every element of an XML document, and the text of every
 /// `<coordinates>`; panics unless the document is well formed.
-fn parse_xml(text: &str, what: &str) -> (Vec<(String, Vec<(String, String)>)>, Vec<String>) {
+fn parse_xml(text: &str, what: &str) -> (Vec<Element>, Vec<String>) {
     use quick_xml::events::Event;
     let mut r = quick_xml::Reader::from_str(text);
     let mut stack: Vec<String> = Vec::new();
