@@ -467,3 +467,56 @@ fn every_export_format_works_on_the_default_demo_record() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn the_disaster_site_demo_loses_no_marker_sighting_as_a_duplicate() {
+    // Its robots report a detection frame and the sightings of every marker in view for each
+    // image, all with the image's frame number. Before 2026-12-16 the server refused the second
+    // of them as `duplicate_frame` (54 of the drone's 108 sightings in 45 s of this demo).
+    let dir = fresh_dir("disaster-demo");
+    let cfg = dir.join("sarmap.toml");
+    let addr = free_addr();
+    std::fs::write(
+        &cfg,
+        format!(
+            "[zenoh]\nlisten = [\"tcp/127.0.0.1:{}\"]\n[http]\nbind = \"{addr}\"\n[store]\npath = \"{}\"\n[demo]\nenabled = true\nscenario = \"disaster-site\"\n",
+            sarmap_bus::free_loopback_port().unwrap(),
+            dir.join("m.db").display().to_string().replace('\\', "\\\\"),
+        ),
+    )
+    .unwrap();
+    let mut serve = sarmap(&["serve", "--config"]);
+    serve.arg(&cfg);
+    let server = spawn(serve);
+    let sightings = |m: &str, robot: &str| {
+        metric(
+            m,
+            "sarmap_messages_accepted_total",
+            &[&format!("robot=\"{robot}\""), "kind=\"marker_sighting\""],
+        )
+    };
+    // The drone drops its first marker 10 s into the run.
+    wait_until("marker sightings of both robots", 180, || {
+        http(addr, "/metrics")
+            .is_some_and(|(_, m)| sightings(&m, "drone") >= 20.0 && sightings(&m, "ugv") >= 20.0)
+    });
+    let m = http(addr, "/metrics").unwrap().1;
+    assert_eq!(
+        metric(
+            &m,
+            "sarmap_messages_rejected_total",
+            &["reason=\"duplicate_frame\""]
+        ),
+        0.0,
+        "{m}"
+    );
+    assert!(
+        metric(
+            &m,
+            "sarmap_messages_accepted_total",
+            &["kind=\"detections\""]
+        ) > 0.0
+    );
+    stop(server);
+    let _ = std::fs::remove_dir_all(&dir);
+}
