@@ -3,40 +3,13 @@
 //! shows the map live ingest made of it, and every export works on the default demo's record.
 //! Real processes: `sarmap serve`, `sarmap sim`, `sarmap export`.
 
-use std::io::{Read, Write};
-use std::net::{SocketAddr, TcpStream};
+mod common;
+
+use common::*;
+use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
-use std::time::{Duration, Instant};
-
-fn http(addr: SocketAddr, path: &str) -> Option<(u16, String)> {
-    let mut s = TcpStream::connect_timeout(&addr, Duration::from_secs(2)).ok()?;
-    s.set_read_timeout(Some(Duration::from_secs(60))).ok()?;
-    let req = format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n");
-    s.write_all(req.as_bytes()).ok()?;
-    let mut buf = String::new();
-    s.read_to_string(&mut buf).ok()?;
-    let (head, rest) = buf.split_once("\r\n\r\n")?;
-    let status = head.split_whitespace().nth(1)?.parse().ok()?;
-    Some((status, rest.to_string()))
-}
-
-fn get(addr: SocketAddr, path: &str) -> serde_json::Value {
-    let (st, body) = http(addr, path).unwrap();
-    assert_eq!(st, 200, "{path}: {body}");
-    serde_json::from_str(&body).unwrap()
-}
-
-fn wait_until(what: &str, secs: u64, mut f: impl FnMut() -> bool) {
-    let t0 = Instant::now();
-    while t0.elapsed() < Duration::from_secs(secs) {
-        if f() {
-            return;
-        }
-        std::thread::sleep(Duration::from_millis(200));
-    }
-    panic!("timed out after {secs} s waiting for {what}");
-}
+use std::time::Duration;
 
 /// A fresh folder (no tempfile dependency: the CLI manifest is shared).
 fn fresh_dir(tag: &str) -> PathBuf {

@@ -1,32 +1,12 @@
 #![allow(clippy::unwrap_used)]
 //! `sarmap serve` killed with SIGKILL and restarted on the same record loses nothing it accepted.
 
-use std::io::{Read, Write};
-use std::net::{SocketAddr, TcpStream};
+mod common;
+
+use common::*;
+use std::net::SocketAddr;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
-
-fn http(addr: SocketAddr, method: &str, path: &str, body: &str) -> Option<(u16, String)> {
-    let mut s = TcpStream::connect_timeout(&addr, Duration::from_secs(2)).ok()?;
-    s.set_read_timeout(Some(Duration::from_secs(60))).ok()?;
-    let req = format!(
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
-        body.len()
-    );
-    s.write_all(req.as_bytes()).ok()?;
-    let mut buf = String::new();
-    s.read_to_string(&mut buf).ok()?;
-    let (head, rest) = buf.split_once("\r\n\r\n")?;
-    let status = head.split_whitespace().nth(1)?.parse().ok()?;
-    Some((status, rest.to_string()))
-}
-
-fn get(addr: SocketAddr, path: &str) -> serde_json::Value {
-    let (st, body) = http(addr, "GET", path, "").unwrap();
-    assert_eq!(st, 200, "{path}: {body}");
-    serde_json::from_str(&body).unwrap()
-}
 
 fn serve(config: &Path) -> Child {
     Command::new(env!("CARGO_BIN_EXE_sarmap"))
@@ -37,17 +17,6 @@ fn serve(config: &Path) -> Child {
         .stderr(Stdio::inherit())
         .spawn()
         .unwrap()
-}
-
-fn wait_until(what: &str, secs: u64, mut f: impl FnMut() -> bool) {
-    let t0 = Instant::now();
-    while t0.elapsed() < Duration::from_secs(secs) {
-        if f() {
-            return;
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    panic!("timed out waiting for {what}");
 }
 
 fn write_config(path: &Path, db: &Path, http: SocketAddr, demo: bool, tick_ms: u64) {
@@ -109,13 +78,13 @@ fn sigkill_then_restart_yields_the_same_victims() {
 
     let mut child = serve(&cfg);
     wait_until("victims from the demo mission", 60, || {
-        http(addr, "GET", "/api/v1/victims", "")
+        request(addr, "GET", "/api/v1/victims", "")
             .and_then(|(_, b)| serde_json::from_str::<serde_json::Value>(&b).ok())
             .is_some_and(|v| v["victims"].as_array().is_some_and(|a| !a.is_empty()))
     });
     let before = get(addr, "/api/v1/victims");
     let id = before["victims"][0]["id"].as_u64().unwrap();
-    let (st, body) = http(
+    let (st, body) = request(
         addr,
         "POST",
         &format!("/api/v1/victims/{id}/actions"),
@@ -131,7 +100,7 @@ fn sigkill_then_restart_yields_the_same_victims() {
     write_config(&cfg, &db, addr, false, 3_600_000);
     let mut child = serve(&cfg);
     wait_until("restart", 60, || {
-        http(addr, "GET", "/healthz", "").is_some()
+        request(addr, "GET", "/healthz", "").is_some()
     });
     let after = get(addr, "/api/v1/victims");
     let confirmed = after["victims"]
@@ -162,7 +131,7 @@ fn sigkill_then_restart_yields_the_same_victims() {
     // A second SIGKILL/restart rebuilds exactly the same map (the replay is deterministic).
     let mut child = serve(&cfg);
     wait_until("second restart", 60, || {
-        http(addr, "GET", "/healthz", "").is_some()
+        request(addr, "GET", "/healthz", "").is_some()
     });
     let again = get(addr, "/api/v1/victims");
     assert_eq!(after["victims"], again["victims"]);
