@@ -78,7 +78,10 @@ impl Fusion {
         }
     }
 
-    pub(crate) fn ingest_camera(&mut self, c: &CameraInfo) -> Result<IngestOutcome, (&'static str, String)> {
+    pub(crate) fn ingest_camera(
+        &mut self,
+        c: &CameraInfo,
+    ) -> Result<IngestOutcome, (&'static str, String)> {
         let entry = camera_entry(c).map_err(|e| ("bad_camera_model", e))?;
         let robot = self
             .robots
@@ -102,7 +105,10 @@ impl Fusion {
         })
     }
 
-    pub(crate) fn ingest_pose(&mut self, p: &RobotPose) -> Result<IngestOutcome, (&'static str, String)> {
+    pub(crate) fn ingest_pose(
+        &mut self,
+        p: &RobotPose,
+    ) -> Result<IngestOutcome, (&'static str, String)> {
         let pos = match (p.position_enu, p.geodetic, &self.enu) {
             (Some(e), _, _) => e,
             (None, Some(g), Some(frame)) => {
@@ -397,7 +403,11 @@ impl Fusion {
             .and_then(|s| s.ground_below)
     }
 
-    pub(crate) fn pose_at(&self, robot: &str, stamp_ns: i64) -> Option<(Isometry3<f64>, Option<[f64; 36]>)> {
+    pub(crate) fn pose_at(
+        &self,
+        robot: &str,
+        stamp_ns: i64,
+    ) -> Option<(Isometry3<f64>, Option<[f64; 36]>)> {
         let poses = &self.robots.get(robot)?.poses;
         let max_ns = (self.cfg.max_pose_extrapolation_s * 1e9) as i64;
         let first = poses.front()?;

@@ -52,7 +52,12 @@ impl Fusion {
         all
     }
 
-    pub(crate) fn apply_events(&mut self, key: &str, events: Vec<TrackEvent>, out: &mut Vec<FusionEvent>) {
+    pub(crate) fn apply_events(
+        &mut self,
+        key: &str,
+        events: Vec<TrackEvent>,
+        out: &mut Vec<FusionEvent>,
+    ) {
         let mut touched = BTreeSet::new();
         // One owned lookup key for the whole batch of events (was one String per event).
         let mut lookup = (key.to_owned(), TrackId(0));
