@@ -12,7 +12,7 @@
 //! child-frame points into the parent frame. Times are `stamp_ns` (i64 ns since the Unix epoch)
 //! on the API, f64 seconds since 2020-01-01 inside the tracker. See docs/fusion.md.
 
-pub mod config;
+mod config;
 mod ingest;
 pub mod localize;
 mod locate;
