@@ -244,6 +244,16 @@ pub fn default_classes() -> Vec<ClassConfig> {
     ]
 }
 
+impl FusionConfig {
+    /// The fleet's detector noise: what a robot without its own `noise` gets.
+    pub fn default_noise(&self) -> DetectionNoise {
+        DetectionNoise {
+            pixel_sigma: self.pixel_sigma,
+            box_sigma_rel: self.box_sigma_rel,
+        }
+    }
+}
+
 impl Default for FusionConfig {
     fn default() -> Self {
         Self {

@@ -23,13 +23,7 @@ impl Fusion {
             }
             self.robots.insert(
                 robot.clone(),
-                RobotEntry::new(
-                    self.cfg.unknown_robot_kind,
-                    DetectionNoise {
-                        pixel_sigma: self.cfg.pixel_sigma,
-                        box_sigma_rel: self.cfg.box_sigma_rel,
-                    },
-                ),
+                RobotEntry::new(self.cfg.unknown_robot_kind, self.cfg.default_noise()),
             );
         }
         let stamp = msg.stamp_ns();

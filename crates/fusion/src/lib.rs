@@ -601,10 +601,7 @@ impl Fusion {
             if r.id.is_empty() {
                 return Err(cfg_err("robots.id", "\"\"", "must not be empty"));
             }
-            let noise = r.noise.unwrap_or(DetectionNoise {
-                pixel_sigma: cfg.pixel_sigma,
-                box_sigma_rel: cfg.box_sigma_rel,
-            });
+            let noise = r.noise.unwrap_or(cfg.default_noise());
             for (what, v) in [
                 ("pixel_sigma", noise.pixel_sigma),
                 ("box_sigma_rel", noise.box_sigma_rel),

@@ -345,13 +345,10 @@ impl Fusion {
         };
         let mut reference = self.reference(d, class, person.as_ref());
         let b = d.bbox;
-        let noise = self.robots.get(&f.robot).map_or(
-            DetectionNoise {
-                pixel_sigma: self.cfg.pixel_sigma,
-                box_sigma_rel: self.cfg.box_sigma_rel,
-            },
-            |r| r.noise,
-        );
+        let noise = self
+            .robots
+            .get(&f.robot)
+            .map_or(self.cfg.default_noise(), |r| r.noise);
         let sigma_px = noise
             .pixel_sigma
             .hypot(noise.box_sigma_rel * (b.width() * b.height()).sqrt());

@@ -61,7 +61,7 @@ left_ankle      <- mirror right_ankle
 left_ankle      <- 1.0 left_knee
 ";
 
-/// Dependency sets of the affine rule table. The weights here are placeholders (uniform);
+/// Dependency sets of the affine rule table, with uniform starting weights;
 /// [`RuleTable::fit_affine`] fits them on annotations, and [`AFFINE_RULES`] holds weights fitted
 /// on the training half of the COCO slice. Sets have three non-collinear points where possible,
 /// so an affine combination can extrapolate (head above the shoulders, knee below the hip).

@@ -193,8 +193,8 @@ impl Default for DemoConfig {
     }
 }
 
-/// WGS84 origin of the embedded demo mission: a placeholder near TU Delft's CyberZoo, where the
-/// research ran the demo's experiment, not a surveyed point (docs/assumptions.md). With it every
+/// WGS84 origin of the embedded demo mission: a fixed point near TU Delft's CyberZoo, where the
+/// research ran the demo's experiment (chosen, not surveyed) (docs/assumptions.md). With it every
 /// export format works on the demo's record; a config file has no origin unless it sets one.
 pub const DEMO_ORIGIN: GeoPoint = GeoPoint {
     lat_deg: 51.99,
