@@ -440,8 +440,8 @@ pub(crate) async fn healthz(State(s): State<AppState>) -> impl IntoResponse {
 pub(crate) async fn metrics(State(s): State<AppState>) -> impl IntoResponse {
     s.sync_queue_metrics();
     let mut body = s.metrics.render();
-    let counters = s.fusion().counters().clone();
-    crate::metrics::render_fusion(&mut body, &counters);
+    // Formatted under the lock: a clone would copy every robot's counters per scrape.
+    crate::metrics::render_fusion(&mut body, s.fusion().counters());
     (
         [(
             header::CONTENT_TYPE,
