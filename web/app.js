@@ -6,7 +6,7 @@ const API = '/api/v1';
 const SVGNS = 'http://www.w3.org/2000/svg';
 const STATUS_COLOR = { detected: '#e8590c', confirmed: '#c92a2a', rescued: '#2b8a3e', false_alarm: '#868e96' };
 const STATUS_WORD = { detected: 'Detected', confirmed: 'Confirmed', rescued: 'Rescued', false_alarm: 'False alarm' };
-const POSE_GLYPH = { standing: 'S', sitting: 'C', lying: 'L', unknown: '?' };
+const POSTURE_GLYPH = { standing: 'S', sitting: 'C', lying: 'L', unknown: '?' };
 const TRAIL_MAX = 300;        // points kept per victim trail (bounded memory on long missions)
 const TIMELINE_MAX = 2000;    // live snapshots kept for scrubbing without a server timeline
 // COCO-17 limbs for the skeleton view.
@@ -255,7 +255,7 @@ function renderMap() {
     const lt = el('text', { x: px + 16, y: py + 5, 'font-size': 15, 'font-weight': 700, fill: '#1864ab', stroke: '#fff', 'stroke-width': 4, 'paint-order': 'stroke' }, svg);
     lt.textContent = rb.robot;
   }
-  // victims: 2-sigma ellipse (86 % in 2-D) and a marker with a pose glyph
+  // victims: 2-sigma ellipse (86 % in 2-D) and a marker with a posture glyph
   for (const v of victims) {
     const [px, py] = worldToScreen(v.position_enu[0], v.position_enu[1]);
     const [a, b, ang] = ellipse(v.covariance_xy);
@@ -266,7 +266,7 @@ function renderMap() {
     if (sel) el('circle', { cx: px, cy: py, r: 24, fill: 'none', stroke: '#000', 'stroke-width': 4 }, gv);
     el('circle', { cx: px, cy: py, r: 16, fill: col, stroke: '#000', 'stroke-width': 2.5, class: 'marker' }, gv);
     const glyph = el('text', { x: px, y: py + 5.5, 'text-anchor': 'middle', 'font-size': 15, 'font-weight': 800, fill: '#fff' }, gv);
-    glyph.textContent = v.pose ? POSE_GLYPH[v.pose.class] || '?' : (v.class === 'person' ? 'P' : '•');
+    glyph.textContent = v.posture ? POSTURE_GLYPH[v.posture.class] || '?' : (v.class === 'person' ? 'P' : '•');
     const lab = el('text', { x: px + 20, y: py - 12, 'font-size': 16, 'font-weight': 800, stroke: '#fff', 'stroke-width': 4, 'paint-order': 'stroke' }, gv);
     lab.textContent = `V${v.id}` + (v.priority ? ` ${v.priority.toUpperCase()}` : '');
   }
@@ -383,10 +383,10 @@ function renderList() {
     li.dataset.status = v.status;
     li.style.borderLeftColor = STATUS_COLOR[v.status];
     li.classList.toggle('sel', st.selected === v.id);
-    const pose = v.pose ? `${v.pose.class} ${(v.pose.confidence * 100).toFixed(0)}%` : v.class;
+    const posture = v.posture ? `${v.posture.class} ${(v.posture.confidence * 100).toFixed(0)}%` : v.class;
     setHtml(li, `<span class="vid">V${v.id}</span><span class="st" style="color:${STATUS_COLOR[v.status]}">${STATUS_WORD[v.status]}</span>` +
       `<span>${v.priority ? `<span class="badge ${v.priority}">${v.priority.toUpperCase()}</span>` : ''}</span>` +
-      `<span class="meta">${esc(pose)} · E ${v.position_enu[0].toFixed(1)} N ${v.position_enu[1].toFixed(1)} m · ±${fmtM(2 * ellipse(v.covariance_xy)[0])} m · ${ago(v.last_seen_ns)} · ${esc(v.seen_by.join(', '))} · score ${v.score.toFixed(2)}</span>`);
+      `<span class="meta">${esc(posture)} · E ${v.position_enu[0].toFixed(1)} N ${v.position_enu[1].toFixed(1)} m · ±${fmtM(2 * ellipse(v.covariance_xy)[0])} m · ${ago(v.last_seen_ns)} · ${esc(v.seen_by.join(', '))} · score ${v.score.toFixed(2)}</span>`);
     return li;
   });
   // Reorder only when the order changed: moving a row is harmless to a tap, but pointless work.
@@ -468,7 +468,7 @@ function renderDetail(error) {
   setHtml($('detinfo'), `
       <dt>Position</dt><dd>E ${v.position_enu[0].toFixed(2)} m, N ${v.position_enu[1].toFixed(2)} m (±${fmtM(2 * a)} m, 2σ)</dd>
       ${ll ? `<dt>Lat/Lon</dt><dd>${ll[0].toFixed(6)}°, ${ll[1].toFixed(6)}°</dd>` : ''}
-      <dt>Class</dt><dd>${esc(v.class)}${v.pose ? ` · ${v.pose.class} (${(v.pose.confidence * 100).toFixed(0)}%)` : ''}</dd>
+      <dt>Class</dt><dd>${esc(v.class)}${v.posture ? ` · ${v.posture.class} (${(v.posture.confidence * 100).toFixed(0)}%)` : ''}</dd>
       <dt>Priority</dt><dd>${v.priority ? v.priority.toUpperCase() : '—'}</dd>
       <dt>Last seen</dt><dd>${fmtTime(v.last_seen_ns)} (${ago(v.last_seen_ns)})</dd>
       <dt>First seen</dt><dd>${fmtTime(v.first_seen_ns)}</dd>

@@ -169,9 +169,9 @@ impl AgentConfig {
     }
 
     fn validate(&self) -> Result<(), ConfigError> {
-        if !sarmap_protocol::validate::is_valid_id(&self.robot)
-            || !sarmap_protocol::validate::is_valid_id(&self.camera)
-            || !sarmap_protocol::validate::is_valid_id(&self.mission)
+        if !sarmap_protocol::is_valid_id(&self.robot)
+            || !sarmap_protocol::is_valid_id(&self.camera)
+            || !sarmap_protocol::is_valid_id(&self.mission)
         {
             return Err(ConfigError::Invalid(format!(
                 "robot {:?}, camera {:?} and mission {:?} must be valid ids",

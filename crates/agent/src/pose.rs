@@ -877,7 +877,7 @@ mod tests {
     }
 
     fn validate_ok(p: &RobotPose) {
-        use sarmap_protocol::validate::Validate;
+        use sarmap_protocol::Validate;
         p.validate().unwrap();
     }
 

@@ -173,7 +173,7 @@ pub async fn run(
         let key = sarmap_protocol::KeyExpr::new(
             &cfg.mission,
             &cfg.robot,
-            sarmap_protocol::keys::Topic::Camera(cfg.camera.clone()),
+            sarmap_protocol::Topic::Camera(cfg.camera.clone()),
         )?
         .to_string();
         wait_for_link(&session, &key, Duration::from_secs_f64(cfg.connect_wait_s)).await;

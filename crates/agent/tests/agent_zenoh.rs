@@ -92,10 +92,9 @@ position_enu = [1.0, 2.0, 30.0]
         let session = sarmap_bus::open(&sarmap_bus::BusConfig::loopback(sub_port, &[]))
             .await
             .unwrap();
-        let mut sub =
-            sarmap_bus::subscribe(&session, &sarmap_protocol::keys::mission_selector("m1"), 64)
-                .await
-                .unwrap();
+        let mut sub = sarmap_bus::subscribe(&session, &sarmap_protocol::mission_selector("m1"), 64)
+            .await
+            .unwrap();
         let stats = sarmap_agent::run::run(cfg, std::future::pending())
             .await
             .unwrap();

@@ -105,13 +105,10 @@ path = "{nmea}"
         let session = sarmap_bus::open(&sarmap_bus::BusConfig::loopback(sub_port, &[]))
             .await
             .unwrap();
-        let mut sub = sarmap_bus::subscribe(
-            &session,
-            &sarmap_protocol::keys::mission_selector("alt"),
-            1024,
-        )
-        .await
-        .unwrap();
+        let mut sub =
+            sarmap_bus::subscribe(&session, &sarmap_protocol::mission_selector("alt"), 1024)
+                .await
+                .unwrap();
         let stats = sarmap_agent::run::run(cfg, std::future::pending())
             .await
             .unwrap();

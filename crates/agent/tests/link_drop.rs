@@ -20,13 +20,9 @@ async fn listen(port: u16, for_s: f64, want_dets: usize) -> (Vec<Message>, f64) 
     let session = sarmap_bus::open(&sarmap_bus::BusConfig::loopback(port, &[]))
         .await
         .unwrap();
-    let mut sub = sarmap_bus::subscribe(
-        &session,
-        &sarmap_protocol::keys::mission_selector("m1"),
-        256,
-    )
-    .await
-    .unwrap();
+    let mut sub = sarmap_bus::subscribe(&session, &sarmap_protocol::mission_selector("m1"), 256)
+        .await
+        .unwrap();
     let deadline = t0 + Duration::from_secs_f64(for_s);
     let mut msgs = Vec::new();
     let complete = |m: &[Message]| {

@@ -47,7 +47,7 @@ async fn wait_connected(robot: &zenoh::Session) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn messages_cross_between_two_peers_in_both_encodings() {
     let (server, robot) = pair().await;
-    let mut sub = subscribe(&server, &keys::mission_selector("m1"), 64)
+    let mut sub = subscribe(&server, &mission_selector("m1"), 64)
         .await
         .unwrap();
     wait_connected(&robot).await;
@@ -68,13 +68,13 @@ async fn messages_cross_between_two_peers_in_both_encodings() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn server_output_is_invisible_to_the_robot_selector() {
     let (server, robot) = pair().await;
-    let mut sub = subscribe(&server, &keys::mission_selector("m1"), 64)
+    let mut sub = subscribe(&server, &mission_selector("m1"), 64)
         .await
         .unwrap();
     wait_connected(&robot).await;
     let p = Publisher::new(robot.clone(), "m1", Encoding::Json);
     p.publish_value(
-        &keys::server_key("m1", keys::ServerTopic::Victims),
+        &server_key("m1", ServerTopic::Victims),
         &serde_json::json!({"v": 1}),
     )
     .await
@@ -93,7 +93,7 @@ async fn server_output_is_invisible_to_the_robot_selector() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_slow_consumer_drops_and_counts_instead_of_blocking() {
     let (server, robot) = pair().await;
-    let sub = subscribe(&server, &keys::mission_selector("m1"), 4)
+    let sub = subscribe(&server, &mission_selector("m1"), 4)
         .await
         .unwrap();
     wait_connected(&robot).await;
@@ -123,7 +123,7 @@ async fn waiting_for_a_subscriber_tells_whether_one_reached_the_session() {
     assert!(!known);
     assert!(t0.elapsed() >= Duration::from_millis(300));
     // A subscription on the other peer reaches the robot's session.
-    let _sub = subscribe(&server, &keys::mission_selector("m1"), 4)
+    let _sub = subscribe(&server, &mission_selector("m1"), 4)
         .await
         .unwrap();
     wait_connected(&robot).await;

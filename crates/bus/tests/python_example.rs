@@ -3,7 +3,7 @@
 #![allow(clippy::unwrap_used)]
 
 use sarmap_bus::{BusConfig, open, subscribe};
-use sarmap_protocol::{Message, decode_message, keys};
+use sarmap_protocol::{Message, decode_message, mission_selector};
 use std::time::Duration;
 
 /// Python with `eclipse-zenoh`: `SARMAP_PYTHON`, else the repo's `.venv`. When neither exists the
@@ -33,7 +33,7 @@ async fn python_example_publisher_is_understood() {
         .unwrap()
         .port();
     let session = open(&BusConfig::loopback(port, &[])).await.unwrap();
-    let mut sub = subscribe(&session, &keys::mission_selector("demo"), 1024)
+    let mut sub = subscribe(&session, &mission_selector("demo"), 1024)
         .await
         .unwrap();
     let script = concat!(

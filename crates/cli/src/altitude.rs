@@ -2,7 +2,7 @@
 //! boxes, offline over detection frames (the protocol's JSON, one frame per line).
 
 use anyhow::{Context, bail};
-use sarmap_geometry::camera::PinholeCamera;
+use sarmap_geometry::PinholeCamera;
 use sarmap_navigation::altitude::{
     AltitudeConfig, AltitudeFrame, CameraAttitude, ObbBox, estimate_frames,
 };

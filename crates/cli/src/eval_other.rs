@@ -1,6 +1,6 @@
 //! `sarmap eval keypoints|terrain|altitude`: the library crates' own evaluations (pose completion
 //! on COCO annotations, terrain elevation from markers, altitude from vehicles), printed as the
-//! tables quoted in docs/pose.md, docs/terrain.md and docs/localization.md, or as JSON.
+//! tables quoted in docs/body.md, docs/terrain.md and docs/localization.md, or as JSON.
 
 use std::path::{Path, PathBuf};
 
@@ -46,7 +46,7 @@ fn keypoints(args: &Args) -> anyhow::Result<()> {
         .clone()
         .unwrap_or_else(|| PathBuf::from(DEFAULT_ANNOTATIONS));
     let text = read_annotations(&path)?;
-    let report = sarmap_pose::evaluate(&text, &sarmap_pose::EvalOptions::default())
+    let report = sarmap_body::evaluate(&text, &sarmap_body::EvalOptions::default())
         .with_context(|| format!("evaluating keypoint completion on {}", path.display()))?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);

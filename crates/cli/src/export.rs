@@ -5,7 +5,7 @@
 use anyhow::{Context, bail};
 use sarmap_export::{CotOptions, MapView};
 use sarmap_fusion::Fusion;
-use sarmap_geometry::geodesy::{EnuFrame, Geodetic};
+use sarmap_geometry::{EnuFrame, Geodetic};
 use sarmap_protocol::{PROTOCOL_VERSION, RobotsSnapshot, VictimsSnapshot};
 use sarmap_server::config::ServerConfig;
 use std::io::Write;

@@ -26,7 +26,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let rt = tokio::runtime::Runtime::new()?;
     rt.block_on(async {
         let session = sarmap_bus::open(&args.bus.config()).await?;
-        let sel = sarmap_protocol::keys::mission_selector(&args.mission);
+        let sel = sarmap_protocol::mission_selector(&args.mission);
         let mut sub = sarmap_bus::subscribe(&session, &sel, 65_536).await?;
         let mut w = RecordWriter::create(&args.out)?;
         eprintln!("recording {sel} into {}", args.out.display());

@@ -116,7 +116,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 let dt = now0 + (rel * 1e9) as i64 - r.recv_ns;
                 match sarmap_protocol::decode_message(&r.key, &r.payload, Some(r.encoding)) {
                     Ok((_, mut m)) => {
-                        sarmap_sim::engine::restamp(&mut m, dt, 0);
+                        sarmap_sim::restamp(&mut m, dt, 0);
                         sarmap_protocol::encode_message(&m, r.encoding)?
                     }
                     Err(e) => {

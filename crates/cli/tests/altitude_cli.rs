@@ -2,7 +2,7 @@
 //! through the real binary; the printed heights and the fitted focal length match the truth.
 #![allow(clippy::unwrap_used)]
 
-use sarmap_geometry::camera::PinholeCamera;
+use sarmap_geometry::PinholeCamera;
 use sarmap_navigation::altitude::{CameraAttitude, GroundVehicle, obb_of_quad, project_vehicle};
 use sarmap_protocol::*;
 use std::process::Command;

@@ -1138,7 +1138,7 @@ fn coco_cut(slice: &Path, even: usize, odd: usize) -> String {
 fn eval_keypoints_prints_the_documented_table_and_handles_any_coco_file() {
     let Some(slice) = coco_slice() else { return };
     let dir = tmp("keypoints");
-    // From the repository root without --annotations: the shared slice, the table pose.md quotes.
+    // From the repository root without --annotations: the shared slice, the table body.md quotes.
     let out = Command::new(BIN)
         .args(["eval", "keypoints"])
         .current_dir(repo())
@@ -1150,11 +1150,11 @@ fn eval_keypoints_prints_the_documented_table_and_handles_any_coco_file() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let docs = std::fs::read_to_string(repo().join("docs/pose.md")).unwrap();
+    let docs = std::fs::read_to_string(repo().join("docs/body.md")).unwrap();
     let quoted: Vec<&str> = docs
         .split("```text\nkeypoint completion:")
         .nth(1)
-        .expect("pose.md quotes the table")
+        .expect("body.md quotes the table")
         .split("```")
         .next()
         .unwrap()
@@ -1166,10 +1166,10 @@ fn eval_keypoints_prints_the_documented_table_and_handles_any_coco_file() {
         .skip_while(|l| !l.starts_with("keypoint completion:"))
         .skip(1)
         .collect();
-    assert_eq!(quoted.len(), 21, "header and 20 rows in pose.md");
+    assert_eq!(quoted.len(), 21, "header and 20 rows in body.md");
     assert_eq!(
         printed, quoted,
-        "docs/pose.md quotes what `sarmap eval keypoints` prints"
+        "docs/body.md quotes what `sarmap eval keypoints` prints"
     );
 
     let (o, _) = ok(&[
@@ -1392,7 +1392,7 @@ const F: f64 = 1416.0;
 /// A frame of cars seen from `height` m by a camera pitched `pitch_deg` forward of nadir, as a
 /// protocol JSON line plus `extra` fields.
 fn altitude_line(frame: u64, height: f64, pitch_deg: f64, extra: serde_json::Value) -> String {
-    use sarmap_geometry::camera::PinholeCamera;
+    use sarmap_geometry::PinholeCamera;
     use sarmap_navigation::altitude::{
         CameraAttitude, GroundVehicle, obb_of_quad, project_vehicle,
     };

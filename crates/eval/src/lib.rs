@@ -18,7 +18,7 @@ use sarmap_fusion::{
     Fusion, FusionConfig, IngestOutcome, Localized, Rejection, RobotConfig, RobotKind,
 };
 use sarmap_protocol::Message;
-use sarmap_sim::{Scenario, SimError, SimRun, Truth, scenario::Motion};
+use sarmap_sim::{Motion, Scenario, SimError, SimRun, Truth};
 use serde::{Deserialize, Serialize};
 
 /// Why an evaluation could not run.
@@ -95,7 +95,7 @@ pub fn fusion_config_for(s: &Scenario) -> FusionConfig {
 }
 
 /// Drone or ground robot, from the scenario.
-pub fn robot_kind(r: &sarmap_sim::scenario::RobotSpec) -> RobotKind {
+pub fn robot_kind(r: &sarmap_sim::RobotSpec) -> RobotKind {
     let flying = match &r.motion {
         Motion::Static { position, .. } => position[2] > 1.0,
         Motion::Circle { z, .. } | Motion::Lawnmower { z, .. } => *z > 1.0,

@@ -106,8 +106,8 @@ pub fn cot_events(m: &MapView, now_ns: i64, opts: &CotOptions) -> Result<Vec<Str
             v.seen_by.join(", "),
             v.score
         );
-        if let Some(p) = &v.pose {
-            remarks.push_str(&format!("; pose {:?}", p.class).to_lowercase());
+        if let Some(p) = &v.posture {
+            remarks.push_str(&format!("; posture {:?}", p.class).to_lowercase());
         }
         if let Some(n) = &v.note {
             remarks.push_str("; note: ");

@@ -8,7 +8,7 @@ pub const CSV_HEADER: [&str; 18] = [
     "status",
     "priority",
     "class",
-    "pose",
+    "posture",
     "x_east_m",
     "y_north_m",
     "z_up_m",
@@ -42,8 +42,8 @@ pub fn csv(m: &MapView) -> Result<String, ExportError> {
             .priority
             .map(|p| format!("{p:?}").to_lowercase())
             .unwrap_or_default();
-        let pose = v
-            .pose
+        let posture = v
+            .posture
             .as_ref()
             .map(|p| format!("{:?}", p.class).to_lowercase())
             .unwrap_or_default();
@@ -52,7 +52,7 @@ pub fn csv(m: &MapView) -> Result<String, ExportError> {
             status_label(v.status).to_owned(),
             priority,
             v.class.clone(),
-            pose,
+            posture,
             format!("{:.3}", v.position_enu[0]),
             format!("{:.3}", v.position_enu[1]),
             format!("{:.3}", v.position_enu[2]),

@@ -15,7 +15,7 @@ fn coords(m: &MapView, enu: [f64; 3], geo: Option<sarmap_geometry::Geodetic>) ->
     }
 }
 
-/// GeoJSON FeatureCollection: one Point per victim (properties: id, status, priority, class, pose,
+/// GeoJSON FeatureCollection: one Point per victim (properties: id, status, priority, class, posture,
 /// ENU position, one-sigma ellipse, times, robots, score, note) and one Point per robot with a pose.
 pub fn geojson(m: &MapView) -> Result<Value, ExportError> {
     let geodetic = m.origin.is_some()
@@ -37,8 +37,8 @@ pub fn geojson(m: &MapView) -> Result<Value, ExportError> {
                 "status": status_label(v.status),
                 "priority": v.priority,
                 "class": v.class,
-                "pose": v.pose.as_ref().map(|p| p.class),
-                "pose_confidence": v.pose.as_ref().map(|p| p.confidence),
+                "posture": v.posture.as_ref().map(|p| p.class),
+                "posture_confidence": v.posture.as_ref().map(|p| p.confidence),
                 "position_enu": v.position_enu,
                 "sigma_major_m": major,
                 "sigma_minor_m": minor,

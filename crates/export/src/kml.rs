@@ -64,7 +64,7 @@ pub fn kml(m: &MapView) -> Result<String, ExportError> {
             v.seen_by.join(", "),
             v.score
         );
-        if let Some(p) = &v.pose {
+        if let Some(p) = &v.posture {
             let _ = write!(desc, "\nPose: {:?} ({:.0}%)", p.class, 100.0 * p.confidence);
         }
         if let Some(n) = &v.note {

@@ -11,16 +11,16 @@
 //! return [`ExportError::NoOrigin`] without one; GeoJSON and CSV fall back to the local frame and
 //! say so in the output.
 
-pub mod cot;
-pub mod csv_export;
-pub mod geojson;
-pub mod kml;
+mod cot;
+mod csv_export;
+mod geojson;
+mod kml;
 
-use sarmap_geometry::geodesy::{EnuFrame, Geodetic};
+use sarmap_geometry::{EnuFrame, Geodetic};
 use sarmap_protocol::{RobotsSnapshot, Victim, VictimStatus, VictimsSnapshot};
 
-pub use cot::{CotOptions, cot_events, push_to_tak};
-pub use csv_export::csv;
+pub use cot::{COT_UNKNOWN_ERROR, CotOptions, cot_events, push_to_tak};
+pub use csv_export::{CSV_HEADER, csv};
 pub use geojson::{foxglove_geojson, geojson};
 pub use kml::{kml, kml_network_link};
 

@@ -7,7 +7,7 @@ use sarmap_export::{
     CotOptions, MapView, cot_events, csv, ellipse, foxglove_geojson, geojson, kml,
     kml_network_link, push_to_tak,
 };
-use sarmap_geometry::geodesy::{EnuFrame, Geodetic};
+use sarmap_geometry::{EnuFrame, Geodetic};
 use sarmap_protocol::{
     Priority, RobotState, RobotsSnapshot, Victim, VictimStatus, VictimsSnapshot,
 };
@@ -39,7 +39,7 @@ fn victim(id: u64, x: f64, y: f64, status: VictimStatus, cov: [f64; 4]) -> Victi
         seen_by: vec!["drone1".into(), "ugv1".into()],
         observations: 10 * id,
         score: 0.9,
-        pose: None,
+        posture: None,
         skeleton: None,
         note: if id == 1 {
             Some("leg trapped, <needs> \"stretcher\", A&E".into())

@@ -4,10 +4,10 @@
 #![allow(clippy::unwrap_used, missing_docs)]
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use sarmap_fusion::{Fusion, FusionConfig, RobotConfig, RobotKind};
+use sarmap_fusion::{Fusion, FusionConfig, KeypointCompleter, RobotConfig, RobotKind};
 use sarmap_protocol::{
-    BBox, CameraInfo, Detection, DetectionFrame, Distortion, Intrinsics, Message, PROTOCOL_VERSION,
-    Transform,
+    BBox, CameraInfo, Detection, DetectionFrame, Distortion, Intrinsics, Keypoint, Message,
+    PROTOCOL_VERSION, Transform,
 };
 
 const T0: i64 = 1_760_000_000_000_000_000;
@@ -112,11 +112,48 @@ fn shifted_camera(robot: &str, dx: f64) -> CameraInfo {
     c
 }
 
-fn people_frame(robot: &str, k: u64, n: usize, stamp_ns: i64) -> Message {
+/// A standing person facing the camera, COCO-17 order, as fractions of the box (x right, y down).
+const STANDING: [(f64, f64); 17] = [
+    (0.50, 0.06),
+    (0.53, 0.04),
+    (0.47, 0.04),
+    (0.57, 0.05),
+    (0.43, 0.05),
+    (0.72, 0.20),
+    (0.28, 0.20),
+    (0.80, 0.37),
+    (0.20, 0.37),
+    (0.82, 0.52),
+    (0.18, 0.52),
+    (0.64, 0.53),
+    (0.36, 0.53),
+    (0.63, 0.76),
+    (0.37, 0.76),
+    (0.62, 0.97),
+    (0.38, 0.97),
+];
+
+/// `keypoints`: 17 COCO keypoints per person, the legs hidden on even persons and the left arm
+/// on odd ones, so every detection is completed.
+fn people_frame(robot: &str, k: u64, n: usize, stamp_ns: i64, keypoints: bool) -> Message {
     let detections = (0..n)
         .map(|j| {
             let cx =
                 1920.0 * (0.05 + 0.9 * (j as f64 + 0.5) / n as f64) + ((k + j as u64) % 3) as f64;
+            let keypoints = keypoints.then(|| {
+                STANDING
+                    .iter()
+                    .enumerate()
+                    .map(|(i, (u, v))| {
+                        let hidden = if j % 2 == 0 {
+                            (13..17).contains(&i)
+                        } else {
+                            i == 7 || i == 9
+                        };
+                        (!hidden).then_some(Keypoint(cx - 40.0 + 80.0 * u, 300.0 + 270.0 * v, 0.9))
+                    })
+                    .collect()
+            });
             Detection {
                 class: "person".into(),
                 class_id: Some(0),
@@ -128,7 +165,7 @@ fn people_frame(robot: &str, k: u64, n: usize, stamp_ns: i64) -> Message {
                     y_max: 570.0,
                 },
                 obb: None,
-                keypoints: None,
+                keypoints,
             }
         })
         .collect();
@@ -145,6 +182,20 @@ fn people_frame(robot: &str, k: u64, n: usize, stamp_ns: i64) -> Message {
 }
 
 fn many_robots(c: &mut Criterion) {
+    for (name, keypoints, completer) in [
+        ("boxes", false, KeypointCompleter::Gaussian),
+        (
+            "keypoints_affine_rules",
+            true,
+            KeypointCompleter::AffineRules,
+        ),
+        ("keypoints_gaussian", true, KeypointCompleter::Gaussian),
+    ] {
+        many_robots_with(c, name, keypoints, completer);
+    }
+}
+
+fn many_robots_with(c: &mut Criterion, name: &str, keypoints: bool, completer: KeypointCompleter) {
     const ROBOTS: usize = 100;
     const PEOPLE: usize = 20;
     let ids: Vec<String> = (0..ROBOTS).map(|i| format!("r{i}")).collect();
@@ -159,6 +210,7 @@ fn many_robots(c: &mut Criterion) {
                 noise: None,
             })
             .collect(),
+        keypoint_completer: completer,
         ..FusionConfig::default()
     };
     let mut f = Fusion::new(cfg).unwrap();
@@ -169,7 +221,7 @@ fn many_robots(c: &mut Criterion) {
         *k += 1;
         for (i, id) in ids.iter().enumerate() {
             let stamp = T0 + *k as i64 * 33_333_333 + i as i64 * 10_000;
-            let m = people_frame(id, *k, PEOPLE, stamp);
+            let m = people_frame(id, *k, PEOPLE, stamp, keypoints);
             f.ingest(&m, stamp).unwrap();
             f.advance(stamp);
         }
@@ -185,7 +237,7 @@ fn many_robots(c: &mut Criterion) {
     let mut g = c.benchmark_group("fusion_load_shape");
     g.throughput(Throughput::Elements((ROBOTS * PEOPLE) as u64));
     g.sample_size(10);
-    g.bench_function("round_100_robots_x_20_people", |b| {
+    g.bench_function(format!("round_100_robots_x_20_people/{name}"), |b| {
         b.iter(|| round(&mut f, &mut k))
     });
     g.finish();

@@ -1,6 +1,6 @@
 //! Configuration of the fusion pipeline (every key documented in docs/fusion.md).
 
-use sarmap_pose::BodySizes;
+use sarmap_body::BodySizes;
 use sarmap_protocol::{CameraInfo, GeoPoint};
 use sarmap_tracking::TrackerConfig;
 use serde::{Deserialize, Serialize};
@@ -125,6 +125,18 @@ pub enum RaisedPoint {
     Bottom,
 }
 
+/// Which completer fills a person's hidden keypoints (docs/body.md has their accuracy on COCO).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum KeypointCompleter {
+    /// The learned Gaussian shape prior fitted on COCO (the most accurate completer that keeps
+    /// the server's load target; docs/body.md, "Deployed completer").
+    #[default]
+    Gaussian,
+    /// The fitted affine rule table: cheapest, 1.2-1.7 times less accurate.
+    AffineRules,
+}
+
 /// Fusion pipeline configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -153,6 +165,8 @@ pub struct FusionConfig {
     pub min_score: f64,
     /// Minimum keypoint confidence for a keypoint to count as observed.
     pub keypoint_min_conf: f64,
+    /// Completer of hidden keypoints.
+    pub keypoint_completer: KeypointCompleter,
     /// How long robot poses are kept for interpolation, s.
     pub pose_history_s: f64,
     /// Largest extrapolation of a robot pose beyond its newest (or before its oldest) sample, s.
@@ -269,6 +283,7 @@ impl Default for FusionConfig {
             box_sigma_rel: 0.03,
             min_score: 0.25,
             keypoint_min_conf: 0.3,
+            keypoint_completer: KeypointCompleter::Gaussian,
             pose_history_s: 5.0,
             max_pose_extrapolation_s: 0.5,
             late_horizon_s: 2.0,

@@ -14,7 +14,7 @@
 
 mod config;
 mod ingest;
-pub mod localize;
+mod localize;
 mod locate;
 mod terrain_stage;
 mod victims;
@@ -22,21 +22,24 @@ mod victims;
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 
 use nalgebra::{Isometry3, Matrix2, Point2, Point3, Vector2};
+use sarmap_body::{Completer, GaussianCompleter, RuleCompleter, RuleTable, Skeleton};
 use sarmap_geometry::{Distortion, EnuFrame, Geodetic, Homography, Intrinsics, PinholeCamera};
-use sarmap_pose::{Completer, RuleCompleter, RuleTable, Skeleton};
 use sarmap_protocol::{
     CameraInfo, Detection, DetectionFrame, GeoPoint, Message, Priority, RobotPose, RobotState,
-    SkeletonPoint, TerrainSnapshot, Validate, Victim, VictimPose, VictimStatus,
+    SkeletonPoint, TerrainSnapshot, Validate, Victim, VictimPosture, VictimStatus,
 };
 use sarmap_terrain::{ElevationGrid, GridConfig};
 use sarmap_tracking::{TrackEvent, TrackId, Tracker, TrackingError};
 use serde::{Deserialize, Serialize};
 
 pub use config::{
-    ClassConfig, DetectionNoise, FusionConfig, ObjectShape, RaisedPoint, ReferenceHeight,
-    RobotConfig, RobotKind, TerrainGridConfig, default_classes,
+    ClassConfig, DetectionNoise, FusionConfig, KeypointCompleter, ObjectShape, RaisedPoint,
+    ReferenceHeight, RobotConfig, RobotKind, TerrainGridConfig, default_classes,
 };
-pub use localize::{Estimate2, Method};
+pub use localize::{
+    Estimate2, Method, Refusal, by_homography, by_homography_raised, by_pinhole, by_ray_cast,
+    camera_from_homography, fuse, isometry, sphere_range,
+};
 
 /// Epoch of the tracker's f64 seconds (2020-01-01T00:00:00Z), so 2020s stamps keep ~30 ns resolution.
 pub const TIME_EPOCH_NS: i64 = 1_577_836_800_000_000_000;
@@ -45,7 +48,7 @@ pub const TIME_EPOCH_NS: i64 = 1_577_836_800_000_000_000;
 const LYING_CENTRE_HEIGHT_M: f64 = 0.1;
 
 /// Ankle joint (the COCO keypoint) height above the sole as a fraction of stature (lateral
-/// malleolus, Drillis & Contini; the pose crate's body model uses the same 0.039): a ray through
+/// malleolus, Drillis & Contini; the body crate's body model uses the same 0.039): a ray through
 /// the ankle keypoint cast onto the floor lands beyond the feet by this height times d/h.
 const ANKLE_HEIGHT_FRACTION: f64 = 0.039;
 
@@ -56,7 +59,7 @@ const PINHOLE_HEIGHT_TOLERANCE_M: f64 = 0.5;
 /// Longest ray marched over the terrain map, m.
 const MAX_RAY_RANGE_M: f64 = 80.0;
 
-/// Hip joint height of a standing person as a fraction of stature (the pose crate's body model).
+/// Hip joint height of a standing person as a fraction of stature (the body crate's body model).
 const HIP_HEIGHT_FRACTION: f64 = 0.53;
 
 fn to_s(ns: i64) -> f64 {
@@ -225,7 +228,7 @@ pub struct Localized {
     /// Reference point used (`bottom`, `centre`, `centre_raised`, `ankles`, `hips`).
     pub reference: String,
     /// Pose, for persons with keypoints.
-    pub pose: Option<VictimPose>,
+    pub posture: Option<VictimPosture>,
     /// Completed skeleton (raw pixels of this camera), for persons with keypoints.
     pub skeleton: Option<Vec<Option<SkeletonPoint>>>,
     /// Pinhole distance used (optical-axis depth, m), when fused.
@@ -369,7 +372,7 @@ struct VictimEntry {
     earlier: Option<Victim>,
     history: VecDeque<(i64, [f64; 3])>,
     last_meta: Option<u64>,
-    pose: Option<VictimPose>,
+    posture: Option<VictimPosture>,
     skeleton: Option<Vec<Option<SkeletonPoint>>>,
 }
 
@@ -386,7 +389,7 @@ pub struct Fusion {
     seq: u64,
     log: VecDeque<Localized>,
     counters: Counters,
-    completer: RuleCompleter,
+    completer: Box<dyn Completer>,
     grid: ElevationGrid,
     terrain_dirty: bool,
     /// Mission time of the last terrain refresh.
@@ -472,7 +475,7 @@ fn camera_entry(info: &CameraInfo) -> Result<CameraEntry, String> {
 }
 
 fn skeleton_points(s: &Skeleton) -> Vec<Option<SkeletonPoint>> {
-    sarmap_pose::Joint::ALL
+    sarmap_body::Joint::ALL
         .iter()
         .map(|j| {
             s.get(*j).map(|k| SkeletonPoint {
@@ -480,7 +483,7 @@ fn skeleton_points(s: &Skeleton) -> Vec<Option<SkeletonPoint>> {
                 y: k.y,
                 observed: s.is_observed(*j),
                 confidence: match s.status(*j) {
-                    sarmap_pose::PointStatus::Completed { confidence } => confidence,
+                    sarmap_body::PointStatus::Completed { confidence } => confidence,
                     _ => k.conf,
                 },
             })
@@ -488,12 +491,12 @@ fn skeleton_points(s: &Skeleton) -> Vec<Option<SkeletonPoint>> {
         .collect()
 }
 
-fn pose_class(c: sarmap_pose::PoseClass) -> sarmap_protocol::PoseClass {
+fn pose_class(c: sarmap_body::PostureClass) -> sarmap_protocol::PostureClass {
     match c {
-        sarmap_pose::PoseClass::Standing => sarmap_protocol::PoseClass::Standing,
-        sarmap_pose::PoseClass::Sitting => sarmap_protocol::PoseClass::Sitting,
-        sarmap_pose::PoseClass::Lying => sarmap_protocol::PoseClass::Lying,
-        sarmap_pose::PoseClass::Unknown => sarmap_protocol::PoseClass::Unknown,
+        sarmap_body::PostureClass::Standing => sarmap_protocol::PostureClass::Standing,
+        sarmap_body::PostureClass::Sitting => sarmap_protocol::PostureClass::Sitting,
+        sarmap_body::PostureClass::Lying => sarmap_protocol::PostureClass::Lying,
+        sarmap_body::PostureClass::Unknown => sarmap_protocol::PostureClass::Unknown,
     }
 }
 
@@ -513,7 +516,7 @@ struct Reference {
 /// Person analysis: completed skeleton, pose, reference point.
 struct PersonInfo {
     skeleton: Skeleton,
-    estimate: sarmap_pose::PoseEstimate,
+    estimate: sarmap_body::PostureEstimate,
 }
 
 impl Fusion {
@@ -647,7 +650,12 @@ impl Fusion {
             log: VecDeque::new(),
             drop_notices: Vec::new(),
             counters: Counters::default(),
-            completer: RuleCompleter::new(RuleTable::affine(), "affine rules"),
+            completer: match cfg.keypoint_completer {
+                KeypointCompleter::Gaussian => Box::new(GaussianCompleter::coco()),
+                KeypointCompleter::AffineRules => {
+                    Box::new(RuleCompleter::new(RuleTable::affine(), "affine rules"))
+                }
+            },
             grid,
             terrain_dirty: false,
             terrain_refreshed_ns: None,

@@ -255,7 +255,7 @@ fn perturb(pose: &Isometry3<f64>, d: &[f64; 6]) -> Isometry3<f64> {
 }
 
 /// Ray-cast localization onto the plane `z = plane_z`, with first-order covariance from pixel
-/// noise, the body pose covariance (6×6, x y z roll pitch yaw, world axes) and the plane height
+/// noise, the robot body pose covariance (6×6, x y z roll pitch yaw, world axes) and the plane height
 /// sigma.
 #[allow(clippy::too_many_arguments)]
 pub fn by_ray_cast(

@@ -1,5 +1,5 @@
 //! The localization stage on the pipeline's state: the reference point of a detection (box,
-//! keypoints, pose class), its pinhole depth, and the geometric estimate (homography or ray
+//! keypoints, posture class), its pinhole depth, and the geometric estimate (homography or ray
 //! cast) fused with the size-based range. The pure geometry is in [`crate::localize`].
 
 use super::*;
@@ -10,7 +10,7 @@ impl Fusion {
         if kps.len() != sarmap_protocol::COCO_KEYPOINTS {
             return None;
         }
-        let mut arr = [[f64::NAN, f64::NAN, 0.0]; sarmap_pose::NUM_JOINTS];
+        let mut arr = [[f64::NAN, f64::NAN, 0.0]; sarmap_body::NUM_JOINTS];
         for (a, k) in arr.iter_mut().zip(kps) {
             if let Some(k) = k {
                 *a = [k.0, k.1, k.2];
@@ -23,7 +23,7 @@ impl Fusion {
         let skeleton = self.completer.complete(&s);
         let b = d.bbox;
         let estimate =
-            sarmap_pose::classify(&skeleton, Some([b.x_min, b.y_min, b.width(), b.height()]));
+            sarmap_body::classify(&skeleton, Some([b.x_min, b.y_min, b.width(), b.height()]));
         Some(PersonInfo { skeleton, estimate })
     }
 
@@ -75,9 +75,9 @@ impl Fusion {
                 },
             },
             ReferenceHeight::Person => {
-                use sarmap_pose::Joint;
+                use sarmap_body::Joint;
                 let lying =
-                    person.is_some_and(|p| p.estimate.class == sarmap_pose::PoseClass::Lying);
+                    person.is_some_and(|p| p.estimate.class == sarmap_body::PostureClass::Lying);
                 if lying {
                     if let Some((x, y)) =
                         person.and_then(|p| p.skeleton.midpoint(Joint::LeftHip, Joint::RightHip))
@@ -123,7 +123,7 @@ impl Fusion {
                     // Legs hidden: completed ankles (and the box bottom) are guesses; the hip
                     // joints sit at a known fraction of stature above the feet.
                     if let (Some(a), Some(b)) = (obs(Joint::LeftHip), obs(Joint::RightHip))
-                        && p.estimate.class == sarmap_pose::PoseClass::Standing
+                        && p.estimate.class == sarmap_body::PostureClass::Standing
                     {
                         return Reference {
                             px: Point2::new((a.0 + b.0) / 2.0, (a.1 + b.1) / 2.0),
@@ -161,18 +161,18 @@ impl Fusion {
         let (cx, cy) = b.center();
         if class.reference_height == ReferenceHeight::Person {
             let p = person?;
-            use sarmap_pose::Joint;
+            use sarmap_body::Joint;
             // Completed legs are guesses (a body cut by rubble completes to short legs): with no
             // ankle observed, measure on observed points only, and fall back to the torso
-            // measures the pose crate uses for sitting persons (shoulder width / upper arm).
+            // measures the body crate uses for sitting persons (shoulder width / upper arm).
             let legs_seen = p.skeleton.is_observed(Joint::LeftAnkle)
                 || p.skeleton.is_observed(Joint::RightAnkle);
-            // The pose crate wants ideal pixels.
+            // The body crate wants ideal pixels.
             let mut ideal = Skeleton::empty();
             for j in Joint::ALL {
                 if let Some(k) = p.skeleton.get(j) {
                     let u = cam.undistort_pixel(&Point2::new(k.x, k.y)).ok()?;
-                    let kp = sarmap_pose::Keypoint::new(u.x, u.y, k.conf);
+                    let kp = sarmap_body::Keypoint::new(u.x, u.y, k.conf);
                     if p.skeleton.is_observed(j) {
                         ideal.set_observed(j, kp).ok()?;
                     } else if legs_seen {
@@ -182,17 +182,17 @@ impl Fusion {
             }
             let sizes = &self.cfg.body_sizes;
             let est =
-                sarmap_pose::distance(&ideal, &p.estimate, cam.focal_px(), sizes).or_else(|_| {
-                    let torso = sarmap_pose::PoseEstimate {
-                        class: sarmap_pose::PoseClass::Sitting,
+                sarmap_body::distance(&ideal, &p.estimate, cam.focal_px(), sizes).or_else(|_| {
+                    let torso = sarmap_body::PostureEstimate {
+                        class: sarmap_body::PostureClass::Sitting,
                         ..p.estimate
                     };
-                    sarmap_pose::distance(&ideal, &torso, cam.focal_px(), sizes)
+                    sarmap_body::distance(&ideal, &torso, cam.focal_px(), sizes)
                 });
             let est = est.ok()?;
             let centre = p
                 .skeleton
-                .midpoint(sarmap_pose::Joint::LeftHip, sarmap_pose::Joint::RightHip)
+                .midpoint(sarmap_body::Joint::LeftHip, sarmap_body::Joint::RightHip)
                 .map_or(Point2::new(cx, cy), |(x, y)| Point2::new(x, y));
             return Some((est.distance_m, est.sigma_m, centre));
         }
@@ -468,12 +468,12 @@ impl Fusion {
                 .map_or(ground_z, |(z, _)| z);
         }
         self.seq += 1;
-        let pose = person.as_ref().map(|p| VictimPose {
+        let posture = person.as_ref().map(|p| VictimPosture {
             class: pose_class(p.estimate.class),
             view: match p.estimate.view {
-                sarmap_pose::View::Facing => "facing",
-                sarmap_pose::View::Profile => "profile",
-                sarmap_pose::View::Unknown => "unknown",
+                sarmap_body::View::Facing => "facing",
+                sarmap_body::View::Profile => "profile",
+                sarmap_body::View::Unknown => "unknown",
             }
             .to_owned(),
             measure: "none".to_owned(),
@@ -496,7 +496,7 @@ impl Fusion {
                 est.cov[(1, 1)],
             ],
             reference: reference.label.to_owned(),
-            pose,
+            posture,
             skeleton: person.as_ref().map(|p| skeleton_points(&p.skeleton)),
             distance_m,
         })

@@ -95,7 +95,7 @@ impl Fusion {
                             earlier: None,
                             history,
                             last_meta: None,
-                            pose: None,
+                            posture: None,
                             skeleton: None,
                         },
                     );
@@ -228,13 +228,13 @@ impl Fusion {
         else {
             return;
         };
-        let (mut pose, mut skeleton) = (entry.pose.clone(), entry.skeleton.clone());
+        let (mut posture, mut skeleton) = (entry.posture.clone(), entry.skeleton.clone());
         let last_meta = track.last_meta;
         if last_meta != entry.last_meta
             && let Some(l) = last_meta.and_then(|s| self.find_log(s))
-            && l.pose.is_some()
+            && l.posture.is_some()
         {
-            pose = l.pose.clone();
+            posture = l.posture.clone();
             skeleton = l.skeleton.clone();
         }
         let p = track.smoothed_position;
@@ -261,7 +261,7 @@ impl Fusion {
             seen_by: track.sources.keys().map(|s| s.0.clone()).collect(),
             observations: track.hits,
             score: f64::from(track.max_score),
-            pose: None,
+            posture: None,
             skeleton: None,
             note: None,
         };
@@ -281,7 +281,7 @@ impl Fusion {
             None => v,
         };
         if let Some(e) = self.victims.get_mut(&vid) {
-            e.pose = pose;
+            e.posture = posture;
             e.skeleton = skeleton;
             e.last_meta = last_meta;
             e.snapshot = Some(v);
@@ -293,7 +293,7 @@ impl Fusion {
         v.status = e.crew.status;
         v.priority = e.crew.priority;
         v.note = e.crew.note.clone();
-        v.pose = e.pose.clone();
+        v.posture = e.posture.clone();
         v.skeleton = e.skeleton.clone();
         Some(v)
     }

@@ -8,9 +8,9 @@ mod common;
 
 use common::*;
 use nalgebra::{Isometry3, Matrix3, Point2, Rotation3, Translation3, Vector3};
+use sarmap_body::SplitMix64;
 use sarmap_fusion::{Fusion, RobotConfig, RobotKind};
 use sarmap_geometry::{Homography, PinholeCamera};
-use sarmap_pose::SplitMix64;
 use sarmap_protocol::{Detection, DetectionFrame, Message, PROTOCOL_VERSION};
 
 /// The CyberZoo ground robot of the foreign streams: 854 × 480, f = 427 px, camera 0.10 m up

@@ -1,17 +1,17 @@
 //! Persons seen by a moving ground robot with a 6-DoF pose: ray cast + body-proportion distance,
-//! keypoint completion for a person with hidden legs, pose classes on the victims.
+//! keypoint completion for a person with hidden legs, posture classes on the victims.
 #![allow(clippy::unwrap_used)]
 
 use nalgebra::{Isometry3, Point3, Translation3};
-use sarmap_fusion::{Fusion, FusionConfig, Method, RobotConfig, RobotKind};
-use sarmap_pose::body3d::{
-    BodyModel, BodyPose, Pinhole, Posture, body_joints, body_to_world, look_at, project_joints,
+use sarmap_body::body3d::{
+    Articulation, BodyModel, Pinhole, Posture, body_joints, body_to_world, look_at, project_joints,
     to_world,
 };
-use sarmap_pose::{Joint, SplitMix64};
+use sarmap_body::{Joint, SplitMix64};
+use sarmap_fusion::{Fusion, FusionConfig, KeypointCompleter, Method, RobotConfig, RobotKind};
 use sarmap_protocol::{
     BBox, CameraInfo, Detection, DetectionFrame, Distortion, Intrinsics, Keypoint, Message,
-    PROTOCOL_VERSION, PoseClass, PoseSource, RobotPose, Transform,
+    PROTOCOL_VERSION, PoseSource, PostureClass, RobotPose, Transform,
 };
 
 const T0: i64 = 1_760_000_000_000_000_000;
@@ -26,7 +26,10 @@ struct Person {
 
 fn truth(p: &Person) -> [f64; 2] {
     let j = to_world(
-        &body_joints(&BodyModel::standard(1.70), &BodyPose::neutral(p.posture)),
+        &body_joints(
+            &BodyModel::standard(1.70),
+            &Articulation::neutral(p.posture),
+        ),
         &body_to_world(p.x, p.y, 0.0, p.yaw),
     );
     let (a, b) = match p.posture {
@@ -108,7 +111,10 @@ fn stream(persons: &[Person]) -> Vec<(Message, i64)> {
         let mut detections = Vec::new();
         for p in persons {
             let j = to_world(
-                &body_joints(&BodyModel::standard(1.70), &BodyPose::neutral(p.posture)),
+                &body_joints(
+                    &BodyModel::standard(1.70),
+                    &Articulation::neutral(p.posture),
+                ),
                 &body_to_world(p.x, p.y, 0.0, p.yaw),
             );
             let (s, bbox) = project_joints(&j, &c2w, &cam);
@@ -165,7 +171,22 @@ fn stream(persons: &[Person]) -> Vec<(Message, i64)> {
 }
 
 #[test]
-fn persons_localized_classified_and_completed() {
+fn persons_localized_classified_and_completed_by_either_completer() {
+    let ankle = persons_localized_classified_and_completed(KeypointCompleter::Gaussian);
+    // The deployed completer is the one configured: its ankle differs from the rule table's.
+    let rules = persons_localized_classified_and_completed(KeypointCompleter::AffineRules);
+    let d = (ankle.x - rules.x).hypot(ankle.y - rules.y);
+    assert!(
+        d > 0.5,
+        "gaussian and affine rules completed the same ankle ({d:.3} px apart)"
+    );
+}
+
+/// Runs the three-person scene with `completer`; the completed left ankle of the person whose
+/// legs are hidden (last victim snapshot).
+fn persons_localized_classified_and_completed(
+    completer: KeypointCompleter,
+) -> sarmap_protocol::SkeletonPoint {
     let persons = [
         Person {
             posture: Posture::Standing,
@@ -197,6 +218,7 @@ fn persons_localized_classified_and_completed() {
             noise: None,
         }],
         localization_log: 100_000,
+        keypoint_completer: completer,
         ..FusionConfig::default()
     };
     let mut f = Fusion::new(cfg).unwrap();
@@ -242,6 +264,7 @@ fn persons_localized_classified_and_completed() {
     }
     let victims = f.victims();
     assert_eq!(victims.len(), 3, "{victims:?}");
+    let mut hidden_ankle = None;
     for p in &persons {
         let t = truth(p);
         let v = victims
@@ -254,15 +277,15 @@ fn persons_localized_classified_and_completed() {
             })
             .unwrap();
         let err = (v.position_enu[0] - t[0]).hypot(v.position_enu[1] - t[1]);
-        let pose = v.pose.as_ref().unwrap();
+        let pose = v.posture.as_ref().unwrap();
         println!(
             "{:?} legs_hidden={} -> victim {} {:?}, error {err:.3} m",
             p.posture, p.legs_hidden, v.id, pose.class
         );
         assert!(err < 0.35, "{:?} error {err}", p.posture);
         let want = match p.posture {
-            Posture::Lying => PoseClass::Lying,
-            _ => PoseClass::Standing,
+            Posture::Lying => PostureClass::Lying,
+            _ => PostureClass::Standing,
         };
         assert_eq!(pose.class, want);
         let sk = v.skeleton.as_ref().unwrap();
@@ -272,8 +295,10 @@ fn persons_localized_classified_and_completed() {
             let ankle = sk[Joint::LeftAnkle.index()].unwrap();
             assert!(!ankle.observed, "hidden ankle reported as completed");
             assert!(completed >= 4);
+            hidden_ankle = Some(ankle);
         } else {
             assert_eq!(completed, 0);
         }
     }
+    hidden_ankle.unwrap()
 }

@@ -5,8 +5,8 @@ mod common;
 
 use common::*;
 use nalgebra::Point3;
+use sarmap_body::SplitMix64;
 use sarmap_fusion::Fusion;
-use sarmap_pose::SplitMix64;
 use sarmap_protocol::{MarkerDrop, MarkerSighting, Message, Occlusion, PROTOCOL_VERSION};
 
 #[test]

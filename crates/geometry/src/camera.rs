@@ -11,7 +11,7 @@
 use nalgebra::{Matrix2, Matrix2x3, Point2, Point3, Unit, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
-pub use crate::error::GeometryError;
+use crate::error::GeometryError;
 use crate::error::finite;
 
 /// Iteration cap for undistortion (Newton converges in < 10 for any sane lens).

@@ -8,7 +8,7 @@
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
-pub use crate::error::GeometryError;
+use crate::error::GeometryError;
 use crate::error::finite;
 
 /// WGS84 semi-major axis (m).

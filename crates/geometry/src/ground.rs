@@ -7,7 +7,7 @@
 use nalgebra::{Isometry3, Matrix2, Point2, Point3, Unit, Vector3};
 
 use crate::camera::PinholeCamera;
-pub use crate::error::GeometryError;
+use crate::error::GeometryError;
 use crate::error::finite;
 use crate::homography::check_covariance;
 

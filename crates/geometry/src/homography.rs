@@ -13,7 +13,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::camera::Intrinsics;
-pub use crate::error::GeometryError;
+use crate::error::GeometryError;
 use crate::error::finite;
 
 /// Relative scale below which `w` counts as zero (point on the vanishing line).

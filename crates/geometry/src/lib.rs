@@ -22,14 +22,20 @@
 //! ```
 
 pub mod calib;
-pub mod camera;
+mod camera;
 mod error;
-pub mod geodesy;
-pub mod ground;
-pub mod homography;
+mod geodesy;
+mod ground;
+mod homography;
 
 pub use camera::{Distortion, Intrinsics, PinholeCamera};
 pub use error::GeometryError;
-pub use geodesy::{EnuFrame, Geodetic, ecef_to_geodetic, geodetic_to_ecef};
-pub use ground::{ground_point_with_covariance, intersect_ground, pinhole_distance};
+pub use geodesy::{
+    EnuFrame, Geodetic, WGS84_A, WGS84_B, WGS84_E2, WGS84_EP2, WGS84_F,
+    ecef_to_geodetic, geodetic_to_ecef,
+};
+pub use ground::{
+    ground_point_with_covariance, ground_point_with_pixel_covariance, intersect_ground,
+    pinhole_distance, point_at_depth,
+};
 pub use homography::Homography;

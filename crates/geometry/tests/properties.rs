@@ -7,7 +7,7 @@ use nalgebra::{Isometry3, Matrix3, Point2, Point3, Translation3, UnitQuaternion,
 use proptest::prelude::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use sarmap_geometry::ground::intersect_ground;
+use sarmap_geometry::intersect_ground;
 use sarmap_geometry::{
     Distortion, EnuFrame, Geodetic, GeometryError, Homography, Intrinsics, PinholeCamera,
     ecef_to_geodetic, geodetic_to_ecef,

@@ -1,7 +1,7 @@
 //! Per-frame cost of the altitude estimator (10 car boxes + 2 false boxes, tilted camera).
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use sarmap_geometry::camera::PinholeCamera;
+use sarmap_geometry::PinholeCamera;
 use sarmap_navigation::altitude::{
     AltitudeConfig, CameraAttitude, GroundVehicle, ObbBox, estimate_altitude, obb_of_quad,
     project_vehicle,

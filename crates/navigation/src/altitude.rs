@@ -13,7 +13,7 @@
 //! weights. See `docs/localization.md`.
 
 use nalgebra::{Point2, Rotation3, Unit, Vector3};
-use sarmap_geometry::camera::PinholeCamera;
+use sarmap_geometry::PinholeCamera;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 

@@ -13,7 +13,7 @@ use nalgebra::Point2;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
-use sarmap_geometry::camera::PinholeCamera;
+use sarmap_geometry::PinholeCamera;
 use serde::{Deserialize, Serialize};
 
 use crate::altitude::{

@@ -6,7 +6,7 @@
 //! off-axis boxes, plane heights and robust stages included), so the calibrated focal length
 //! is the one that makes *this* estimator right.
 
-use sarmap_geometry::camera::PinholeCamera;
+use sarmap_geometry::PinholeCamera;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 

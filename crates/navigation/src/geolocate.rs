@@ -13,8 +13,8 @@
 
 use nalgebra::{Matrix3, Point2, Vector3};
 use sarmap_geometry::GeometryError;
-use sarmap_geometry::camera::PinholeCamera;
-use sarmap_geometry::geodesy::{EnuFrame, Geodetic};
+use sarmap_geometry::PinholeCamera;
+use sarmap_geometry::{EnuFrame, Geodetic};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 

@@ -12,20 +12,22 @@
 //! y left, z up). Quaternions are Hamilton, `[x, y, z, w]`, rotating child-frame vectors into the
 //! parent frame. Times are `stamp_ns`: integer nanoseconds since the Unix epoch (UTC).
 
-pub mod codec;
-pub mod error;
-pub mod keys;
-pub mod messages;
-pub mod output;
+mod codec;
+mod error;
+mod keys;
+mod messages;
+mod output;
 pub mod schema;
-pub mod validate;
+mod validate;
 
 pub use codec::{Encoding, decode, decode_message, encode, encode_message};
 pub use error::ProtocolError;
-pub use keys::{KeyExpr, Topic};
+pub use keys::{
+    KeyExpr, ROOT, SERVER_CHUNK, ServerTopic, Topic, VERSION_CHUNK, mission_selector, server_key,
+};
 pub use messages::*;
 pub use output::*;
-pub use validate::Validate;
+pub use validate::{BOX_TOLERANCE_PX, MAX_IMAGE_EDGE, Validate, check_bbox, is_valid_id};
 
 /// The protocol version this crate speaks; payloads and key expressions carry it.
 pub const PROTOCOL_VERSION: u32 = 1;

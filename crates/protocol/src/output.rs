@@ -37,10 +37,10 @@ pub enum Priority {
     Routine,
 }
 
-/// Body pose class of a person.
+/// Posture class of a person.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
-pub enum PoseClass {
+pub enum PostureClass {
     /// Upright.
     Standing,
     /// Sitting or crouching.
@@ -51,11 +51,11 @@ pub enum PoseClass {
     Unknown,
 }
 
-/// Pose information for a person victim.
+/// Posture of a person victim.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-pub struct VictimPose {
-    /// Pose class.
-    pub class: PoseClass,
+pub struct VictimPosture {
+    /// Posture class.
+    pub class: PostureClass,
     /// View of the body (`facing`, `profile`, `unknown`).
     pub view: String,
     /// Body measure used for the distance (`height`, `shoulder_width`, `upper_arm`, or `none`).
@@ -109,9 +109,9 @@ pub struct Victim {
     pub observations: u64,
     /// Best detection score in [0, 1].
     pub score: f64,
-    /// Pose, for persons with keypoints.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub pose: Option<VictimPose>,
+    /// Posture, for persons with keypoints (`pose` in recordings before 2026-12-21).
+    #[serde(default, alias = "pose", skip_serializing_if = "Option::is_none")]
+    pub posture: Option<VictimPosture>,
     /// Latest completed skeleton (17 points, `null` where it could not be located).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub skeleton: Option<Vec<Option<SkeletonPoint>>>,

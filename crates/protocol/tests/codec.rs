@@ -369,7 +369,7 @@ fn keys_parse_and_print_symmetrically_and_bad_keys_fail() {
     }
     assert!(KeyExpr::new("m", "robot/evil", Topic::Pose).is_err());
     assert_eq!(
-        keys::server_key("m1", keys::ServerTopic::Victims),
+        server_key("m1", ServerTopic::Victims),
         "sarmap/@v1/m1/@server/victims"
     );
 }

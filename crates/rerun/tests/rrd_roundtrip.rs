@@ -6,8 +6,8 @@
 mod common;
 
 use sarmap_bus::{BusConfig, Publisher, open};
-use sarmap_protocol::keys::{ServerTopic, server_key};
 use sarmap_protocol::*;
+use sarmap_protocol::{ServerTopic, server_key};
 use sarmap_rerun::{RerunConfig, RerunMode};
 use serde_json::Value;
 use std::sync::atomic::Ordering;
@@ -104,7 +104,7 @@ fn victim(id: u64, pos: [f64; 3], cov: [f64; 4], status: VictimStatus) -> Victim
         seen_by: vec!["ugv".into()],
         observations: 3,
         score: 0.9,
-        pose: None,
+        posture: None,
         skeleton: None,
         note: None,
     }

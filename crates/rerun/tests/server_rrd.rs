@@ -6,7 +6,7 @@
 mod common;
 
 use sarmap_protocol::VictimsSnapshot;
-use sarmap_protocol::keys::{ServerTopic, server_key};
+use sarmap_protocol::{ServerTopic, server_key};
 use sarmap_rerun::RerunMode;
 use sarmap_server::{Server, ServerConfig};
 use std::sync::atomic::Ordering;

@@ -2,15 +2,18 @@
 //! over loopback Zenoh from a second session into a real server (record, fusion, HTTP).
 //!
 //! `cargo run --release -p sarmap-server --example load -- [robots] [fps] [detections] [seconds]
-//! [sync]` (defaults 100 30 20 20; cameras unsynchronised, robot i capturing at i/N of the frame
-//! period; `sync`: all robots capture at once). Reports sustained detections/s, publish-to-applied latency
+//! [sync] [keypoints] [completer=gaussian|affine_rules]` (defaults 100 30 20 20; cameras
+//! unsynchronised, robot i capturing at i/N of the frame period; `sync`: all robots capture at
+//! once; `keypoints`: every person carries 17 COCO keypoints, half of them with the legs hidden
+//! and the other half with one arm hidden, so every detection goes through keypoint completion;
+//! `completer=`: the fusion's `keypoint_completer`). Reports sustained detections/s, publish-to-applied latency
 //! (p50/p99/max: the message's `stamp_ns` is its publish time, read back when the batch holding
 //! it is durable and in the map), CPU time, peak memory and queue drops.
 
 #![allow(clippy::unwrap_used)]
 
 use sarmap_bus::{BusConfig, Publisher};
-use sarmap_protocol::{BBox, CameraInfo, Detection, DetectionFrame, Encoding, Message};
+use sarmap_protocol::{BBox, CameraInfo, Detection, DetectionFrame, Encoding, Keypoint, Message};
 use sarmap_server::config::{RobotConfig, RobotKind};
 use sarmap_server::{Server, ServerConfig};
 use std::sync::atomic::Ordering;
@@ -52,6 +55,27 @@ fn camera(robot: &str, template: &CameraInfo, dx: f64) -> CameraInfo {
     c
 }
 
+/// A standing person facing the camera, COCO-17 order, as fractions of the box (x right, y down).
+const STANDING: [(f64, f64); 17] = [
+    (0.50, 0.06),
+    (0.53, 0.04),
+    (0.47, 0.04),
+    (0.57, 0.05),
+    (0.43, 0.05),
+    (0.72, 0.20),
+    (0.28, 0.20),
+    (0.80, 0.37),
+    (0.20, 0.37),
+    (0.82, 0.52),
+    (0.18, 0.52),
+    (0.64, 0.53),
+    (0.36, 0.53),
+    (0.63, 0.76),
+    (0.37, 0.76),
+    (0.62, 0.97),
+    (0.38, 0.97),
+];
+
 #[tokio::main(flavor = "multi_thread", worker_threads = 1)]
 async fn main() {
     let a: Vec<String> = std::env::args().skip(1).collect();
@@ -62,7 +86,14 @@ async fn main() {
         arg(2, 20.0) as usize,
         arg(3, 20.0),
     );
-    let sync = a.get(4).is_some_and(|x| x == "sync");
+    let words = || a.iter().skip(4);
+    let sync = words().any(|x| x == "sync");
+    let with_keypoints = words().any(|x| x == "keypoints");
+    let completer = match words().find_map(|x| x.strip_prefix("completer=")) {
+        Some("affine_rules") => sarmap_fusion::KeypointCompleter::AffineRules,
+        Some("gaussian") | None => sarmap_fusion::KeypointCompleter::Gaussian,
+        Some(other) => panic!("completer={other}: expected gaussian or affine_rules"),
+    };
 
     let mut sc = sarmap_sim::Scenario::builtin("cyberzoo-1.0").unwrap();
     sc.duration_s = 1.0;
@@ -83,6 +114,7 @@ async fn main() {
         ..ServerConfig::default()
     };
     cfg.zenoh = BusConfig::loopback(port, &[]);
+    cfg.fusion.keypoint_completer = completer;
     cfg.http.bind = "127.0.0.1:0".into();
     cfg.store.path = dir.join("load.db");
     cfg.robots = (0..robots)
@@ -162,6 +194,21 @@ async fn main() {
                     let cx = w * (0.05 + 0.9 * (j as f64 + 0.5) / k as f64)
                         + ((frame + j as u64) % 3) as f64;
                     let bh = h * 0.25;
+                    let (x0, y0, bw) = (cx - bh * 0.15, h * 0.6 - bh, bh * 0.3);
+                    let keypoints = with_keypoints.then(|| {
+                        STANDING
+                            .iter()
+                            .enumerate()
+                            .map(|(n, (u, v))| {
+                                let hidden = if j % 2 == 0 {
+                                    (13..17).contains(&n) // knees and ankles
+                                } else {
+                                    n == 7 || n == 9 // left elbow and wrist
+                                };
+                                (!hidden).then_some(Keypoint(x0 + u * bw, y0 + v * bh, 0.9))
+                            })
+                            .collect()
+                    });
                     Detection {
                         class: "person".into(),
                         class_id: Some(0),
@@ -173,7 +220,7 @@ async fn main() {
                             y_max: h * 0.6,
                         },
                         obb: None,
-                        keypoints: None,
+                        keypoints,
                     }
                 })
                 .collect();
@@ -212,11 +259,16 @@ async fn main() {
         )
     };
     println!(
-        "robots {robots} x {fps} fps x {k} detections for {wall:.1} s ({})",
+        "robots {robots} x {fps} fps x {k} detections for {wall:.1} s ({}; {})",
         if sync {
             "synchronised cameras"
         } else {
             "unsynchronised cameras"
+        },
+        if with_keypoints {
+            format!("17 keypoints per person, 4 or 2 hidden, completer {completer:?}")
+        } else {
+            "boxes only".to_string()
         }
     );
     println!(

@@ -329,7 +329,7 @@ impl ServerConfig {
                 });
             }
         }
-        if !sarmap_protocol::validate::is_valid_id(&self.mission) {
+        if !sarmap_protocol::is_valid_id(&self.mission) {
             return Err(ConfigError::Invalid {
                 key: "mission",
                 value: self.mission.clone(),
@@ -337,7 +337,7 @@ impl ServerConfig {
             });
         }
         for r in &self.robots {
-            if !sarmap_protocol::validate::is_valid_id(&r.id) {
+            if !sarmap_protocol::is_valid_id(&r.id) {
                 return Err(ConfigError::Invalid {
                     key: "robots.id",
                     value: r.id.clone(),

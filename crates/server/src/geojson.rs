@@ -6,7 +6,7 @@
 //! so in its `sarmap:frame` member (`enu`), which viewers that only know WGS84 must not plot on
 //! a world map.
 
-use sarmap_geometry::geodesy::{EnuFrame, Geodetic};
+use sarmap_geometry::{EnuFrame, Geodetic};
 use sarmap_protocol::{GeoPoint, RobotsSnapshot, VictimsSnapshot};
 use serde_json::{Value, json};
 
@@ -46,7 +46,7 @@ pub fn map(origin: Option<GeoPoint>, victims: &VictimsSnapshot, robots: &RobotsS
                 "status": v.status,
                 "priority": v.priority,
                 "class": v.class,
-                "pose": v.pose.as_ref().map(|p| p.class),
+                "posture": v.posture.as_ref().map(|p| p.class),
                 "score": v.score,
                 "position_enu": v.position_enu,
                 "sigma_m": det.sqrt().sqrt(),

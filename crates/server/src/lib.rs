@@ -23,11 +23,11 @@ pub use metrics::Metrics;
 
 use sarmap_bus::{QueueStats, RawSample};
 use sarmap_fusion::{CrewAction, Fusion, FusionError};
-use sarmap_protocol::keys::{ServerTopic, server_key};
 use sarmap_protocol::{
     PROTOCOL_VERSION, RobotState, RobotsSnapshot, TerrainSnapshot, Victim, VictimsSnapshot,
     decode_message,
 };
+use sarmap_protocol::{ServerTopic, server_key};
 use sarmap_store::{Entry, Observation, RecordStats, Store};
 use serde::Serialize;
 use std::collections::HashMap;
@@ -277,7 +277,7 @@ struct Core {
 fn claimed_robot(key: &str) -> String {
     let parts: Vec<&str> = key.split('/').collect();
     match parts.get(3) {
-        Some(r) if sarmap_protocol::validate::is_valid_id(r) => (*r).to_string(),
+        Some(r) if sarmap_protocol::is_valid_id(r) => (*r).to_string(),
         _ => "_invalid".to_string(),
     }
 }
@@ -691,7 +691,7 @@ impl Server {
         let session = sarmap_bus::open(&cfg.zenoh).await?;
         let sub = sarmap_bus::subscribe(
             &session,
-            &sarmap_protocol::keys::mission_selector(&cfg.mission),
+            &sarmap_protocol::mission_selector(&cfg.mission),
             cfg.ingest.queue_capacity,
         )
         .await?;

@@ -21,7 +21,7 @@ fn cyberzoo_run(mission: &str, secs: f64, extra_targets: bool) -> SimRun {
         for (i, (cx, cy)) in [(1.5, 1.5), (-1.5, 1.2)].into_iter().enumerate() {
             let mut t = base.clone();
             t.id = format!("ball{}", i + 2);
-            t.motion = sarmap_sim::scenario::Motion::Static {
+            t.motion = sarmap_sim::Motion::Static {
                 position: [cx, cy, 0.0],
                 yaw_deg: 0.0,
             };

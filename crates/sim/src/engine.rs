@@ -6,9 +6,9 @@ use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3}
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Poisson, StandardNormal};
+use sarmap_body::body3d::{self, Articulation, BodyModel, Posture};
+use sarmap_body::{Joint, SplitMix64};
 use sarmap_geometry::{Distortion, GeometryError, Homography, PinholeCamera};
-use sarmap_pose::body3d::{self, BodyModel, BodyPose, Posture};
-use sarmap_pose::{Joint, SplitMix64};
 use sarmap_protocol as proto;
 use serde::{Deserialize, Serialize};
 
@@ -526,21 +526,21 @@ struct Observation {
 /// A person's world joints at time t.
 fn person_joints(
     model: &BodyModel,
-    base: &BodyPose,
+    base: &Articulation,
     activity: Activity,
     pos: &Point3<f64>,
     yaw: f64,
     t: f64,
 ) -> body3d::BodyJoints {
-    let mut pose = base.clone();
+    let mut art = base.clone();
     if activity == Activity::Walking {
         let s = (std::f64::consts::TAU * 0.9 * t).sin();
         let a = 25f64.to_radians();
-        pose.hip_flexion = [a * s, -a * s];
-        pose.knee_flexion = [a * 0.8 * (1.0 - s).max(0.0), a * 0.8 * (1.0 + s).max(0.0)];
-        pose.arm_flexion = [-a * 0.8 * s, a * 0.8 * s];
+        art.hip_flexion = [a * s, -a * s];
+        art.knee_flexion = [a * 0.8 * (1.0 - s).max(0.0), a * 0.8 * (1.0 + s).max(0.0)];
+        art.arm_flexion = [-a * 0.8 * s, a * 0.8 * s];
     }
-    let local = body3d::body_joints(model, &pose);
+    let local = body3d::body_joints(model, &art);
     body3d::to_world(&local, &body3d::body_to_world(pos.x, pos.y, pos.z, yaw))
 }
 
@@ -751,7 +751,7 @@ enum TargetModel {
     },
     Person {
         model: BodyModel,
-        pose: BodyPose,
+        articulation: Articulation,
         activity: Activity,
     },
 }
@@ -769,14 +769,14 @@ fn target_model(t: &TargetSpec, seed: u64) -> TargetModel {
                 Activity::Lying => Posture::Lying,
             };
             let mut r = SplitMix64::new(seed ^ hash(&t.id));
-            let pose = if *posture == Activity::Walking {
-                BodyPose::neutral(p)
+            let articulation = if *posture == Activity::Walking {
+                Articulation::neutral(p)
             } else {
-                BodyPose::random(p, &mut r)
+                Articulation::random(p, &mut r)
             };
             TargetModel::Person {
                 model: BodyModel::standard(*height_m),
-                pose,
+                articulation,
                 activity: *posture,
             }
         }
@@ -995,10 +995,11 @@ impl Scenario {
                             }
                             TargetModel::Person {
                                 model,
-                                pose,
+                                articulation,
                                 activity,
                             } => {
-                                let j = person_joints(model, pose, *activity, &center, yaw, ts);
+                                let j =
+                                    person_joints(model, articulation, *activity, &center, yaw, ts);
                                 ctx.person(&mut rng, &j, yaw, *activity == Activity::Lying)
                             }
                         };

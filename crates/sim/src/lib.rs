@@ -11,13 +11,20 @@
 //! Unix epoch. With the `realtime` feature, [`realtime::publish_realtime`] publishes a run onto
 //! Zenoh at wall-clock pace.
 
-pub mod engine;
+mod engine;
 #[cfg(feature = "realtime")]
 pub mod realtime;
-pub mod scenario;
+mod scenario;
 
-pub use engine::{RobotTruthSample, SimRun, TargetTruth, Truth, TruthSample};
-pub use scenario::{BUILTIN, CYBERZOO, Scenario};
+pub use engine::{
+    CAMERA_INFO_PERIOD_S, POSE_LATENCY_MS, RobotTruthSample, SimRun, TRUTH_RATE_HZ, TargetTruth,
+    Truth, TruthSample, calibrate_homography, camera_model, camera_to_body, lawnmower, motion_at,
+    restamp,
+};
+pub use scenario::{
+    Activity, BUILTIN, CYBERZOO, CameraSpec, Hill, Hover, IntrinsicsSpec, MarkerSpec, Motion,
+    Mount, Occluder, PoseReport, RobotSpec, Scenario, Sector, TargetKind, TargetSpec, World,
+};
 
 /// Why a scenario could not be loaded or run.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

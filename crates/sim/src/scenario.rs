@@ -546,7 +546,7 @@ impl Scenario {
                 );
             }
         }
-        if !sarmap_protocol::validate::is_valid_id(&self.mission) {
+        if !sarmap_protocol::is_valid_id(&self.mission) {
             return bad(
                 "mission".into(),
                 format!("{:?} is not a valid id", self.mission),
@@ -555,7 +555,7 @@ impl Scenario {
         let mut ids = std::collections::BTreeSet::new();
         for (i, r) in self.robots.iter().enumerate() {
             let f = format!("robots[{i}] ({})", r.id);
-            if !sarmap_protocol::validate::is_valid_id(&r.id) {
+            if !sarmap_protocol::is_valid_id(&r.id) {
                 return bad(format!("{f}.id"), "not a valid id ([A-Za-z0-9_-])".into());
             }
             if !ids.insert(r.id.clone()) {
@@ -587,7 +587,7 @@ impl Scenario {
             let mut cams = std::collections::BTreeSet::new();
             for (j, c) in r.cameras.iter().enumerate() {
                 let cf = format!("{f}.cameras[{j}] ({})", c.id);
-                if !sarmap_protocol::validate::is_valid_id(&c.id) || !cams.insert(c.id.clone()) {
+                if !sarmap_protocol::is_valid_id(&c.id) || !cams.insert(c.id.clone()) {
                     return bad(format!("{cf}.id"), "invalid or duplicate camera id".into());
                 }
                 if c.width == 0 || c.height == 0 || c.width > 16384 || c.height > 16384 {
@@ -688,7 +688,7 @@ impl Scenario {
                     format!("no robot named {:?}", m.robot),
                 );
             }
-            if !sarmap_protocol::validate::is_valid_id(&m.id) {
+            if !sarmap_protocol::is_valid_id(&m.id) {
                 return bad(format!("{f}.id"), "not a valid id".into());
             }
             if !(m.drop_s.is_finite() && m.drop_s >= 0.0 && m.drop_s < self.duration_s) {

@@ -80,7 +80,7 @@ fn main() -> Result<()> {
     ];
     for (name, o) in variants {
         let r = evaluate_grid(&o)?;
-        let w = |f: fn(&eval::CellResult) -> f64| r.cells.iter().map(f).fold(0.0, f64::max);
+        let w = |f: fn(&CellResult) -> f64| r.cells.iter().map(f).fold(0.0, f64::max);
         let cal = r
             .cells
             .iter()

@@ -10,20 +10,20 @@
 //! pixels have their origin at the top-left corner of the top-left pixel, x right, y down.
 //! Pure crate: no I/O, no async.
 
-pub mod error;
-pub mod eval;
-pub mod grid;
-pub mod marker;
+mod error;
+mod eval;
+mod grid;
+mod marker;
 pub mod pinhole;
 
 pub use error::{Result, TerrainError};
 pub use eval::{
-    EvalOptions, RoughOptions, RoughReport, SensorModel, TerrainReport, evaluate_grid,
-    evaluate_rough_terrain, rough_truth,
+    CellResult, ConditionResult, EvalOptions, MapError, RoughOptions, RoughReport, SensorModel,
+    TerrainReport, evaluate_grid, evaluate_rough_terrain, rough_truth,
 };
 pub use grid::{
-    CellIndex, ElevationGrid, FeatureCollection, GridConfig, GridSnapshot, HeightSample,
-    HeightSource, MeanSurface,
+    CellIndex, CellProperties, ElevationGrid, Feature, FeatureCollection, GridConfig, GridSnapshot,
+    HeightSample, HeightSource, LOCAL_REACH, MeanSurface, Polygon, TILE,
 };
 pub use marker::{
     DroneRange, MarkerEstimate, MarkerRays, MarkerSpec, ObservationNoise, Occlusion, PixelBox,

@@ -45,7 +45,7 @@ fn research_grid_meets_aims_with_margin() {
         // Under bottom occlusion the drone still keeps every cell under 5 %.
         assert!(c.with_drone_occluded.mean_rel_error < 0.05, "{c:?}");
     }
-    let mean = |f: fn(&sarmap_terrain::eval::CellResult) -> f64| {
+    let mean = |f: fn(&sarmap_terrain::CellResult) -> f64| {
         r.cells.iter().map(f).sum::<f64>() / r.cells.len() as f64
     };
     assert!(mean(|c| c.with_drone.mean_rel_error) < mean(|c| c.ground_only.mean_rel_error));

@@ -26,17 +26,20 @@
 //! assert_eq!(tracker.confirmed().count(), 1);
 //! ```
 
-pub mod error;
-pub mod kalman;
-pub mod reorder;
-pub mod tracker;
-pub mod types;
+mod error;
+mod kalman;
+mod reorder;
+mod tracker;
+mod types;
 
 pub use error::TrackingError;
-pub use kalman::{CvKalman, Ema, Innovation, chi2_gate_2dof};
+pub use kalman::{
+    COVARIANCE_LIMIT_M2, CvKalman, Ema, Innovation, POSITION_LIMIT_M, TIME_LIMIT_S,
+    check_covariance, check_position, check_time, chi2_gate_2dof,
+};
 pub use reorder::{ReorderBuffer, Scan};
 pub use tracker::Tracker;
 pub use types::{
-    Counters, DeleteReason, Measurement, SourceId, Track, TrackEvent, TrackId, TrackStatus,
-    TrackerConfig,
+    Counters, DeleteReason, MAX_WINDOW, Measurement, SourceId, Track, TrackEvent, TrackId,
+    TrackStatus, TrackerConfig,
 };

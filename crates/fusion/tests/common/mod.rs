@@ -4,9 +4,9 @@
 #![allow(dead_code, clippy::unwrap_used)]
 
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use sarmap_body::SplitMix64;
 use sarmap_fusion::{FusionConfig, RobotConfig, RobotKind};
 use sarmap_geometry::{Homography, PinholeCamera};
-use sarmap_pose::SplitMix64;
 use sarmap_protocol::{
     BBox, CameraInfo, Detection, DetectionFrame, Distortion, Intrinsics, Message, PROTOCOL_VERSION,
     PoseSource, RobotPose, Transform,

@@ -1,7 +1,7 @@
 //! Hyper-parameter search by cross-validation inside the fitting half (even ids): ids are halved
 //! so the usual parity split runs within the fitting half; the evaluation half is never touched.
 #![allow(clippy::unwrap_used)]
-use sarmap_pose::{EvalOptions, Regime, eval::evaluate_annotations, parse_annotations};
+use sarmap_body::{EvalOptions, Regime, evaluate_annotations, parse_annotations};
 
 fn main() {
     let path = concat!(

@@ -1,6 +1,6 @@
 //! A small deterministic 3D body model (COCO-17 joints) with standing, sitting and lying
 //! postures, and a pinhole projection to keypoints. The simulator renders victims with it and
-//! the pose classifier is evaluated on it.
+//! the posture classifier is evaluated on it.
 //!
 //! Frames: body frame FLU (x forward = facing direction, y left, z up), origin on the ground under
 //! the pelvis, metres. World: ENU metres. Camera: optical (x right, y down, z forward);
@@ -71,9 +71,9 @@ impl Posture {
     pub const ALL: [Posture; 3] = [Posture::Standing, Posture::Sitting, Posture::Lying];
 }
 
-/// Joint angles of one body pose (radians). Arms and legs are `[left, right]`.
+/// Joint angles of one body posture (radians). Arms and legs are `[left, right]`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct BodyPose {
+pub struct Articulation {
     /// Posture.
     pub posture: Posture,
     /// Forward raise of the upper arm from hanging.
@@ -92,14 +92,14 @@ pub struct BodyPose {
     pub lying_roll: f64,
 }
 
-impl BodyPose {
-    /// A neutral pose of a posture (arms hanging; sitting on a seat; lying on the back).
+impl Articulation {
+    /// A neutral articulation of a posture (arms hanging; sitting on a seat; lying on the back).
     pub fn neutral(posture: Posture) -> Self {
         let (h, k) = match posture {
             Posture::Sitting => (std::f64::consts::FRAC_PI_2, std::f64::consts::FRAC_PI_2),
             _ => (0.0, 0.0),
         };
-        BodyPose {
+        Articulation {
             posture,
             arm_flexion: [0.0; 2],
             arm_abduction: [0.1; 2],
@@ -111,10 +111,10 @@ impl BodyPose {
         }
     }
 
-    /// A random plausible pose of a posture.
+    /// A random plausible articulation of a posture.
     pub fn random(posture: Posture, rng: &mut SplitMix64) -> Self {
         let d = |deg: f64| deg.to_radians();
-        let mut p = BodyPose::neutral(posture);
+        let mut p = Articulation::neutral(posture);
         for s in 0..2 {
             p.arm_flexion[s] = rng.range(d(-20.0), d(60.0));
             p.arm_abduction[s] = rng.range(d(0.0), d(40.0));
@@ -172,8 +172,8 @@ fn unit(v: Vector3<f64>, fallback: Vector3<f64>) -> Vector3<f64> {
     v.try_normalize(1e-12).unwrap_or(fallback)
 }
 
-/// Joint positions of a body in a pose, in the body frame.
-pub fn body_joints(m: &BodyModel, pose: &BodyPose) -> BodyJoints {
+/// Joint positions of an articulated body, in the body frame.
+pub fn body_joints(m: &BodyModel, art: &Articulation) -> BodyJoints {
     let h = m.height_m;
     let mut j = [Point3::origin(); NUM_JOINTS];
     let hip_z = m.hip_height_m;
@@ -204,14 +204,14 @@ pub fn body_joints(m: &BodyModel, pose: &BodyPose) -> BodyJoints {
     let head_top = Vector3::new(0.0, 0.0, h - hip_z);
     for (s, sign) in [(0usize, 1.0), (1, -1.0)] {
         let sh = Vector3::new(0.0, sign * m.shoulder_width_m / 2.0, sh_z - hip_z);
-        let (f, a) = (pose.arm_flexion[s], pose.arm_abduction[s]);
+        let (f, a) = (art.arm_flexion[s], art.arm_abduction[s]);
         let d1 = unit(
             Vector3::new(f.sin() * a.cos(), sign * a.sin(), -f.cos() * a.cos()),
             -Vector3::z(),
         );
         let fwd = Vector3::x() - d1 * d1.x;
         let fwd = unit(fwd, Vector3::z());
-        let e = pose.elbow_flexion[s];
+        let e = art.elbow_flexion[s];
         let d2 = unit(d1 * e.cos() + fwd * e.sin(), d1);
         let elbow = sh + d1 * m.upper_arm_m;
         let wrist = elbow + d2 * m.forearm_m;
@@ -219,7 +219,7 @@ pub fn body_joints(m: &BodyModel, pose: &BodyPose) -> BodyJoints {
         upper.push((Joint::LeftElbow.index() + s, elbow));
         upper.push((Joint::LeftWrist.index() + s, wrist));
     }
-    let lean = Rotation3::from_axis_angle(&Vector3::y_axis(), pose.torso_lean);
+    let lean = Rotation3::from_axis_angle(&Vector3::y_axis(), art.torso_lean);
     let pelvis = Vector3::new(0.0, 0.0, hip_z);
     for (i, v) in &upper {
         j[*i] = Point3::from(pelvis + lean * v);
@@ -227,7 +227,7 @@ pub fn body_joints(m: &BodyModel, pose: &BodyPose) -> BodyJoints {
     let head_top = Point3::from(pelvis + lean * head_top);
     for (s, sign) in [(0usize, 1.0), (1, -1.0)] {
         let hip = pelvis + Vector3::new(0.0, sign * m.hip_width_m / 2.0, 0.0);
-        let (hf, kf) = (pose.hip_flexion[s], pose.knee_flexion[s]);
+        let (hf, kf) = (art.hip_flexion[s], art.knee_flexion[s]);
         let knee = hip + Vector3::new(hf.sin(), 0.0, -hf.cos()) * m.thigh_m;
         let ankle = knee + Vector3::new((hf - kf).sin(), 0.0, -(hf - kf).cos()) * m.shank_m;
         j[Joint::LeftHip.index() + s] = Point3::from(hip);
@@ -238,9 +238,9 @@ pub fn body_joints(m: &BodyModel, pose: &BodyPose) -> BodyJoints {
         joints: j,
         head_top,
     };
-    if pose.posture == Posture::Lying {
+    if art.posture == Posture::Lying {
         // Head toward -x, face up; then roll about the long axis.
-        let r = Rotation3::from_axis_angle(&Vector3::x_axis(), pose.lying_roll)
+        let r = Rotation3::from_axis_angle(&Vector3::x_axis(), art.lying_roll)
             * Rotation3::from_axis_angle(&Vector3::y_axis(), -std::f64::consts::FRAC_PI_2);
         for p in out.joints.iter_mut() {
             *p = r * *p;
@@ -376,7 +376,7 @@ pub struct SyntheticView {
     pub camera: Pinhole,
 }
 
-/// A random view: stature N(1.70, 0.07) m, random pose, yaw, range 4-25 m and camera elevation
+/// A random view: stature N(1.70, 0.07) m, random articulation, yaw, range 4-25 m and camera elevation
 /// uniform in `elevation_deg`, 1280x720 camera with 900 px focal length, 1 px keypoint noise.
 pub fn synthetic_view(
     rng: &mut SplitMix64,
@@ -384,10 +384,10 @@ pub fn synthetic_view(
     elevation_deg: (f64, f64),
 ) -> Option<SyntheticView> {
     let body = BodyModel::standard((1.70 + 0.07 * rng.normal()).clamp(1.45, 2.0));
-    let pose = BodyPose::random(posture, rng);
+    let art = Articulation::random(posture, rng);
     let yaw = rng.range(0.0, std::f64::consts::TAU);
     let joints = to_world(
-        &body_joints(&body, &pose),
+        &body_joints(&body, &art),
         &body_to_world(0.0, 0.0, 0.0, yaw),
     );
     let elev = rng.range(elevation_deg.0, elevation_deg.1).to_radians();
@@ -442,7 +442,7 @@ mod tests {
     #[test]
     fn standing_neutral_matches_proportions() {
         let m = BodyModel::standard(1.70);
-        let b = body_joints(&m, &BodyPose::neutral(Posture::Standing));
+        let b = body_joints(&m, &Articulation::neutral(Posture::Standing));
         let j = |x: Joint| b.joints[x.index()];
         assert!(((j(Joint::LeftShoulder) - j(Joint::RightShoulder)).norm() - 0.38).abs() < 1e-3);
         assert!(((j(Joint::LeftShoulder) - j(Joint::LeftElbow)).norm() - 0.30).abs() < 1e-3);
@@ -454,7 +454,7 @@ mod tests {
     #[test]
     fn lying_body_is_low_and_long() {
         let m = BodyModel::standard(1.70);
-        let b = body_joints(&m, &BodyPose::neutral(Posture::Lying));
+        let b = body_joints(&m, &Articulation::neutral(Posture::Lying));
         assert!(b.joints.iter().all(|p| p.z < 0.5));
         let head = b.joints[Joint::Nose.index()];
         let ankle = b.joints[Joint::LeftAnkle.index()];

@@ -1,10 +1,10 @@
-//! Errors of the pose crate.
+//! Errors of the body crate.
 
 use thiserror::Error;
 
 /// Everything that can go wrong in this crate; each variant carries the offending values.
 #[derive(Debug, Error, Clone, PartialEq)]
-pub enum PoseError {
+pub enum BodyError {
     /// A keypoint coordinate or confidence was NaN or infinite.
     #[error("keypoint {joint} has a non-finite value: x={x}, y={y}, conf={conf}")]
     NonFinite {

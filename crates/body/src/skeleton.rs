@@ -5,7 +5,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::PoseError;
+use crate::BodyError;
 
 /// Number of COCO keypoints.
 pub const NUM_JOINTS: usize = 17;
@@ -183,9 +183,9 @@ impl Skeleton {
     }
 
     /// Builds a skeleton from a COCO `[x, y, v]` × 17 array: v > 0 is observed (conf 1), v = 0 missing.
-    pub fn from_coco(id: u64, kps: &[f64]) -> Result<Self, PoseError> {
+    pub fn from_coco(id: u64, kps: &[f64]) -> Result<Self, BodyError> {
         if kps.len() != 3 * NUM_JOINTS {
-            return Err(PoseError::KeypointArrayLength { id, len: kps.len() });
+            return Err(BodyError::KeypointArrayLength { id, len: kps.len() });
         }
         let mut s = Self::empty();
         for j in Joint::ALL {
@@ -213,7 +213,7 @@ impl Skeleton {
     }
 
     /// Sets an observed point; rejects non-finite values. Confidence is clamped to [0, 1].
-    pub fn set_observed(&mut self, j: Joint, kp: Keypoint) -> Result<(), PoseError> {
+    pub fn set_observed(&mut self, j: Joint, kp: Keypoint) -> Result<(), BodyError> {
         check_finite(j, &kp)?;
         self.points[j.index()] = Some(Keypoint {
             conf: kp.conf.clamp(0.0, 1.0),
@@ -230,7 +230,7 @@ impl Skeleton {
         x: f64,
         y: f64,
         confidence: f64,
-    ) -> Result<(), PoseError> {
+    ) -> Result<(), BodyError> {
         let c = confidence.clamp(0.0, 1.0);
         let kp = Keypoint::new(x, y, c);
         check_finite(j, &kp)?;
@@ -294,11 +294,11 @@ impl Skeleton {
     }
 }
 
-fn check_finite(j: Joint, kp: &Keypoint) -> Result<(), PoseError> {
+fn check_finite(j: Joint, kp: &Keypoint) -> Result<(), BodyError> {
     if kp.x.is_finite() && kp.y.is_finite() && kp.conf.is_finite() {
         Ok(())
     } else {
-        Err(PoseError::NonFinite {
+        Err(BodyError::NonFinite {
             joint: j.name(),
             x: kp.x,
             y: kp.y,
@@ -355,8 +355,8 @@ impl From<Skeleton> for SkeletonWire {
 }
 
 impl TryFrom<SkeletonWire> for Skeleton {
-    type Error = PoseError;
-    fn try_from(w: SkeletonWire) -> Result<Self, PoseError> {
+    type Error = BodyError;
+    fn try_from(w: SkeletonWire) -> Result<Self, BodyError> {
         let mut s = Skeleton::empty();
         for p in w.points {
             match (p.status, p.x, p.y) {
@@ -368,7 +368,7 @@ impl TryFrom<SkeletonWire> for Skeleton {
                     s.set_completed(p.joint, x, y, confidence)?
                 }
                 (_, x, y) => {
-                    return Err(PoseError::NonFinite {
+                    return Err(BodyError::NonFinite {
                         joint: p.joint.name(),
                         x: x.unwrap_or(f64::NAN),
                         y: y.unwrap_or(f64::NAN),

@@ -2,9 +2,12 @@
 #![allow(missing_docs, clippy::unwrap_used)]
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use sarmap_pose::body3d::{Posture, synthetic_view};
-use sarmap_pose::eval::{EvalOptions, build_completers, fit_split};
-use sarmap_pose::{BodySizes, Joint, Skeleton, SplitMix64, classify, distance, parse_annotations};
+use sarmap_body::body3d::{Posture, synthetic_view};
+use sarmap_body::{
+    BodySizes, GaussianCompleter, Joint, ShapeModel, Skeleton, SplitMix64, classify, distance,
+    parse_annotations,
+};
+use sarmap_body::{EvalOptions, build_completers, fit_split};
 use std::hint::black_box;
 
 fn training() -> Vec<Skeleton> {
@@ -47,6 +50,27 @@ fn bench(c: &mut Criterion) {
     for comp in &completers {
         c.bench_function(&format!("complete/{}", comp.name()), |b| {
             b.iter(|| comp.complete(black_box(&partial)))
+        });
+    }
+    // The learned completers above hit their pattern cache after the first call (a robot's
+    // detections repeat a few visibility patterns); this is the cost of a pattern seen first.
+    let opts = EvalOptions::default();
+    for (name, models) in [
+        (
+            "gaussian prior",
+            vec![ShapeModel::fit(&train, &opts.gaussian).unwrap()],
+        ),
+        (
+            "mixture+gaussian",
+            vec![
+                ShapeModel::fit(&train, &opts.mixture).unwrap(),
+                ShapeModel::fit(&train, &opts.gaussian).unwrap(),
+            ],
+        ),
+    ] {
+        let g = GaussianCompleter::ensemble(models, name).unwrap();
+        c.bench_function(&format!("complete_first_pattern/{name}"), |b| {
+            b.iter(|| g.complete_uncached(black_box(&partial)))
         });
     }
     let full = completers[1].complete(&partial);

@@ -15,7 +15,7 @@ use crate::gaussian::{FitOptions, GaussianCompleter, ShapeModel};
 use crate::rng::SplitMix64;
 use crate::rules::{AFFINE_RULE_SETS, RuleCompleter, RuleTable};
 use crate::skeleton::{Joint, Skeleton};
-use crate::{Completer, PoseError};
+use crate::{BodyError, Completer};
 
 /// Fewest usable persons each half of the split must hold: the plain Gaussian prior needs 20
 /// samples (10 persons and their mirror images), and fewer evaluated persons give no meaningful
@@ -257,7 +257,7 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
 }
 
 /// Runs the evaluation on a COCO keypoints JSON string.
-pub fn evaluate(annotations_json: &str, opts: &EvalOptions) -> Result<Report, PoseError> {
+pub fn evaluate(annotations_json: &str, opts: &EvalOptions) -> Result<Report, BodyError> {
     evaluate_annotations(&parse_annotations(annotations_json)?, opts)
 }
 
@@ -287,7 +287,7 @@ pub fn build_completers(
     fit: &[Skeleton],
     fit_learned: &[Skeleton],
     opts: &EvalOptions,
-) -> Result<Vec<Box<dyn Completer>>, PoseError> {
+) -> Result<Vec<Box<dyn Completer>>, BodyError> {
     let affine = RuleTable::parse(AFFINE_RULE_SETS)?.fit_affine(fit, opts.affine_ridge);
     let gauss = ShapeModel::fit(fit, &opts.gaussian)?;
     let gauss_learned = if fit_learned.len() == fit.len() {
@@ -311,7 +311,7 @@ pub fn build_completers(
 }
 
 /// Runs the evaluation on parsed annotations.
-pub fn evaluate_annotations(anns: &[Annotation], opts: &EvalOptions) -> Result<Report, PoseError> {
+pub fn evaluate_annotations(anns: &[Annotation], opts: &EvalOptions) -> Result<Report, BodyError> {
     let mut fit: Vec<Skeleton> = split(anns, opts.min_labelled, 0)
         .into_iter()
         .map(|a| a.skeleton.clone())
@@ -333,7 +333,7 @@ pub fn evaluate_annotations(anns: &[Annotation], opts: &EvalOptions) -> Result<R
     }
     for (half, have) in [("even", fit.len()), ("odd", eval.len())] {
         if have < MIN_PERSONS_PER_HALF {
-            return Err(PoseError::TooFewPersons {
+            return Err(BodyError::TooFewPersons {
                 half,
                 have,
                 need: MIN_PERSONS_PER_HALF,

@@ -1,14 +1,14 @@
 //! Distance to a person from body proportions (pinhole: distance = focal * size / image size).
 //!
-//! Measure per pose: stature for standing and lying (from the shoulder-hip-knee-ankle chain, which
+//! Measure per posture: stature for standing and lying (from the shoulder-hip-knee-ankle chain, which
 //! does not depend on the body's orientation in the image), shoulder width for sitting facing the
 //! camera, shoulder-elbow length for sitting in profile. The keypoints must be undistorted pixels
 //! (apply the camera's undistortion first). The distance is the depth along the optical axis.
 
 use serde::{Deserialize, Serialize};
 
-use crate::PoseError;
-use crate::classify::{PoseClass, PoseEstimate, View};
+use crate::BodyError;
+use crate::classify::{PostureClass, PostureEstimate, View};
 use crate::skeleton::{Joint, PointStatus, Skeleton};
 
 /// Share of stature covered by the shoulder-hip-knee-ankle chain of the standard body
@@ -93,7 +93,7 @@ pub struct DistanceEstimate {
 /// Smallest image size accepted (px): below it keypoint noise dominates.
 pub const MIN_SIZE_PX: f64 = 4.0;
 
-fn need(s: &Skeleton, m: Measure, joints: &[Joint]) -> Result<(), PoseError> {
+fn need(s: &Skeleton, m: Measure, joints: &[Joint]) -> Result<(), BodyError> {
     let missing: Vec<&'static str> = joints
         .iter()
         .filter(|j| s.get(**j).is_none())
@@ -102,28 +102,28 @@ fn need(s: &Skeleton, m: Measure, joints: &[Joint]) -> Result<(), PoseError> {
     if missing.is_empty() {
         Ok(())
     } else {
-        Err(PoseError::MeasureUnavailable {
+        Err(BodyError::MeasureUnavailable {
             measure: m.name(),
             missing,
         })
     }
 }
 
-/// Distance from a (completed, undistorted) skeleton and its pose.
+/// Distance from a (completed, undistorted) skeleton and its posture.
 ///
-/// The measure follows the pose (see the module docs). Foreshortening only ever shortens a body
+/// The measure follows the posture (see the module docs). Foreshortening only ever shortens a body
 /// segment in the image, so when the stature chain gives a distance more than two combined sigmas
 /// beyond the shoulder width's (a body lying along the view ray, or a standing person seen from
 /// steeply above), the shoulder width is used instead.
 pub fn distance(
     s: &Skeleton,
-    pose: &PoseEstimate,
+    posture: &PostureEstimate,
     focal_px: f64,
     sizes: &BodySizes,
-) -> Result<DistanceEstimate, PoseError> {
-    let primary = distance_by(s, pose, focal_px, sizes, None)?;
+) -> Result<DistanceEstimate, BodyError> {
+    let primary = distance_by(s, posture, focal_px, sizes, None)?;
     if primary.measure == Measure::Height
-        && let Ok(alt) = distance_by(s, pose, focal_px, sizes, Some(Measure::ShoulderWidth))
+        && let Ok(alt) = distance_by(s, posture, focal_px, sizes, Some(Measure::ShoulderWidth))
     {
         let rel = ((primary.sigma_m / primary.distance_m).powi(2)
             + (alt.sigma_m / alt.distance_m).powi(2))
@@ -137,13 +137,13 @@ pub fn distance(
 
 fn distance_by(
     s: &Skeleton,
-    pose: &PoseEstimate,
+    posture: &PostureEstimate,
     focal_px: f64,
     sizes: &BodySizes,
     forced: Option<Measure>,
-) -> Result<DistanceEstimate, PoseError> {
+) -> Result<DistanceEstimate, BodyError> {
     if !(focal_px.is_finite() && focal_px > 0.0) {
-        return Err(PoseError::InvalidParameter {
+        return Err(BodyError::InvalidParameter {
             name: "focal_px",
             value: focal_px,
             reason: "must be positive and finite",
@@ -155,7 +155,7 @@ fn distance_by(
         ("upper_arm_m", sizes.upper_arm_m),
     ] {
         if !(v.is_finite() && v > 0.0) {
-            return Err(PoseError::InvalidParameter {
+            return Err(BodyError::InvalidParameter {
                 name,
                 value: v,
                 reason: "body size must be positive and finite",
@@ -163,10 +163,10 @@ fn distance_by(
         }
     }
     use Joint::*;
-    let measure = forced.unwrap_or(match (pose.class, pose.view) {
-        (PoseClass::Sitting, View::Facing) => Measure::ShoulderWidth,
-        (PoseClass::Sitting, View::Profile) => Measure::UpperArm,
-        (PoseClass::Sitting, View::Unknown) => Measure::ShoulderWidth,
+    let measure = forced.unwrap_or(match (posture.class, posture.view) {
+        (PostureClass::Sitting, View::Facing) => Measure::ShoulderWidth,
+        (PostureClass::Sitting, View::Profile) => Measure::UpperArm,
+        (PostureClass::Sitting, View::Unknown) => Measure::ShoulderWidth,
         _ => Measure::Height,
     });
     let (size_px, real_m, rel_sigma, used): (f64, f64, f64, Vec<Joint>) = match measure {
@@ -192,7 +192,7 @@ fn distance_by(
             let chain = d(LeftShoulder, RightShoulder, LeftHip, RightHip)
                 + d(LeftHip, RightHip, LeftKnee, RightKnee)
                 + d(LeftKnee, RightKnee, LeftAnkle, RightAnkle);
-            let extra = if pose.class == PoseClass::Lying {
+            let extra = if posture.class == PostureClass::Lying {
                 sizes.lying_extra_rel_sigma
             } else {
                 0.0
@@ -222,7 +222,7 @@ fn distance_by(
                 .filter_map(|(a, b)| s.dist(*a, *b).map(|d| (d, *a, *b)))
                 .max_by(|x, y| x.0.total_cmp(&y.0));
             let Some((d, a, b)) = best else {
-                return Err(PoseError::MeasureUnavailable {
+                return Err(BodyError::MeasureUnavailable {
                     measure: measure.name(),
                     missing: vec!["left or right shoulder-elbow"],
                 });
@@ -231,7 +231,7 @@ fn distance_by(
         }
     };
     if !(size_px.is_finite() && size_px >= MIN_SIZE_PX) {
-        return Err(PoseError::MeasureTooSmall {
+        return Err(BodyError::MeasureTooSmall {
             measure: measure.name(),
             size_px,
             min_px: MIN_SIZE_PX,
@@ -259,8 +259,8 @@ mod tests {
     use super::*;
     use crate::Keypoint;
 
-    fn pose(class: PoseClass, view: View) -> PoseEstimate {
-        PoseEstimate {
+    fn posture(class: PostureClass, view: View) -> PostureEstimate {
+        PostureEstimate {
             class,
             view,
             confidence: 0.9,
@@ -297,32 +297,48 @@ mod tests {
         let s = body(false);
         let sizes = BodySizes::default();
         let cases = [
-            (PoseClass::Standing, View::Facing, Measure::Height, 170.0),
-            (PoseClass::Lying, View::Profile, Measure::Height, 170.0),
+            (PostureClass::Standing, View::Facing, Measure::Height, 170.0),
+            (PostureClass::Lying, View::Profile, Measure::Height, 170.0),
             (
-                PoseClass::Sitting,
+                PostureClass::Sitting,
                 View::Facing,
                 Measure::ShoulderWidth,
                 38.0,
             ),
-            (PoseClass::Sitting, View::Profile, Measure::UpperArm, 30.0),
+            (
+                PostureClass::Sitting,
+                View::Profile,
+                Measure::UpperArm,
+                30.0,
+            ),
         ];
         for (c, v, m, px) in cases {
-            let d = distance(&s, &pose(c, v), 1000.0, &sizes).unwrap();
+            let d = distance(&s, &posture(c, v), 1000.0, &sizes).unwrap();
             assert_eq!(d.measure, m);
             assert!((d.image_size_px - px).abs() < 0.05, "{d:?}");
             assert!((d.distance_m - 10.0).abs() < 0.02, "{d:?}");
             assert!(d.sigma_m > 0.04 * 10.0 && d.sigma_m < 0.2 * 10.0, "{d:?}");
         }
-        let lying = distance(&s, &pose(PoseClass::Lying, View::Profile), 1000.0, &sizes).unwrap();
-        let standing =
-            distance(&s, &pose(PoseClass::Standing, View::Facing), 1000.0, &sizes).unwrap();
+        let lying = distance(
+            &s,
+            &posture(PostureClass::Lying, View::Profile),
+            1000.0,
+            &sizes,
+        )
+        .unwrap();
+        let standing = distance(
+            &s,
+            &posture(PostureClass::Standing, View::Facing),
+            1000.0,
+            &sizes,
+        )
+        .unwrap();
         assert!(lying.sigma_m > standing.sigma_m);
     }
 
     #[test]
     fn completed_points_widen_sigma_and_sizes_are_configurable() {
-        let p = pose(PoseClass::Standing, View::Facing);
+        let p = posture(PostureClass::Standing, View::Facing);
         let a = distance(&body(false), &p, 1000.0, &BodySizes::default()).unwrap();
         let b = distance(&body(true), &p, 1000.0, &BodySizes::default()).unwrap();
         assert!(b.sigma_m > a.sigma_m);
@@ -346,7 +362,7 @@ mod tests {
         }
         let d = distance(
             &s,
-            &pose(PoseClass::Lying, View::Facing),
+            &posture(PostureClass::Lying, View::Facing),
             1000.0,
             &BodySizes::default(),
         )
@@ -358,11 +374,11 @@ mod tests {
     #[test]
     fn bad_inputs_are_errors() {
         let s = body(false);
-        let p = pose(PoseClass::Standing, View::Facing);
+        let p = posture(PostureClass::Standing, View::Facing);
         for f in [0.0, -1.0, f64::NAN] {
             assert!(matches!(
                 distance(&s, &p, f, &BodySizes::default()),
-                Err(PoseError::InvalidParameter { .. })
+                Err(BodyError::InvalidParameter { .. })
             ));
         }
         let bad = BodySizes {
@@ -374,7 +390,7 @@ mod tests {
         no_legs.set_missing(Joint::LeftAnkle);
         no_legs.set_missing(Joint::RightAnkle);
         match distance(&no_legs, &p, 1000.0, &BodySizes::default()) {
-            Err(PoseError::MeasureUnavailable { missing, .. }) => {
+            Err(BodyError::MeasureUnavailable { missing, .. }) => {
                 assert_eq!(missing, vec!["left_ankle", "right_ankle"])
             }
             other => panic!("{other:?}"),
@@ -387,11 +403,11 @@ mod tests {
         assert!(matches!(
             distance(
                 &tiny,
-                &pose(PoseClass::Sitting, View::Facing),
+                &posture(PostureClass::Sitting, View::Facing),
                 1000.0,
                 &BodySizes::default()
             ),
-            Err(PoseError::MeasureTooSmall { .. })
+            Err(BodyError::MeasureTooSmall { .. })
         ));
     }
 }

@@ -1,6 +1,6 @@
 //! Phase timings of the evaluation (fit vs completion), for keeping the debug-build test fast.
 #![allow(clippy::unwrap_used)]
-use sarmap_pose::{EvalOptions, ShapeModel, eval::fit_split, parse_annotations};
+use sarmap_body::{EvalOptions, ShapeModel, fit_split, parse_annotations};
 fn main() {
     let path = concat!(
         env!("CARGO_MANIFEST_DIR"),
@@ -12,7 +12,7 @@ fn main() {
     let o = EvalOptions::default();
     let fit = fit_split(&anns, 10);
     let t = std::time::Instant::now();
-    let _ = sarmap_pose::rules::RuleTable::parse(sarmap_pose::rules::AFFINE_RULE_SETS)
+    let _ = sarmap_body::RuleTable::parse(sarmap_body::AFFINE_RULE_SETS)
         .unwrap()
         .fit_affine(&fit, 1.0);
     println!("affine {:.2}s", t.elapsed().as_secs_f64());

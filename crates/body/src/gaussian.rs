@@ -13,16 +13,20 @@
 //! evidence (with the scale/translation integrated out). A one-component model is the plain
 //! Gaussian prior.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
+use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
 use crate::linalg::{chol_forward, chol_logdet, chol_solve, cholesky, dot};
 use crate::rng::SplitMix64;
 use crate::skeleton::{Joint, NUM_JOINTS, Skeleton};
-use crate::{Completer, PoseError};
+use crate::{BodyError, Completer};
 
 const D: usize = 2 * NUM_JOINTS;
+
+/// The deployed prior's parameters (see [`GaussianCompleter::coco`]).
+const COCO_PRIOR: &str = include_str!("shape_prior_coco.json");
 
 /// Torso frame of a skeleton: centre of the four torso points and their RMS distance from it.
 pub fn torso_frame(s: &Skeleton) -> Option<((f64, f64), f64)> {
@@ -193,7 +197,7 @@ fn condition(c: &Component, mask: u32, noise: f64) -> Option<Cond> {
 impl ShapeModel {
     /// Fits the prior on annotated skeletons (those with all four torso points and at least eight
     /// located points are used).
-    pub fn fit(train: &[Skeleton], opts: &FitOptions) -> Result<ShapeModel, PoseError> {
+    pub fn fit(train: &[Skeleton], opts: &FitOptions) -> Result<ShapeModel, BodyError> {
         let mut samples = Vec::new();
         for s in train {
             if s.located_count() < 8 {
@@ -231,7 +235,7 @@ impl ShapeModel {
         let k = opts.components.max(1);
         let need = 20 * k;
         if samples.len() < need {
-            return Err(PoseError::NotEnoughData {
+            return Err(BodyError::NotEnoughData {
                 what: "shape model",
                 have: samples.len(),
                 need,
@@ -333,12 +337,12 @@ impl ShapeModel {
         &self,
         samples: &[Sample],
         groups: &BTreeMap<u32, Vec<usize>>,
-    ) -> Result<Vec<[f64; D]>, PoseError> {
+    ) -> Result<Vec<[f64; D]>, BodyError> {
         let c = &self.components[0];
         let mut out: Vec<[f64; D]> = samples.iter().map(|s| s.x).collect();
         for (&mask, idx) in groups {
             let cd = condition(c, mask, self.obs_noise).ok_or_else(|| {
-                PoseError::InvalidModel("covariance not positive definite".into())
+                BodyError::InvalidModel("covariance not positive definite".into())
             })?;
             for &i in idx {
                 let (xm, _) = cond_mean(c, &cd, &samples[i].x);
@@ -356,7 +360,7 @@ impl ShapeModel {
         groups: &BTreeMap<u32, Vec<usize>>,
         opts: &FitOptions,
         pooled: Option<&[f64]>,
-    ) -> Result<(), PoseError> {
+    ) -> Result<(), BodyError> {
         let k = self.components.len();
         let n = samples.len();
         // E-step: responsibilities, imputed vectors and conditional covariances per component.
@@ -366,7 +370,7 @@ impl ShapeModel {
         for (c, comp) in self.components.iter().enumerate() {
             for (&mask, idx) in groups {
                 let cd = condition(comp, mask, self.obs_noise).ok_or_else(|| {
-                    PoseError::InvalidModel("covariance not positive definite".into())
+                    BodyError::InvalidModel("covariance not positive definite".into())
                 })?;
                 for &i in idx {
                     let (xm, quad) = cond_mean(comp, &cd, &samples[i].x);
@@ -460,13 +464,13 @@ impl ShapeModel {
     }
 
     /// Checks dimensions and values of a (deserialised) model.
-    pub fn validate(&self) -> Result<(), PoseError> {
+    pub fn validate(&self) -> Result<(), BodyError> {
         if self.components.is_empty() {
-            return Err(PoseError::InvalidModel("no components".into()));
+            return Err(BodyError::InvalidModel("no components".into()));
         }
         for (i, c) in self.components.iter().enumerate() {
             if c.mean.len() != D || c.cov.len() != D * D {
-                return Err(PoseError::InvalidModel(format!(
+                return Err(BodyError::InvalidModel(format!(
                     "component {i}: mean has {} values and covariance {}, expected {D} and {}",
                     c.mean.len(),
                     c.cov.len(),
@@ -476,14 +480,14 @@ impl ShapeModel {
             if !(c.weight.is_finite() && c.weight > 0.0)
                 || c.mean.iter().chain(&c.cov).any(|v| !v.is_finite())
             {
-                return Err(PoseError::InvalidModel(format!(
+                return Err(BodyError::InvalidModel(format!(
                     "component {i}: non-finite values or weight {}",
                     c.weight
                 )));
             }
             let mut l = c.cov.clone();
             if !cholesky(&mut l, D) {
-                return Err(PoseError::InvalidModel(format!(
+                return Err(BodyError::InvalidModel(format!(
                     "component {i}: covariance not positive definite"
                 )));
             }
@@ -494,7 +498,7 @@ impl ShapeModel {
             ("conf_scale", self.conf_scale),
         ] {
             if !(v.is_finite() && v > 0.0) {
-                return Err(PoseError::InvalidModel(format!(
+                return Err(BodyError::InvalidModel(format!(
                     "{name} = {v} must be positive"
                 )));
             }
@@ -503,8 +507,13 @@ impl ShapeModel {
     }
 
     /// Completes a skeleton: hidden points get the mixture's conditional mean, `None` if fewer than
-    /// two points are located or no component gives a valid alignment.
-    fn complete_points(&self, s: &Skeleton) -> Option<Vec<(Joint, f64, f64, f64)>> {
+    /// two points are located or no component gives a valid alignment. `cache` memoises the
+    /// per-pattern work of a model stored in the image frame (upright models align per call).
+    fn complete_points(
+        &self,
+        s: &Skeleton,
+        cache: Option<&PatternCache>,
+    ) -> Option<Vec<(Joint, f64, f64, f64)>> {
         let mut mask = 0u32;
         let mut x = [0.0; D];
         for (j, p) in s.located() {
@@ -515,19 +524,25 @@ impl ShapeModel {
         if mask.count_ones() < 2 || mask.count_ones() as usize == NUM_JOINTS {
             return None;
         }
-        let run = |comp: &Component, with_var: bool| {
-            if self.upright {
-                rotated_align(comp, mask, &x, self.obs_noise, with_var)
-            } else {
-                align_and_condition(comp, mask, &x, self.obs_noise, with_var)
-            }
+        let make = || {
+            self.components
+                .iter()
+                .map(|c| pattern(c, mask, self.obs_noise))
+                .collect::<Vec<_>>()
         };
-        // Pass 1: evidence and conditional means of every component (variances only when there
-        // is a single component, which needs them anyway).
+        let patterns: Option<Arc<[Option<Pattern>]>> = match (self.upright, cache) {
+            (true, _) => None,
+            (false, Some(cache)) => Some(cache.get_or_insert(mask, make)),
+            (false, None) => Some(make().into()),
+        };
         let single = self.components.len() == 1;
+        let run = |i: usize, comp: &Component| match &patterns {
+            Some(p) => p.get(i)?.as_ref().and_then(|p| apply(comp, p, &x, !single)),
+            None => rotated_align(comp, mask, &x, self.obs_noise),
+        };
         let mut results = Vec::with_capacity(self.components.len());
-        for comp in &self.components {
-            if let Some(r) = run(comp, single) {
+        for (i, comp) in self.components.iter().enumerate() {
+            if let Some(r) = run(i, comp) {
                 results.push((comp, r));
             }
         }
@@ -547,27 +562,12 @@ impl ShapeModel {
         if !(z.is_finite() && z > 0.0) {
             return None;
         }
-        // Pass 2: conditional variances only where the weight matters (they cost most).
-        let mut kept = Vec::with_capacity(results.len());
-        let mut wk = Vec::with_capacity(results.len());
-        for ((comp, r), wi) in results.into_iter().zip(w) {
-            if wi / z < 1e-3 {
-                continue;
-            }
-            if single {
-                kept.push(r);
-                wk.push(wi);
-                continue;
-            }
-            // Same inputs as pass 1, so this succeeds; a failure drops the component.
-            drop(r);
-            if let Some(full) = run(comp, true) {
-                kept.push(full);
-                wk.push(wi);
-            }
-        }
-        let results = kept;
-        let w = wk;
+        let (results, w): (Vec<_>, Vec<_>) = results
+            .into_iter()
+            .zip(w)
+            .filter(|(_, wi)| wi / z >= 1e-3)
+            .map(|((_, r), wi)| (r, wi))
+            .unzip();
         let z: f64 = w.iter().sum();
         if results.is_empty() || z.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
             return None;
@@ -603,15 +603,35 @@ struct Aligned {
     logev: f64,
 }
 
-fn align_and_condition(
-    c: &Component,
-    mask: u32,
-    x: &[f64; D],
-    noise: f64,
-    with_var: bool,
-) -> Option<Aligned> {
+/// Everything of the alignment to one component that depends only on which points are visible,
+/// not where they are. A robot's detections repeat a few visibility patterns, so the server
+/// computes this once per pattern (see [`PatternCache`]) and a completion is then a handful of
+/// matrix-vector products instead of a 34 x 34 factorisation.
+struct Pattern {
+    o: Vec<usize>,
+    m: Vec<usize>,
+    /// `C^-1` with `C = Sigma_oo + noise I` (no x no).
+    cinv: Vec<f64>,
+    /// `(A^T C^-1 A)^-1 A^T C^-1` (3 x no): scale and translation are `proj x_o`.
+    proj: Vec<f64>,
+    /// `Sigma_mo C^-1` (nm x no): the conditional mean's gain on the residual.
+    gain: Vec<f64>,
+    /// Conditional variance per hidden joint (normalised units, mean of x and y).
+    var: Vec<f64>,
+    /// `log det C + log det (A^T C^-1 A)`: the pattern's part of the evidence.
+    logdet: f64,
+}
+
+impl Pattern {
+    /// Floats held, for the cache's memory budget.
+    fn floats(&self) -> usize {
+        self.cinv.len() + self.proj.len() + self.gain.len() + self.var.len() + self.o.len() * 2
+    }
+}
+
+fn pattern(c: &Component, mask: u32, noise: f64) -> Option<Pattern> {
     let (o, m) = obs_dims(mask);
-    let no = o.len();
+    let (no, nm) = (o.len(), m.len());
     let mut l = vec![0.0; no * no];
     for (a, &i) in o.iter().enumerate() {
         for (b, &k) in o.iter().enumerate() {
@@ -622,6 +642,14 @@ fn align_and_condition(
     if !cholesky(&mut l, no) {
         return None;
     }
+    let mut cinv = vec![0.0; no * no];
+    let mut e = vec![0.0; no];
+    for a in 0..no {
+        e.fill(0.0);
+        e[a] = 1.0;
+        chol_solve(&l, no, &mut e);
+        cinv[a * no..(a + 1) * no].copy_from_slice(&e);
+    }
     // Design columns: scale (mean shape), x translation, y translation.
     let mut cols: [Vec<f64>; 3] = [vec![0.0; no], vec![0.0; no], vec![0.0; no]];
     for (a, &i) in o.iter().enumerate() {
@@ -629,85 +657,165 @@ fn align_and_condition(
         cols[1][a] = if i % 2 == 0 { 1.0 } else { 0.0 };
         cols[2][a] = if i % 2 == 1 { 1.0 } else { 0.0 };
     }
-    let xo: Vec<f64> = o.iter().map(|&i| x[i]).collect();
     let mut cinv_cols = cols.clone();
     for col in &mut cinv_cols {
         chol_solve(&l, no, col);
     }
-    let mut cinv_x = xo.clone();
-    chol_solve(&l, no, &mut cinv_x);
     let mut g = [0.0; 9];
-    let mut h = [0.0; 3];
     for r in 0..3 {
         for s in 0..3 {
             g[r * 3 + s] = dot(&cols[r], &cinv_cols[s]);
         }
-        h[r] = dot(&cols[r], &cinv_x);
     }
     let mut gl = g.to_vec();
     if !cholesky(&mut gl, 3) {
         return None;
     }
-    let logdet_g = chol_logdet(&gl, 3);
-    let mut theta = h.to_vec();
-    chol_solve(&gl, 3, &mut theta);
+    let mut proj = vec![0.0; 3 * no];
+    for a in 0..no {
+        let mut v = [cinv_cols[0][a], cinv_cols[1][a], cinv_cols[2][a]];
+        chol_solve(&gl, 3, &mut v);
+        for r in 0..3 {
+            proj[r * no + a] = v[r];
+        }
+    }
+    let mut gain = vec![0.0; nm * no];
+    let mut var = vec![0.0; nm / 2];
+    let mut col = vec![0.0; no];
+    for (b, &mi) in m.iter().enumerate() {
+        let row = &c.cov[mi * D..(mi + 1) * D];
+        let gb = &mut gain[b * no..(b + 1) * no];
+        for (a, &i) in o.iter().enumerate() {
+            col[a] = row[i];
+        }
+        for (a2, gv) in gb.iter_mut().enumerate() {
+            *gv = dot(&col, &cinv[a2 * no..(a2 + 1) * no]);
+        }
+        chol_forward(&l, no, &mut col);
+        var[b / 2] += (c.cov[mi * D + mi] - dot(&col, &col)).max(0.0) / 2.0;
+    }
+    let logdet = chol_logdet(&l, no) + chol_logdet(&gl, 3);
+    let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+    (finite(&cinv) && finite(&proj) && finite(&gain) && logdet.is_finite()).then_some(Pattern {
+        o,
+        m,
+        cinv,
+        proj,
+        gain,
+        var,
+        logdet,
+    })
+}
+
+/// Aligns the visible points of `x` to a component through its pattern precomputation: scale
+/// and translation by generalised least squares, hidden points by the conditional mean, and the
+/// evidence with scale and translation integrated out.
+/// `evidence` false skips the evidence (a one-component model needs no posterior weight):
+/// `logev` is then 0.
+fn apply(c: &Component, p: &Pattern, x: &[f64; D], evidence: bool) -> Option<Aligned> {
+    let no = p.o.len();
+    let xo: Vec<f64> = p.o.iter().map(|&i| x[i]).collect();
+    let theta: [f64; 3] = std::array::from_fn(|r| dot(&p.proj[r * no..(r + 1) * no], &xo));
     let (alpha, tx, ty) = (theta[0], theta[1], theta[2]);
     if !(alpha.is_finite() && alpha > 1e-9 && tx.is_finite() && ty.is_finite()) {
         return None;
     }
-    // beta = C^-1 (x - A theta)
-    let beta: Vec<f64> = (0..no)
-        .map(|a| {
-            cinv_x[a]
-                - theta[0] * cinv_cols[0][a]
-                - theta[1] * cinv_cols[1][a]
-                - theta[2] * cinv_cols[2][a]
-        })
-        .collect();
-    let resid_q: f64 = (0..no)
-        .map(|a| xo[a] - theta[0] * cols[0][a] - theta[1] * cols[1][a] - theta[2] * cols[2][a])
-        .zip(&beta)
-        .map(|(r, b)| r * b)
-        .sum();
-    let a2 = alpha * alpha;
-    let logev =
-        -0.5 * (resid_q / a2 + (no as f64 - 3.0) * a2.ln() + chol_logdet(&l, no) + logdet_g);
-    let mut xm = Vec::with_capacity(m.len());
-    let mut var = Vec::with_capacity(m.len() / 2);
-    let mut col = vec![0.0; no];
-    for (b, &mi) in m.iter().enumerate() {
-        let row = &c.cov[mi * D..(mi + 1) * D];
-        let mut s = 0.0;
-        for a in 0..no {
-            s += row[o[a]] * beta[a];
-        }
-        let t = if mi % 2 == 0 { tx } else { ty };
-        xm.push(alpha * c.mean[mi] + t + s);
-        if !with_var {
-            continue;
-        }
-        // Conditional variance of this coordinate (normalised units).
-        for (a, &i) in o.iter().enumerate() {
-            col[a] = c.cov[i * D + mi];
-        }
-        chol_forward(&l, no, &mut col);
-        let red = dot(&col, &col);
-        let v = (c.cov[mi * D + mi] - red).max(0.0);
-        if b % 2 == 0 {
-            var.push(v / 2.0);
-        } else if let Some(last) = var.last_mut() {
-            *last += v / 2.0;
-        }
-    }
+    let resid: Vec<f64> =
+        p.o.iter()
+            .zip(&xo)
+            .map(|(&i, &xi)| xi - alpha * c.mean[i] - if i % 2 == 0 { tx } else { ty })
+            .collect();
+    let logev = if evidence {
+        let resid_q: f64 = (0..no)
+            .map(|a| resid[a] * dot(&p.cinv[a * no..(a + 1) * no], &resid))
+            .sum();
+        let a2 = alpha * alpha;
+        -0.5 * (resid_q / a2 + (no as f64 - 3.0) * a2.ln() + p.logdet)
+    } else {
+        0.0
+    };
+    let xm: Vec<f64> =
+        p.m.iter()
+            .enumerate()
+            .map(|(b, &mi)| {
+                let t = if mi % 2 == 0 { tx } else { ty };
+                alpha * c.mean[mi] + t + dot(&p.gain[b * no..(b + 1) * no], &resid)
+            })
+            .collect();
     if xm.iter().any(|v| !v.is_finite()) || !logev.is_finite() {
         return None;
     }
     Some(Aligned {
         xm,
-        var,
+        var: p.var.clone(),
         scale: alpha,
         logev,
     })
+}
+
+fn align_and_condition(c: &Component, mask: u32, x: &[f64; D], noise: f64) -> Option<Aligned> {
+    apply(c, &pattern(c, mask, noise)?, x, true)
+}
+
+/// Pattern precomputations of one model's components, shared by every completion that sees the
+/// same visible points. Bounded by [`PatternCache::MAX_FLOATS`]: past it, completions compute
+/// the pattern afresh (same result, slower) instead of growing, so a source that sends every
+/// possible pattern cannot exhaust memory.
+#[derive(Default)]
+pub struct PatternCache {
+    map: std::sync::Mutex<HashMap<u32, Arc<[Option<Pattern>]>>>,
+    floats: std::sync::atomic::AtomicUsize,
+}
+
+impl PatternCache {
+    /// Memory budget: 2^21 floats (16 MiB), a few hundred patterns of the plain Gaussian prior.
+    pub const MAX_FLOATS: usize = 1 << 21;
+
+    /// Patterns cached now.
+    pub fn len(&self) -> usize {
+        self.map.lock().map_or(0, |m| m.len())
+    }
+
+    /// True when nothing is cached.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    fn get_or_insert(
+        &self,
+        mask: u32,
+        make: impl FnOnce() -> Vec<Option<Pattern>>,
+    ) -> Arc<[Option<Pattern>]> {
+        use std::sync::atomic::Ordering;
+        if let Some(p) = self.map.lock().ok().and_then(|m| m.get(&mask).cloned()) {
+            return p;
+        }
+        let p: Arc<[Option<Pattern>]> = make().into();
+        let size: usize = p.iter().flatten().map(Pattern::floats).sum();
+        if self.floats.load(Ordering::Relaxed) + size <= Self::MAX_FLOATS {
+            if let Ok(mut m) = self.map.lock() {
+                if m.insert(mask, p.clone()).is_none() {
+                    self.floats.fetch_add(size, Ordering::Relaxed);
+                }
+            }
+        }
+        p
+    }
+}
+
+impl Clone for PatternCache {
+    /// A clone starts empty: the cache is derived data, rebuilt on use.
+    fn clone(&self) -> Self {
+        PatternCache::default()
+    }
+}
+
+impl std::fmt::Debug for PatternCache {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PatternCache")
+            .field("patterns", &self.len())
+            .finish()
+    }
 }
 
 /// Similarity least squares of the visible points against the component mean: in-plane angle.
@@ -753,13 +861,7 @@ fn rotation_of(c: &Component, mask: u32, x: &[f64; D], noise: f64) -> Option<f64
 
 /// Estimates the rotation, de-rotates the visible points about their centroid, completes in the
 /// upright frame and rotates the result back.
-fn rotated_align(
-    c: &Component,
-    mask: u32,
-    x: &[f64; D],
-    noise: f64,
-    with_var: bool,
-) -> Option<Aligned> {
+fn rotated_align(c: &Component, mask: u32, x: &[f64; D], noise: f64) -> Option<Aligned> {
     let (o, m) = obs_dims(mask);
     let n = (o.len() / 2) as f64;
     let cx = o.iter().filter(|i| *i % 2 == 0).map(|&i| x[i]).sum::<f64>() / n;
@@ -781,7 +883,7 @@ fn rotated_align(
         xr = *x;
         rot(&mut xr, &o, -phi);
     }
-    let mut r = align_and_condition(c, mask, &xr, noise, with_var)?;
+    let mut r = align_and_condition(c, mask, &xr, noise)?;
     let mut full = [0.0; D];
     for (a, &mi) in m.iter().enumerate() {
         full[mi] = r.xm[a];
@@ -884,18 +986,21 @@ pub struct GaussianCompleter {
     pub models: Vec<ShapeModel>,
     /// Name shown in reports.
     pub name: String,
+    /// One pattern cache per model, made on first use (a deserialised completer gets them too).
+    #[serde(skip)]
+    caches: std::sync::OnceLock<Vec<PatternCache>>,
 }
 
 impl GaussianCompleter {
     /// Wraps a model after validating it.
-    pub fn new(model: ShapeModel, name: impl Into<String>) -> Result<Self, PoseError> {
+    pub fn new(model: ShapeModel, name: impl Into<String>) -> Result<Self, BodyError> {
         Self::ensemble(vec![model], name)
     }
 
     /// Equal-weight ensemble of models, validated.
-    pub fn ensemble(models: Vec<ShapeModel>, name: impl Into<String>) -> Result<Self, PoseError> {
+    pub fn ensemble(models: Vec<ShapeModel>, name: impl Into<String>) -> Result<Self, BodyError> {
         if models.is_empty() {
-            return Err(PoseError::InvalidModel("ensemble without models".into()));
+            return Err(BodyError::InvalidModel("ensemble without models".into()));
         }
         for m in &models {
             m.validate()?;
@@ -903,20 +1008,41 @@ impl GaussianCompleter {
         Ok(GaussianCompleter {
             models,
             name: name.into(),
+            caches: std::sync::OnceLock::new(),
         })
     }
-}
 
-impl Completer for GaussianCompleter {
-    fn name(&self) -> &str {
-        &self.name
+    /// The plain Gaussian prior fitted on the even-id (fitting) half of the COCO keypoint slice,
+    /// the completer the server deploys (`src/shape_prior_coco.json`, written by `cargo run
+    /// --release -p sarmap-body --example fit_models -- FILE gaussian`). The evaluation's odd-id
+    /// half was not used to fit it, so `sarmap eval keypoints`' "gaussian prior" row is its
+    /// held-out accuracy.
+    pub fn coco() -> Self {
+        #[allow(clippy::expect_used)]
+        let model: ShapeModel = serde_json::from_str(COCO_PRIOR)
+            .expect("built-in shape_prior_coco.json parses (tested)");
+        #[allow(clippy::expect_used)]
+        Self::new(model, "gaussian prior (COCO)").expect("built-in prior is valid (tested)")
     }
 
-    fn complete(&self, skeleton: &Skeleton) -> Skeleton {
+    /// Visibility patterns cached so far, over all models.
+    pub fn cached_patterns(&self) -> usize {
+        self.caches
+            .get()
+            .map_or(0, |c| c.iter().map(PatternCache::len).sum())
+    }
+
+    /// Completes without the pattern caches: the reference the cached path must equal.
+    pub fn complete_uncached(&self, skeleton: &Skeleton) -> Skeleton {
+        self.complete_with(skeleton, None)
+    }
+
+    fn complete_with(&self, skeleton: &Skeleton, caches: Option<&[PatternCache]>) -> Skeleton {
         let mut out = skeleton.clone();
         let mut acc = [(0.0, 0.0, 0.0, 0usize); NUM_JOINTS];
-        for m in &self.models {
-            for (j, x, y, c) in m.complete_points(skeleton).unwrap_or_default() {
+        for (i, m) in self.models.iter().enumerate() {
+            let cache = caches.and_then(|c| c.get(i));
+            for (j, x, y, c) in m.complete_points(skeleton, cache).unwrap_or_default() {
                 let a = &mut acc[j.index()];
                 *a = (a.0 + x, a.1 + y, a.2 + c, a.3 + 1);
             }
@@ -929,6 +1055,22 @@ impl Completer for GaussianCompleter {
             }
         }
         out
+    }
+}
+
+impl Completer for GaussianCompleter {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn complete(&self, skeleton: &Skeleton) -> Skeleton {
+        let caches = self.caches.get_or_init(|| {
+            self.models
+                .iter()
+                .map(|_| PatternCache::default())
+                .collect()
+        });
+        self.complete_with(skeleton, Some(caches))
     }
 }
 
@@ -1006,6 +1148,129 @@ mod tests {
     }
 
     #[test]
+    fn cached_completion_equals_uncached_and_the_cache_stays_bounded() {
+        let train = views(150, 5);
+        let mix = GaussianCompleter::ensemble(
+            vec![
+                ShapeModel::fit(
+                    &train,
+                    &FitOptions {
+                        components: 3,
+                        ..FitOptions::mixture()
+                    },
+                )
+                .unwrap(),
+                ShapeModel::fit(&train, &FitOptions::gaussian()).unwrap(),
+            ],
+            "m",
+        )
+        .unwrap();
+        let mut rng = SplitMix64::new(9);
+        let test = views(60, 6);
+        let mut masks = std::collections::HashSet::new();
+        for (k, s) in test.iter().enumerate() {
+            let mut inp = s.clone();
+            // Every third person repeats an earlier pattern (the cache's hit path), the others
+            // hide a random subset.
+            let hide: Vec<Joint> = if k % 3 == 0 {
+                vec![Joint::LeftWrist, Joint::LeftElbow]
+            } else {
+                Joint::ALL
+                    .iter()
+                    .copied()
+                    .filter(|_| rng.uniform() < 0.3)
+                    .collect()
+            };
+            for j in &hide {
+                inp.set_missing(*j);
+            }
+            let located = inp.located().count();
+            if (2..NUM_JOINTS).contains(&located) {
+                masks.insert(inp.located().fold(0u32, |m, (j, _)| m | 1 << j.index()));
+            }
+            for _ in 0..2 {
+                let (a, b) = (mix.complete(&inp), mix.complete_uncached(&inp));
+                for j in Joint::ALL {
+                    match (a.get(j), b.get(j)) {
+                        (Some(p), Some(q)) => {
+                            assert!(
+                                (p.x - q.x).abs() < 1e-9 && (p.y - q.y).abs() < 1e-9,
+                                "{j:?}"
+                            );
+                            assert!((p.conf - q.conf).abs() < 1e-9);
+                        }
+                        (None, None) => {}
+                        other => panic!("{j:?}: cached and uncached disagree: {other:?}"),
+                    }
+                }
+            }
+        }
+        assert_eq!(
+            mix.cached_patterns(),
+            2 * masks.len(),
+            "one entry per model and pattern"
+        );
+        // Every possible pattern: the budget caps what is kept, completions still work.
+        let g = GaussianCompleter::new(
+            ShapeModel::fit(&train, &FitOptions::gaussian()).unwrap(),
+            "g",
+        )
+        .unwrap();
+        let full = &test[0];
+        let (mut tried, mut last) = (0, full.clone());
+        for mask in (3u32..(1 << NUM_JOINTS)).step_by(7) {
+            let mut inp = full.clone();
+            for j in Joint::ALL {
+                if mask & (1 << j.index()) == 0 {
+                    inp.set_missing(j);
+                }
+            }
+            tried += 1;
+            let _ = g.complete(&inp);
+            last = inp;
+        }
+        let kept = g.cached_patterns();
+        let floats = g.caches.get().unwrap()[0]
+            .floats
+            .load(std::sync::atomic::Ordering::Relaxed);
+        // At most 34 x 34 + 3 x 34 + 17 + 68 floats per pattern: a full budget holds at least this.
+        let per_pattern_max = 34 * 34 + 3 * 34 + 17 + 68;
+        assert!(floats <= PatternCache::MAX_FLOATS, "{floats} floats cached");
+        assert!(kept < tried / 2, "kept {kept} of {tried} patterns");
+        assert!(
+            kept >= PatternCache::MAX_FLOATS / per_pattern_max,
+            "kept only {kept}"
+        );
+        // Past the budget a completion is still right, just computed afresh.
+        let (a, b) = (g.complete(&last), g.complete_uncached(&last));
+        assert_eq!(a.located().count(), b.located().count());
+        assert_eq!(g.cached_patterns(), kept);
+    }
+
+    #[test]
+    fn deployed_coco_prior_loads_and_completes_a_hidden_arm() {
+        let g = GaussianCompleter::coco();
+        assert_eq!(g.models[0].components.len(), 1);
+        let test = views(30, 8);
+        let mut err = 0.0;
+        for s in &test {
+            let mut inp = s.clone();
+            inp.set_missing(Joint::LeftWrist);
+            inp.set_missing(Joint::LeftElbow);
+            let out = g.complete(&inp);
+            let torso = torso_frame(s).unwrap().1;
+            for j in [Joint::LeftWrist, Joint::LeftElbow] {
+                let (p, t) = (out.get(j).unwrap(), s.get(j).unwrap());
+                assert!(matches!(out.status(j), PointStatus::Completed { .. }));
+                err += (p.x - t.x).hypot(p.y - t.y) / torso / (2.0 * test.len() as f64);
+            }
+        }
+        // Synthetic standing people, arms down: COCO's prior puts the arm within ~1 RMS torso
+        // radius (the rule tables land near 1.5).
+        assert!(err < 1.2, "mean arm error {err:.3} torso radii");
+    }
+
+    #[test]
     fn completion_is_equivariant_to_image_scale_and_shift() {
         let train = views(120, 3);
         let g = GaussianCompleter::new(
@@ -1054,7 +1319,7 @@ mod tests {
         assert!(bad.validate().is_err());
         assert!(matches!(
             ShapeModel::fit(&[], &FitOptions::gaussian()),
-            Err(PoseError::NotEnoughData { .. })
+            Err(BodyError::NotEnoughData { .. })
         ));
     }
 

@@ -1,4 +1,4 @@
-//! Pose class (standing / sitting / lying) and view (facing / profile) from a completed skeleton
+//! Posture class (standing / sitting / lying) and view (facing / profile) from a completed skeleton
 //! and its box, with an evaluation on synthetic skeletons from [`crate::body3d`].
 //!
 //! Features, all ratios to the image torso length (shoulder midpoint to hip midpoint), so they do
@@ -14,10 +14,10 @@ use crate::body3d::{Posture, synthetic_view};
 use crate::rng::SplitMix64;
 use crate::skeleton::{Joint, Skeleton};
 
-/// Pose class.
+/// Posture class.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
-pub enum PoseClass {
+pub enum PostureClass {
     /// Upright on the feet.
     Standing,
     /// Seated.
@@ -28,12 +28,12 @@ pub enum PoseClass {
     Unknown,
 }
 
-impl From<Posture> for PoseClass {
+impl From<Posture> for PostureClass {
     fn from(p: Posture) -> Self {
         match p {
-            Posture::Standing => PoseClass::Standing,
-            Posture::Sitting => PoseClass::Sitting,
-            Posture::Lying => PoseClass::Lying,
+            Posture::Standing => PostureClass::Standing,
+            Posture::Sitting => PostureClass::Sitting,
+            Posture::Lying => PostureClass::Lying,
         }
     }
 }
@@ -52,9 +52,9 @@ pub enum View {
 
 /// Result of [`classify`].
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct PoseEstimate {
-    /// Pose class.
-    pub class: PoseClass,
+pub struct PostureEstimate {
+    /// Posture class.
+    pub class: PostureClass,
     /// View.
     pub view: View,
     /// Confidence of the class in [0, 1].
@@ -80,9 +80,9 @@ fn mid(s: &Skeleton, a: Joint, b: Joint) -> Option<(f64, f64)> {
 
 /// Classifies a (completed) skeleton; `bbox` is `[x, y, w, h]` in pixels when known.
 /// Never fails: without a torso it falls back on the box shape, else `Unknown`.
-pub fn classify(s: &Skeleton, bbox: Option<[f64; 4]>) -> PoseEstimate {
-    let unknown = PoseEstimate {
-        class: PoseClass::Unknown,
+pub fn classify(s: &Skeleton, bbox: Option<[f64; 4]>) -> PostureEstimate {
+    let unknown = PostureEstimate {
+        class: PostureClass::Unknown,
         view: View::Unknown,
         confidence: 0.0,
     };
@@ -97,13 +97,13 @@ pub fn classify(s: &Skeleton, bbox: Option<[f64; 4]>) -> PoseEstimate {
     let Some((sh, hp)) = torso.filter(|(a, b)| (a.0 - b.0).hypot(a.1 - b.1) > 1e-6) else {
         // Box shape alone.
         return match bbox {
-            Some(b) if b[3] > 1.8 * b[2] => PoseEstimate {
-                class: PoseClass::Standing,
+            Some(b) if b[3] > 1.8 * b[2] => PostureEstimate {
+                class: PostureClass::Standing,
                 view: View::Unknown,
                 confidence: 0.4,
             },
-            Some(b) if b[2] > 1.5 * b[3] => PoseEstimate {
-                class: PoseClass::Lying,
+            Some(b) if b[2] > 1.5 * b[3] => PostureEstimate {
+                class: PostureClass::Lying,
                 view: View::Unknown,
                 confidence: 0.4,
             },
@@ -140,27 +140,27 @@ pub fn classify(s: &Skeleton, bbox: Option<[f64; 4]>) -> PoseEstimate {
         .map_or(0.0, |w| w / lt);
     let (class, confidence) = if upright < LYING_MAX_UPRIGHTNESS {
         (
-            PoseClass::Lying,
+            PostureClass::Lying,
             squash(LYING_MAX_UPRIGHTNESS - upright, 0.3),
         )
     } else if aspect > WIDE_FIGURE {
-        (PoseClass::Lying, squash(aspect - WIDE_FIGURE, 0.5) * 0.9)
+        (PostureClass::Lying, squash(aspect - WIDE_FIGURE, 0.5) * 0.9)
     } else if shoulder_ratio > LYING_MIN_SHOULDER_RATIO {
         // A torso far shorter than the shoulders are wide: lying along the view ray.
         (
-            PoseClass::Lying,
+            PostureClass::Lying,
             squash(shoulder_ratio - LYING_MIN_SHOULDER_RATIO, 0.5) * 0.8,
         )
     } else if drop.is_nan() {
         // No legs located: an upright torso in a tall box is most likely standing.
-        (PoseClass::Standing, 0.4)
+        (PostureClass::Standing, 0.4)
     } else {
         let m_drop = drop - STANDING_MIN_THIGH_DROP;
         let m_reach = STANDING_MAX_THIGH_REACH - reach;
         if m_drop > 0.0 && m_reach > 0.0 {
-            (PoseClass::Standing, squash(m_drop.min(m_reach), 0.2))
+            (PostureClass::Standing, squash(m_drop.min(m_reach), 0.2))
         } else {
-            (PoseClass::Sitting, squash(m_drop.min(m_reach), 0.2))
+            (PostureClass::Sitting, squash(m_drop.min(m_reach), 0.2))
         }
     };
     // View: shoulder width against a length that does not shrink when the body turns.
@@ -173,7 +173,7 @@ pub fn classify(s: &Skeleton, bbox: Option<[f64; 4]>) -> PoseEstimate {
             .iter()
             .filter_map(|(a, b)| s.dist(*a, *b))
             .fold(0.0, f64::max);
-            let reference = if class == PoseClass::Lying {
+            let reference = if class == PostureClass::Lying {
                 lt.max(thigh * 0.288 / 0.245)
             } else {
                 lt
@@ -186,7 +186,7 @@ pub fn classify(s: &Skeleton, bbox: Option<[f64; 4]>) -> PoseEstimate {
         }
         None => View::Unknown,
     };
-    PoseEstimate {
+    PostureEstimate {
         class,
         view,
         confidence,
@@ -214,12 +214,12 @@ pub struct SyntheticReport {
     pub distance_within_2sigma: [f64; 3],
 }
 
-fn class_idx(c: PoseClass) -> usize {
+fn class_idx(c: PostureClass) -> usize {
     match c {
-        PoseClass::Standing => 0,
-        PoseClass::Sitting => 1,
-        PoseClass::Lying => 2,
-        PoseClass::Unknown => 3,
+        PostureClass::Standing => 0,
+        PostureClass::Sitting => 1,
+        PostureClass::Lying => 2,
+        PostureClass::Unknown => 3,
     }
 }
 
@@ -326,22 +326,23 @@ impl fmt::Display for SyntheticReport {
 mod tests {
     use super::*;
     use crate::body3d::{
-        BodyModel, BodyPose, Pinhole, body_joints, body_to_world, look_at, project_joints, to_world,
+        Articulation, BodyModel, Pinhole, body_joints, body_to_world, look_at, project_joints,
+        to_world,
     };
     use nalgebra::Point3;
 
     /// A body seen from a camera 8 m away at a given elevation, body yaw relative to the camera.
     fn view(
         posture: Posture,
-        pose: Option<BodyPose>,
+        articulation: Option<Articulation>,
         yaw_deg: f64,
         elev_deg: f64,
     ) -> (Skeleton, [f64; 4]) {
         let m = BodyModel::standard(1.70);
-        let pose = pose.unwrap_or_else(|| BodyPose::neutral(posture));
+        let art = articulation.unwrap_or_else(|| Articulation::neutral(posture));
         // Camera on the world -x side looking at the pelvis; body yaw 180 faces the camera.
         let j = to_world(
-            &body_joints(&m, &pose),
+            &body_joints(&m, &art),
             &body_to_world(0.0, 0.0, 0.0, yaw_deg.to_radians()),
         );
         let c = Point3::from((j.joints[11].coords + j.joints[12].coords) / 2.0);
@@ -363,7 +364,7 @@ mod tests {
     fn standing_facing_and_profile() {
         let (s, b) = view(Posture::Standing, None, 180.0, 5.0);
         let e = classify(&s, Some(b));
-        assert_eq!((e.class, e.view), (PoseClass::Standing, View::Facing));
+        assert_eq!((e.class, e.view), (PostureClass::Standing, View::Facing));
         assert!(e.confidence > 0.5);
         let (s, b) = view(Posture::Standing, None, 90.0, 5.0);
         assert_eq!(classify(&s, Some(b)).view, View::Profile);
@@ -373,7 +374,11 @@ mod tests {
     fn sitting_on_a_seat_in_profile_and_facing() {
         for yaw in [90.0, 180.0] {
             let (s, b) = view(Posture::Sitting, None, yaw, 10.0);
-            assert_eq!(classify(&s, Some(b)).class, PoseClass::Sitting, "yaw {yaw}");
+            assert_eq!(
+                classify(&s, Some(b)).class,
+                PostureClass::Sitting,
+                "yaw {yaw}"
+            );
         }
     }
 
@@ -381,25 +386,29 @@ mod tests {
     fn lying_across_and_along_the_view() {
         for yaw in [0.0, 90.0] {
             let (s, b) = view(Posture::Lying, None, yaw, 15.0);
-            assert_eq!(classify(&s, Some(b)).class, PoseClass::Lying, "yaw {yaw}");
+            assert_eq!(
+                classify(&s, Some(b)).class,
+                PostureClass::Lying,
+                "yaw {yaw}"
+            );
         }
     }
 
     #[test]
     fn without_torso_falls_back_on_the_box_or_unknown() {
         let s = Skeleton::empty();
-        assert_eq!(classify(&s, None).class, PoseClass::Unknown);
+        assert_eq!(classify(&s, None).class, PostureClass::Unknown);
         assert_eq!(
             classify(&s, Some([0.0, 0.0, 50.0, 200.0])).class,
-            PoseClass::Standing
+            PostureClass::Standing
         );
         assert_eq!(
             classify(&s, Some([0.0, 0.0, 200.0, 50.0])).class,
-            PoseClass::Lying
+            PostureClass::Lying
         );
         assert_eq!(
             classify(&s, Some([0.0, 0.0, f64::NAN, 50.0])).class,
-            PoseClass::Unknown
+            PostureClass::Unknown
         );
     }
 

@@ -2,8 +2,8 @@
 #![allow(clippy::unwrap_used)]
 
 use proptest::prelude::*;
-use sarmap_pose::body3d::{Posture, synthetic_view};
-use sarmap_pose::{
+use sarmap_body::body3d::{Posture, synthetic_view};
+use sarmap_body::{
     BodySizes, Completer, FitOptions, GaussianCompleter, Joint, NUM_JOINTS, PointStatus,
     RuleCompleter, RuleTable, ShapeModel, Skeleton, SplitMix64, classify, distance,
 };

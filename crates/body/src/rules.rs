@@ -17,7 +17,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::skeleton::{Joint, NUM_JOINTS, Skeleton};
-use crate::{Completer, PoseError};
+use crate::{BodyError, Completer};
 
 /// Convex rules in the style of the published algorithm (weights in [0, 1], summing to one).
 /// The elbow rows are the research's examples; a convex rule cannot place a point outside its
@@ -117,7 +117,7 @@ fn anchor(j: Joint) -> Option<Joint> {
 
 impl RuleTable {
     /// Parses a table (see the module docs for the syntax).
-    pub fn parse(text: &str) -> Result<Self, PoseError> {
+    pub fn parse(text: &str) -> Result<Self, BodyError> {
         let mut rules = Vec::new();
         let mut counts = [0usize; NUM_JOINTS];
         for (n, raw) in text.lines().enumerate() {
@@ -125,7 +125,7 @@ impl RuleTable {
             if line.is_empty() {
                 continue;
             }
-            let err = |reason: &str| PoseError::RuleTable {
+            let err = |reason: &str| BodyError::RuleTable {
                 line: n + 1,
                 reason: reason.to_string(),
                 text: raw.to_string(),
@@ -215,7 +215,7 @@ impl RuleTable {
             .iter()
             .find(|j| !table.rules.iter().any(|r| r.target == **j))
         {
-            return Err(PoseError::RuleTable {
+            return Err(BodyError::RuleTable {
                 line: 0,
                 reason: format!("no rule for {}", j.name()),
                 text: String::new(),
@@ -689,7 +689,7 @@ mod tests {
         for b in bad {
             let err = RuleTable::parse(b).unwrap_err();
             assert!(
-                matches!(err, PoseError::RuleTable { line: 1, .. }),
+                matches!(err, BodyError::RuleTable { line: 1, .. }),
                 "{b}: {err}"
             );
         }

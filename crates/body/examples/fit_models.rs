@@ -1,9 +1,11 @@
 //! Fits the affine rule weights and the shape priors on the fitting half (even ids) of a COCO file.
-//! `cargo run --release --example fit_models -- [FILE] [rules|model]`: `rules` prints the rule table
-//! (the source of `src/rules_affine_fitted.txt`), `model` prints the learned completer as JSON.
+//! `cargo run --release --example fit_models -- [FILE] [rules|model|gaussian]`: `rules` prints the
+//! rule table (the source of `src/rules_affine_fitted.txt`), `model` prints the mixture+gaussian
+//! completer as JSON, `gaussian` the plain Gaussian shape model the server deploys (the source of
+//! `src/shape_prior_coco.json`).
 #![allow(clippy::unwrap_used)]
-use sarmap_pose::rules::{AFFINE_RULE_SETS, RuleTable};
-use sarmap_pose::{EvalOptions, GaussianCompleter, ShapeModel, eval::fit_split, parse_annotations};
+use sarmap_body::{AFFINE_RULE_SETS, RuleTable};
+use sarmap_body::{EvalOptions, GaussianCompleter, ShapeModel, fit_split, parse_annotations};
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
@@ -16,6 +18,10 @@ fn main() {
     let opts = EvalOptions::default();
     let fit = fit_split(&anns, opts.min_labelled);
     match args.get(2).map(|s| s.as_str()).unwrap_or("rules") {
+        "gaussian" => {
+            let m = ShapeModel::fit(&fit, &opts.gaussian).unwrap();
+            println!("{}", serde_json::to_string_pretty(&m).unwrap());
+        }
         "model" => {
             let c = GaussianCompleter::ensemble(
                 vec![

@@ -1,7 +1,7 @@
 //! COCO keypoint completion evaluation on the shared val2017 slice.
 #![allow(clippy::unwrap_used)]
 
-use sarmap_pose::{EvalOptions, Regime, evaluate};
+use sarmap_body::{EvalOptions, Regime, evaluate};
 
 fn data() -> Option<String> {
     let path = concat!(
@@ -105,7 +105,7 @@ fn cut(json: &str, even: usize, odd: usize) -> String {
 #[test]
 fn small_files_work_down_to_the_stated_minimum_and_fail_clearly_below_it() {
     let Some(json) = data() else { return };
-    let min = sarmap_pose::MIN_PERSONS_PER_HALF;
+    let min = sarmap_body::MIN_PERSONS_PER_HALF;
     // At the minimum the mixture shrinks to what 10 persons support (one component).
     let r = evaluate(&cut(&json, min, min), &EvalOptions::default()).unwrap();
     assert_eq!((r.fit_persons, r.eval_persons), (min, min));
@@ -129,7 +129,7 @@ fn small_files_work_down_to_the_stated_minimum_and_fail_clearly_below_it() {
     for (even, odd, half) in [(min - 1, min, "even"), (min, min - 1, "odd")] {
         let err = evaluate(&cut(&json, even, odd), &EvalOptions::default()).unwrap_err();
         assert!(
-            matches!(err, sarmap_pose::PoseError::TooFewPersons { half: h, have, need, .. }
+            matches!(err, sarmap_body::BodyError::TooFewPersons { half: h, have, need, .. }
                 if h == half && have == min - 1 && need == min),
             "{err}"
         );
@@ -138,4 +138,29 @@ fn small_files_work_down_to_the_stated_minimum_and_fail_clearly_below_it() {
             "{err}"
         );
     }
+}
+
+/// The prior the server deploys is exactly the plain Gaussian the evaluation fits on the even-id
+/// half, so the evaluation's "gaussian prior" row is its held-out accuracy (no leak of the odd
+/// half into what is served, and no silent drift between the committed file and the fit).
+#[test]
+fn deployed_prior_is_the_fit_of_the_fitting_half() {
+    let Some(json) = data() else { return };
+    let anns = sarmap_body::parse_annotations(&json).unwrap();
+    let opts = EvalOptions::default();
+    let fit = sarmap_body::fit_split(&anns, opts.min_labelled);
+    let refit = sarmap_body::ShapeModel::fit(&fit, &opts.gaussian).unwrap();
+    let deployed = sarmap_body::GaussianCompleter::coco();
+    assert_eq!(deployed.models.len(), 1);
+    let d = &deployed.models[0];
+    assert_eq!(d.components.len(), refit.components.len());
+    for (a, b) in d.components.iter().zip(&refit.components) {
+        for (x, y) in a.mean.iter().zip(&b.mean).chain(a.cov.iter().zip(&b.cov)) {
+            assert!((x - y).abs() <= 1e-9 * (1.0 + y.abs()), "{x} vs {y}");
+        }
+    }
+    assert_eq!(
+        (d.obs_noise, d.temperature, d.upright),
+        (refit.obs_noise, refit.temperature, refit.upright)
+    );
 }

@@ -16,7 +16,7 @@ fn main() {
         });
     let json = std::fs::read_to_string(&path).unwrap();
     let t = std::time::Instant::now();
-    let report = sarmap_pose::evaluate(&json, &sarmap_pose::EvalOptions::default()).unwrap();
+    let report = sarmap_body::evaluate(&json, &sarmap_body::EvalOptions::default()).unwrap();
     if args.iter().any(|a| a == "--json") {
         println!("{}", serde_json::to_string_pretty(&report).unwrap());
     } else {

@@ -4,7 +4,7 @@ use std::collections::BTreeSet;
 
 use serde::Deserialize;
 
-use crate::{PoseError, Skeleton};
+use crate::{BodyError, Skeleton};
 
 /// One person annotation.
 #[derive(Clone, Debug, PartialEq)]
@@ -37,8 +37,8 @@ struct CocoAnn {
 
 /// Parses the `annotations` of a COCO keypoints file; annotations without keypoints are skipped,
 /// repeated ids are kept once.
-pub fn parse_annotations(json: &str) -> Result<Vec<Annotation>, PoseError> {
-    let file: CocoFile = serde_json::from_str(json).map_err(|e| PoseError::Json(e.to_string()))?;
+pub fn parse_annotations(json: &str) -> Result<Vec<Annotation>, BodyError> {
+    let file: CocoFile = serde_json::from_str(json).map_err(|e| BodyError::Json(e.to_string()))?;
     let mut seen = BTreeSet::new();
     let mut out = Vec::new();
     for a in file.annotations {
@@ -82,7 +82,7 @@ mod tests {
             serde_json::json!({"annotations": [{"id": 1, "keypoints": [1.0, 2.0]}]}).to_string();
         assert!(matches!(
             parse_annotations(&bad),
-            Err(PoseError::KeypointArrayLength { id: 1, len: 2 })
+            Err(BodyError::KeypointArrayLength { id: 1, len: 2 })
         ));
     }
 }
