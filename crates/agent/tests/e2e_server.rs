@@ -128,6 +128,8 @@ async fn folder_of_frames_to_victim_over_http() {
     // is about where the person lands, not about the latency budget.
     cfg.fusion.tracker.reorder_window_s = 2.0;
     assert!(!cfg.demo.enabled);
+    // This test reads the map only; crew access is tested in the server crate.
+    cfg.auth.anonymous_viewer = true;
     let server = Server::start(cfg).await.unwrap();
 
     let frames = dir.path().join("frames");

@@ -104,8 +104,14 @@ pub struct HttpConfig {
     pub bind: String,
     /// Folder served at `/` (the browser UI).
     pub web_root: PathBuf,
-    /// Allow cross-origin requests from any origin (a UI served elsewhere).
+    /// Allow cross-origin requests from any origin (a UI served elsewhere). Such a UI
+    /// authenticates with a bearer token: the session cookie is never sent cross-site.
     pub cors_any_origin: bool,
+    /// Origins (`scheme://host[:port]`) accepted besides the server's own on writes, the login
+    /// and the live push (e.g. the address of a reverse proxy in front of the server).
+    pub allowed_origins: Vec<String>,
+    /// Largest request body, bytes (413 beyond).
+    pub max_body_bytes: usize,
 }
 
 impl Default for HttpConfig {
@@ -114,6 +120,8 @@ impl Default for HttpConfig {
             bind: "127.0.0.1:8080".into(),
             web_root: PathBuf::from("web"),
             cors_any_origin: false,
+            allowed_origins: vec![],
+            max_body_bytes: 64 * 1024,
         }
     }
 }
@@ -227,6 +235,8 @@ pub struct ServerConfig {
     /// Rerun view / `.rrd` recording (off by default; see `sarmap_rerun::RerunConfig`).
     #[serde(default)]
     pub rerun: sarmap_rerun::RerunConfig,
+    /// Crew access on HTTP (roles, tokens, sessions, rate limits).
+    pub auth: crate::auth::AuthConfig,
 }
 
 impl Default for ServerConfig {
@@ -242,6 +252,7 @@ impl Default for ServerConfig {
             fusion: sarmap_fusion::FusionConfig::default(),
             demo: DemoConfig::default(),
             rerun: sarmap_rerun::RerunConfig::default(),
+            auth: crate::auth::AuthConfig::default(),
         }
     }
 }
@@ -378,6 +389,27 @@ impl ServerConfig {
                 reason: "must be an IP:port socket address",
             });
         }
+        for o in &self.http.allowed_origins {
+            if !is_origin(o) {
+                return Err(ConfigError::Invalid {
+                    key: "http.allowed_origins",
+                    value: o.clone(),
+                    reason: "must be an origin: http:// or https://, a host, an optional port, no path",
+                });
+            }
+        }
+        if self.http.max_body_bytes < 1024 {
+            return Err(ConfigError::Invalid {
+                key: "http.max_body_bytes",
+                value: self.http.max_body_bytes.to_string(),
+                reason: "must be at least 1024",
+            });
+        }
+        self.auth.check().map_err(|e| ConfigError::Invalid {
+            key: e.key,
+            value: e.value,
+            reason: e.reason,
+        })?;
         if self.demo.enabled && !sarmap_sim::BUILTIN.contains(&self.demo.scenario.as_str()) {
             return Err(ConfigError::Invalid {
                 key: "demo.scenario",
@@ -388,4 +420,18 @@ impl ServerConfig {
         sarmap_fusion::Fusion::new(crate::fusion_config(self))?;
         Ok(())
     }
+}
+
+/// Whether `s` is a serialised origin as browsers send it (`Origin` header).
+fn is_origin(s: &str) -> bool {
+    let Some(rest) = s
+        .strip_prefix("http://")
+        .or_else(|| s.strip_prefix("https://"))
+    else {
+        return false;
+    };
+    !rest.is_empty()
+        && rest
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b"-.:[]".contains(&b))
 }

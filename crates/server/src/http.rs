@@ -1,10 +1,12 @@
 //! The HTTP API (axum): REST under `/api/v1`, live push over WebSocket and SSE, `/healthz`,
 //! Prometheus `/metrics`, and the browser UI's static files at `/`.
 
+use crate::auth::{AUTHOR_MAX_BYTES, COOKIE, NOTE_MAX_BYTES, Principal, Refusal, Role};
 use crate::{ActionError, LiveMessage, Shared};
 use axum::extract::ws::{Message as WsMessage, WebSocket, WebSocketUpgrade};
-use axum::extract::{Path, Query, State};
-use axum::http::{StatusCode, header};
+use axum::extract::{ConnectInfo, DefaultBodyLimit, Path, Query, Request, State};
+use axum::http::{HeaderMap, HeaderValue, Method, StatusCode, header};
+use axum::middleware::Next;
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
@@ -13,6 +15,7 @@ use sarmap_fusion::{CrewAction, CrewActionKind};
 use sarmap_protocol::{GeoPoint, Priority, Victim};
 use sarmap_store::RecordStats;
 use serde::{Deserialize, Serialize};
+use std::net::{IpAddr, Ipv4Addr, SocketAddr};
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use tokio::sync::broadcast;
@@ -36,13 +39,25 @@ pub fn router(shared: AppState) -> Router {
         .route("/timeline", get(timeline))
         .route("/live", get(live_ws))
         .route("/events", get(live_sse))
-        .route("/openapi.json", get(openapi));
+        .route("/openapi.json", get(openapi))
+        .route(
+            "/session",
+            get(session_get).post(session_login).delete(session_logout),
+        );
+    let body_limit = shared.cfg.http.max_body_bytes;
     let mut app = Router::new()
         .nest("/api/v1", api)
         .route("/healthz", get(healthz))
         .route("/metrics", get(metrics))
+        .route_service(
+            "/login",
+            tower_http::services::ServeFile::new(web_root.join("login.html")),
+        )
         .fallback_service(tower_http::services::ServeDir::new(web_root))
+        .layer(DefaultBodyLimit::max(body_limit))
+        .layer(axum::middleware::from_fn_with_state(shared.clone(), guard))
         .with_state(shared);
+    // Outside the guard: a CORS preflight carries no credentials and must be answered as such.
     if cors {
         app = app.layer(tower_http::cors::CorsLayer::permissive());
     }
@@ -54,6 +69,9 @@ pub fn router(shared: AppState) -> Router {
 pub struct ApiError {
     #[serde(skip)]
     status: StatusCode,
+    /// Label of the refusal in `sarmap_http_refused_total`.
+    #[serde(skip)]
+    reason: Option<&'static str>,
     /// What went wrong.
     pub error: String,
 }
@@ -62,14 +80,32 @@ impl ApiError {
     fn new(status: StatusCode, error: impl Into<String>) -> Self {
         ApiError {
             status,
+            reason: None,
+            error: error.into(),
+        }
+    }
+
+    fn refused(status: StatusCode, reason: &'static str, error: impl Into<String>) -> Self {
+        ApiError {
+            status,
+            reason: Some(reason),
             error: error.into(),
         }
     }
 }
 
+/// The reason a handler gave for a refusal, read by [`guard`] to count it.
+#[derive(Debug, Clone, Copy)]
+struct RefusalReason(&'static str);
+
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
-        (self.status, Json(self)).into_response()
+        let reason = self.reason;
+        let mut r = (self.status, Json(self)).into_response();
+        if let Some(reason) = reason {
+            r.extensions_mut().insert(RefusalReason(reason));
+        }
+        r
     }
 }
 
@@ -77,7 +113,13 @@ impl From<ActionError> for ApiError {
     fn from(e: ActionError) -> Self {
         let status = match e {
             ActionError::UnknownVictim(_) => StatusCode::NOT_FOUND,
-            ActionError::Bad(_) => StatusCode::UNPROCESSABLE_ENTITY,
+            ActionError::Bad(_) => {
+                return ApiError::refused(
+                    StatusCode::UNPROCESSABLE_ENTITY,
+                    "bad_action",
+                    e.to_string(),
+                );
+            }
             ActionError::Store(_) => StatusCode::INTERNAL_SERVER_ERROR,
             ActionError::Closed => StatusCode::SERVICE_UNAVAILABLE,
         };
@@ -197,14 +239,40 @@ pub struct ActionRequest {
     /// For `note`: the text (replaces the previous note; empty clears it).
     #[serde(default)]
     pub text: Option<String>,
-    /// Call sign of the crew member (default `crew`).
+    /// Call sign of the crew member (default `crew`; at most 64 bytes, no control characters).
     #[serde(default)]
     pub author: Option<String>,
 }
 
+/// Refuses a string a crew sent that is longer than `max` bytes or, for one-line fields,
+/// holds control characters (422): the record keeps every action for good.
+fn bounded(field: &str, v: &str, max: usize, one_line: bool) -> Result<(), ApiError> {
+    if v.len() > max {
+        return Err(ApiError::refused(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "field_too_long",
+            format!("`{field}` is {} bytes; at most {max}", v.len()),
+        ));
+    }
+    if one_line && v.chars().any(char::is_control) {
+        return Err(ApiError::refused(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "bad_field",
+            format!("`{field}` holds control characters"),
+        ));
+    }
+    Ok(())
+}
+
 impl ActionRequest {
     fn into_action(self, victim: u64) -> Result<CrewAction, ApiError> {
-        let bad = |m: &str| ApiError::new(StatusCode::UNPROCESSABLE_ENTITY, m);
+        if let Some(a) = &self.author {
+            bounded("author", a, AUTHOR_MAX_BYTES, true)?;
+        }
+        if let Some(t) = &self.text {
+            bounded("text", t, NOTE_MAX_BYTES, false)?;
+        }
+        let bad = |m: &str| ApiError::refused(StatusCode::UNPROCESSABLE_ENTITY, "bad_action", m);
         let kind = match self.action.as_str() {
             "confirm" => CrewActionKind::Confirm,
             "rescued" => CrewActionKind::Rescued,
@@ -215,8 +283,10 @@ impl ActionRequest {
             })?),
             "note" => CrewActionKind::Note(self.text.ok_or_else(|| bad("`note` needs \"text\""))?),
             other => {
+                // Bounded echo: the answer must not hand a huge string back.
+                let shown: String = other.chars().take(32).collect();
                 return Err(bad(&format!(
-                    "unknown action {other:?}: confirm | rescued | false_alarm | reopen | priority | note"
+                    "unknown action {shown:?}: confirm | rescued | false_alarm | reopen | priority | note"
                 )));
             }
         };
@@ -229,15 +299,28 @@ impl ActionRequest {
     }
 }
 
-#[utoipa::path(post, path = "/api/v1/victims/{id}/actions", tag = "crew", params(("id" = u64, Path, description = "Victim id")), request_body = ActionRequest, responses((status = 200, description = "Recorded in the mission record and applied; the updated victim", body = crate::openapi::VictimDoc), (status = 400, description = "Body is not JSON of this shape", body = ApiError), (status = 404, description = "No such victim", body = ApiError), (status = 422, description = "Invalid action", body = ApiError)))]
+#[utoipa::path(post, path = "/api/v1/victims/{id}/actions", tag = "crew", params(("id" = u64, Path, description = "Victim id")), request_body = ActionRequest, responses((status = 200, description = "Recorded in the mission record and applied; the updated victim", body = crate::openapi::VictimDoc), (status = 400, description = "Body is not JSON of this shape", body = ApiError), (status = 404, description = "No such victim", body = ApiError), (status = 413, description = "Body larger than `http.max_body_bytes`", body = ApiError), (status = 422, description = "Invalid action, or a field beyond its bound (author 64 bytes, text 2000 bytes)", body = ApiError)))]
 pub(crate) async fn action(
     State(s): State<AppState>,
     Path(id): Path<u64>,
     body: Result<Json<ActionRequest>, axum::extract::rejection::JsonRejection>,
 ) -> Result<Json<Victim>, ApiError> {
-    let Json(req) = body.map_err(|e| ApiError::new(StatusCode::BAD_REQUEST, e.body_text()))?;
+    let Json(req) = body.map_err(json_rejection)?;
     let a = req.into_action(id)?;
     Ok(Json(s.crew_action(a).await?))
+}
+
+/// A JSON body refused by the extractor: 413 beyond the body limit, else 400.
+fn json_rejection(e: axum::extract::rejection::JsonRejection) -> ApiError {
+    if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
+        ApiError::refused(
+            StatusCode::PAYLOAD_TOO_LARGE,
+            "body_too_large",
+            "request body larger than http.max_body_bytes",
+        )
+    } else {
+        ApiError::refused(StatusCode::BAD_REQUEST, "bad_json", e.body_text())
+    }
 }
 
 #[utoipa::path(get, path = "/api/v1/terrain", tag = "map", responses((status = 200, description = "Terrain elevation grid", body = crate::openapi::TerrainSnapshotDoc), (status = 404, description = "No terrain mapped yet", body = ApiError)))]
@@ -442,6 +525,7 @@ pub(crate) async fn metrics(State(s): State<AppState>) -> impl IntoResponse {
     let mut body = s.metrics.render();
     // Formatted under the lock: a clone would copy every robot's counters per scrape.
     crate::metrics::render_fusion(&mut body, s.fusion().counters());
+    s.auth.render_metrics(&mut body);
     (
         [(
             header::CONTENT_TYPE,
@@ -453,4 +537,381 @@ pub(crate) async fn metrics(State(s): State<AppState>) -> impl IntoResponse {
 
 pub(crate) async fn openapi() -> impl IntoResponse {
     Json(crate::openapi::document())
+}
+
+/// What a request needs to pass [`guard`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Need {
+    /// Nothing: `/healthz`, the UI's files, the login page, the OpenAPI document, preflights.
+    Open,
+    /// `POST /api/v1/session`: a token in the body, the Origin rule, the failure budget.
+    Login,
+    /// `GET /api/v1/session`: says who the caller is.
+    Whoami,
+    /// `DELETE /api/v1/session`: any principal.
+    Logout,
+    /// A viewer (or `auth.anonymous_viewer`).
+    Read,
+    /// A viewer and the Origin rule (WebSocket upgrade, SSE).
+    Live,
+    /// An operator, the Origin rule, the write budget.
+    Write,
+}
+
+fn need(method: &Method, path: &str) -> Need {
+    if method == Method::OPTIONS {
+        return Need::Open;
+    }
+    if path == "/api/v1/session" {
+        return match *method {
+            Method::POST => Need::Login,
+            Method::DELETE => Need::Logout,
+            _ => Need::Whoami,
+        };
+    }
+    if method != Method::GET && method != Method::HEAD {
+        return Need::Write;
+    }
+    if path == "/api/v1/live" || path == "/api/v1/events" {
+        return Need::Live;
+    }
+    if (path.starts_with("/api/") && path != "/api/v1/openapi.json") || path == "/metrics" {
+        return Need::Read;
+    }
+    Need::Open
+}
+
+/// The client's address, put on every request by [`guard`].
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct ClientAddr(IpAddr);
+
+/// Who the request acts as (`None`: no credentials), put on every request by [`guard`].
+#[derive(Debug, Clone)]
+pub(crate) struct Caller(Option<Principal>);
+
+fn cookie_value<'a>(h: &'a HeaderMap, name: &str) -> Option<&'a str> {
+    h.get_all(header::COOKIE)
+        .iter()
+        .filter_map(|v| v.to_str().ok())
+        .flat_map(|v| v.split(';'))
+        .filter_map(|kv| kv.trim().split_once('='))
+        .find(|(k, _)| *k == name)
+        .map(|(_, v)| v)
+}
+
+fn unauthorized(reason: &'static str, msg: impl Into<String>) -> ApiError {
+    ApiError::refused(StatusCode::UNAUTHORIZED, reason, msg)
+}
+
+/// The principal of the request's credentials: a bearer token, else the session cookie.
+fn credentials(s: &Shared, h: &HeaderMap, client: IpAddr) -> Result<Option<Principal>, ApiError> {
+    if let Some(v) = h.get(header::AUTHORIZATION) {
+        let v = v.to_str().unwrap_or("");
+        let Some(token) = v
+            .strip_prefix("Bearer ")
+            .or_else(|| v.strip_prefix("bearer "))
+        else {
+            s.auth.failed(client);
+            return Err(unauthorized(
+                "bad_credentials",
+                "Authorization must be `Bearer <token>`",
+            ));
+        };
+        return match s.auth.authenticate_bearer(client, token.trim()) {
+            Ok(p) => Ok(Some(p)),
+            Err(Refusal::RateLimited) => Err(ApiError::refused(
+                StatusCode::TOO_MANY_REQUESTS,
+                "rate_limited_auth",
+                "too many failed authentications from this address; wait a minute",
+            )),
+            Err(Refusal::BadToken) => Err(unauthorized("bad_token", "unknown token")),
+        };
+    }
+    if let Some(id) = cookie_value(h, COOKIE) {
+        return match s.auth.session(id) {
+            Some(p) => Ok(Some(p)),
+            None => Err(unauthorized(
+                "session_expired",
+                "session expired or unknown (the server may have restarted): open the login link again",
+            )),
+        };
+    }
+    Ok(None)
+}
+
+/// The Origin rule: a browser's request that changes something, logs in or opens the live
+/// push must come from this server's own origin or one in `http.allowed_origins`. Requests
+/// without `Origin` are not from a browser page (browsers send it on all of these), except a
+/// cookie write, which must name its origin. With `http.cors_any_origin` a bearer-token request
+/// may come from any origin: a foreign page cannot hold the token, and never gets the cookie.
+fn check_origin(s: &Shared, req: &Request, need: Need) -> Result<(), ApiError> {
+    let h = req.headers();
+    let bearer = h.contains_key(header::AUTHORIZATION);
+    let Some(origin) = h.get(header::ORIGIN) else {
+        let cookie_write = matches!(need, Need::Write | Need::Logout)
+            && !bearer
+            && cookie_value(h, COOKIE).is_some();
+        if cookie_write {
+            return Err(ApiError::refused(
+                StatusCode::FORBIDDEN,
+                "missing_origin",
+                "a write with the session cookie must carry an Origin header",
+            ));
+        }
+        return Ok(());
+    };
+    if bearer && s.cfg.http.cors_any_origin {
+        return Ok(());
+    }
+    let origin = origin.to_str().unwrap_or("");
+    let host = h
+        .get(header::HOST)
+        .and_then(|v| v.to_str().ok())
+        .or_else(|| req.uri().authority().map(|a| a.as_str()))
+        .unwrap_or("");
+    let own = !host.is_empty()
+        && (origin.strip_prefix("http://") == Some(host)
+            || origin.strip_prefix("https://") == Some(host));
+    if own || s.cfg.http.allowed_origins.iter().any(|a| a == origin) {
+        return Ok(());
+    }
+    let shown: String = origin.chars().take(100).collect();
+    Err(ApiError::refused(
+        StatusCode::FORBIDDEN,
+        "bad_origin",
+        format!("origin {shown:?} is neither this server's nor in http.allowed_origins"),
+    ))
+}
+
+/// Admits a request or says why not; on admission the caller is put on the request.
+fn admit(s: &Shared, req: &mut Request, client: IpAddr, need: Need) -> Result<(), ApiError> {
+    req.extensions_mut().insert(ClientAddr(client));
+    if need == Need::Open {
+        req.extensions_mut().insert(Caller(None));
+        return Ok(());
+    }
+    if matches!(need, Need::Login | Need::Live | Need::Write | Need::Logout) {
+        check_origin(s, req, need)?;
+    }
+    if need == Need::Login {
+        // The token is in the body: the handler checks it and the failure budget.
+        req.extensions_mut().insert(Caller(None));
+        return Ok(());
+    }
+    let who = credentials(s, req.headers(), client)?;
+    let anonymous = s.auth.cfg.anonymous_viewer;
+    let missing = || {
+        unauthorized(
+            "no_credentials",
+            "sign in: open the login link, or send `Authorization: Bearer <token>`",
+        )
+    };
+    match need {
+        Need::Read | Need::Live if who.is_none() && !anonymous => return Err(missing()),
+        Need::Logout if who.is_none() => return Err(missing()),
+        Need::Write => {
+            let Some(p) = &who else {
+                return Err(missing());
+            };
+            if p.role < Role::Operator {
+                return Err(ApiError::refused(
+                    StatusCode::FORBIDDEN,
+                    "forbidden_role",
+                    format!(
+                        "`{}` is a {}: writing needs an operator",
+                        p.name,
+                        p.role.as_str()
+                    ),
+                ));
+            }
+            if !s.auth.take_write(&p.name) {
+                return Err(ApiError::refused(
+                    StatusCode::TOO_MANY_REQUESTS,
+                    "rate_limited_writes",
+                    format!(
+                        "`{}` used its {} writes per minute (auth.writes_per_minute); wait",
+                        p.name, s.auth.cfg.writes_per_minute
+                    ),
+                ));
+            }
+        }
+        _ => {}
+    }
+    req.extensions_mut().insert(Caller(who));
+    Ok(())
+}
+
+/// The Content-Security-Policy of every response. Scripts only from the server's own files
+/// (the UI has no inline script); inline *styles* are allowed because the UI colours markers
+/// and rows per status in `style` attributes; `data:` images for the terrain layer.
+const CSP: &str = "default-src 'self'; script-src 'self'; style-src 'self' 'unsafe-inline'; img-src 'self' data:; connect-src 'self'; object-src 'none'; base-uri 'none'; form-action 'self'; frame-ancestors 'none'";
+
+/// Crew access for every request: admits it or refuses it, then counts any refusal (also the
+/// handlers' 413 and 422), gives every 4xx a JSON `{"error"}` body, and sets the security
+/// headers on every response.
+async fn guard(State(s): State<AppState>, mut req: Request, next: Next) -> Response {
+    let client = req
+        .extensions()
+        .get::<ConnectInfo<SocketAddr>>()
+        .map(|c| c.0.ip())
+        .unwrap_or(IpAddr::V4(Ipv4Addr::UNSPECIFIED));
+    let path = req.uri().path().to_string();
+    let need = need(req.method(), &path);
+    let mut resp = match admit(&s, &mut req, client, need) {
+        Ok(()) => next.run(req).await,
+        Err(e) => e.into_response(),
+    };
+    let status = resp.status();
+    let json = resp
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|v| v.starts_with("application/json"));
+    if status.is_client_error() && !json {
+        // Refusals from outside the handlers (axum's own 405, 415, the static files' 404)
+        // get the API's error shape too.
+        let reason = resp.extensions().get::<RefusalReason>().copied();
+        let (_, body) = resp.into_parts();
+        let text = axum::body::to_bytes(body, 4096)
+            .await
+            .map(|b| String::from_utf8_lossy(&b).trim().to_string())
+            .unwrap_or_default();
+        let text = if text.is_empty() {
+            status.canonical_reason().unwrap_or("refused").to_string()
+        } else {
+            text
+        };
+        let mut e = ApiError::new(status, text);
+        e.reason = reason.map(|r| r.0);
+        resp = e.into_response();
+    }
+    if matches!(status.as_u16(), 401 | 403 | 413 | 422 | 429) {
+        let reason = resp
+            .extensions()
+            .get::<RefusalReason>()
+            .map(|r| r.0)
+            .unwrap_or(match status.as_u16() {
+                401 => "unauthorized",
+                403 => "forbidden",
+                413 => "body_too_large",
+                422 => "unprocessable",
+                _ => "rate_limited",
+            });
+        s.auth.refused(status.as_u16(), reason, client, &path);
+    }
+    let h = resp.headers_mut();
+    if status == StatusCode::UNAUTHORIZED {
+        h.insert(
+            header::WWW_AUTHENTICATE,
+            HeaderValue::from_static("Bearer realm=\"sarmap\""),
+        );
+    }
+    h.insert(
+        header::CONTENT_SECURITY_POLICY,
+        HeaderValue::from_static(CSP),
+    );
+    h.insert(
+        header::X_CONTENT_TYPE_OPTIONS,
+        HeaderValue::from_static("nosniff"),
+    );
+    h.insert(header::X_FRAME_OPTIONS, HeaderValue::from_static("DENY"));
+    h.insert(
+        header::REFERRER_POLICY,
+        HeaderValue::from_static("no-referrer"),
+    );
+    if path.starts_with("/api/") && !h.contains_key(header::CACHE_CONTROL) {
+        h.insert(header::CACHE_CONTROL, HeaderValue::from_static("no-store"));
+    }
+    resp
+}
+
+/// `POST /api/v1/session` body.
+#[derive(Debug, Deserialize, utoipa::ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct LoginRequest {
+    /// The token (the login link carries it after `#token=`).
+    pub token: String,
+}
+
+/// Who the caller is.
+#[derive(Debug, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct SessionInfo {
+    /// Token name (`operator` for the operator token file's token; `anonymous` without one).
+    pub name: String,
+    /// `viewer` or `operator`.
+    pub role: Role,
+    /// `cookie`, `bearer` or `anonymous`.
+    pub via: String,
+}
+
+impl SessionInfo {
+    fn of(p: &Principal) -> Self {
+        SessionInfo {
+            name: p.name.clone(),
+            role: p.role,
+            via: if p.via_cookie { "cookie" } else { "bearer" }.into(),
+        }
+    }
+}
+
+#[utoipa::path(get, path = "/api/v1/session", tag = "access", responses((status = 200, description = "Who the caller is", body = SessionInfo), (status = 401, description = "Not signed in, or the session expired", body = ApiError)))]
+pub(crate) async fn session_get(
+    State(s): State<AppState>,
+    axum::Extension(Caller(who)): axum::Extension<Caller>,
+) -> Result<Json<SessionInfo>, ApiError> {
+    match who {
+        Some(p) => Ok(Json(SessionInfo::of(&p))),
+        None if s.auth.cfg.anonymous_viewer => Ok(Json(SessionInfo {
+            name: "anonymous".into(),
+            role: Role::Viewer,
+            via: "anonymous".into(),
+        })),
+        None => Err(unauthorized("no_credentials", "not signed in")),
+    }
+}
+
+#[utoipa::path(post, path = "/api/v1/session", tag = "access", request_body = LoginRequest, responses((status = 200, description = "Signed in: sets the session cookie (HttpOnly, SameSite=Strict, Path=/)", body = SessionInfo), (status = 401, description = "Unknown token", body = ApiError), (status = 403, description = "Origin not this server's", body = ApiError), (status = 429, description = "Too many failed authentications from this address", body = ApiError)))]
+pub(crate) async fn session_login(
+    State(s): State<AppState>,
+    axum::Extension(ClientAddr(client)): axum::Extension<ClientAddr>,
+    body: Result<Json<LoginRequest>, axum::extract::rejection::JsonRejection>,
+) -> Result<Response, ApiError> {
+    if !s.auth.may_try(client) {
+        return Err(ApiError::refused(
+            StatusCode::TOO_MANY_REQUESTS,
+            "rate_limited_auth",
+            "too many failed authentications from this address; wait a minute",
+        ));
+    }
+    let Json(req) = body.map_err(json_rejection)?;
+    let Some((role, name)) = s.auth.verify_token(req.token.trim()) else {
+        s.auth.failed(client);
+        return Err(unauthorized("bad_token", "unknown token"));
+    };
+    let id = s
+        .auth
+        .open_session(&name)
+        .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?;
+    let cookie = HeaderValue::from_str(&s.auth.cookie(&id))
+        .map_err(|e| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?;
+    let info = SessionInfo {
+        name,
+        role,
+        via: "cookie".into(),
+    };
+    Ok(([(header::SET_COOKIE, cookie)], Json(info)).into_response())
+}
+
+#[utoipa::path(delete, path = "/api/v1/session", tag = "access", responses((status = 200, description = "Signed out: the session ends and its cookie is cleared"), (status = 401, description = "Not signed in", body = ApiError)))]
+pub(crate) async fn session_logout(State(s): State<AppState>, headers: HeaderMap) -> Response {
+    if let Some(id) = cookie_value(&headers, COOKIE) {
+        s.auth.close_session(id);
+    }
+    let clear = HeaderValue::from_str(&s.auth.clear_cookie())
+        .unwrap_or_else(|_| HeaderValue::from_static("sarmap_session=; Max-Age=0; Path=/"));
+    (
+        [(header::SET_COOKIE, clear)],
+        Json(serde_json::json!({"signed_out": true})),
+    )
+        .into_response()
 }

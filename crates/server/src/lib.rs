@@ -11,6 +11,7 @@
 //! and SSE go out at a bounded rate from a separate task, so a slow network or client never
 //! slows ingest.
 
+pub mod auth;
 pub mod config;
 pub mod demo;
 pub mod geojson;
@@ -66,6 +67,9 @@ pub enum ServerError {
     /// The demo mission could not be built.
     #[error("demo mission: {0}")]
     Demo(String),
+    /// Crew access could not be set up (the operator token file).
+    #[error(transparent)]
+    Auth(#[from] auth::AuthError),
 }
 
 /// Why a crew action was refused (mapped to HTTP status codes by [`http`]).
@@ -121,6 +125,8 @@ pub struct Shared {
     pub started_ns: i64,
     /// Entries replayed from the record at start.
     pub replayed: u64,
+    /// Crew access: tokens, sessions, rate limits, refusal counts.
+    pub auth: auth::Auth,
 }
 
 impl Shared {
@@ -624,6 +630,7 @@ pub struct Server {
     pub shared: Arc<Shared>,
     /// The Zenoh session (the demo publisher and tests may reuse it).
     pub session: sarmap_bus::zenoh::Session,
+    operator_token: Option<auth::OperatorToken>,
     shutdown: watch::Sender<bool>,
     tasks: Vec<JoinHandle<()>>,
 }
@@ -633,6 +640,18 @@ impl Server {
     pub async fn start(mut cfg: ServerConfig) -> Result<Server, ServerError> {
         cfg.check()?;
         cfg = effective_config(&cfg)?;
+        // Before anything heavy: a token file that cannot be read or made stops the start.
+        let (auth, operator_token) = auth::Auth::start(&cfg.auth, &cfg.store.path)?;
+        match &operator_token {
+            auth::OperatorToken::Created(_) => tracing::info!(
+                file = %auth.operator_token_path.display(),
+                "operator token created (mode 0600)"
+            ),
+            auth::OperatorToken::Existing => tracing::info!(
+                file = %auth.operator_token_path.display(),
+                "operator token kept from an earlier start"
+            ),
+        }
         let demo_run = if cfg.demo.enabled {
             let c = cfg.clone();
             let run = tokio::task::spawn_blocking(move || demo::generate(&c))
@@ -686,6 +705,7 @@ impl Server {
             queue: Mutex::new(None),
             started_ns: sarmap_bus::now_ns(),
             replayed,
+            auth,
         });
 
         let session = sarmap_bus::open(&cfg.zenoh).await?;
@@ -744,11 +764,15 @@ impl Server {
         let app = http::router(shared.clone());
         let mut srx = shutdown_rx.clone();
         tasks.push(tokio::spawn(async move {
-            let r = axum::serve(listener, app)
-                .with_graceful_shutdown(async move {
-                    stopped(&mut srx).await;
-                })
-                .await;
+            // The client address keys the failed-authentication budget.
+            let r = axum::serve(
+                listener,
+                app.into_make_service_with_connect_info::<SocketAddr>(),
+            )
+            .with_graceful_shutdown(async move {
+                stopped(&mut srx).await;
+            })
+            .await;
             if let Err(e) = r {
                 tracing::error!("HTTP server stopped: {e}");
             }
@@ -782,9 +806,24 @@ impl Server {
             http_addr,
             shared,
             session,
+            operator_token: Some(operator_token),
             shutdown,
             tasks,
         })
+    }
+
+    /// The operator token if this start created it (`None` on later starts and after the first
+    /// call): the one time the secret is handed out, for the console's login link.
+    pub fn take_new_operator_token(&mut self) -> Option<String> {
+        match self.operator_token.take() {
+            Some(auth::OperatorToken::Created(t)) => Some(t),
+            _ => None,
+        }
+    }
+
+    /// Where the operator token is kept.
+    pub fn operator_token_path(&self) -> &std::path::Path {
+        &self.shared.auth.operator_token_path
     }
 
     /// Stops every task (the record is already durable; nothing is flushed here).

@@ -60,13 +60,19 @@ protocol_schema!(GeoJsonDoc, "FeatureCollection");
         crate::http::live_sse,
         crate::http::healthz,
         crate::http::metrics,
+        crate::http::session_get,
+        crate::http::session_login,
+        crate::http::session_logout,
     ),
     components(schemas(
         crate::http::ActionRequest,
         crate::http::ApiError,
         crate::http::MissionInfo,
         crate::http::VictimDetail,
-        crate::http::TrackPoint
+        crate::http::TrackPoint,
+        crate::http::LoginRequest,
+        crate::http::SessionInfo,
+        crate::auth::Role
     ))
 )]
 struct Doc;
@@ -126,5 +132,71 @@ pub fn document() -> Value {
         }
     }
     rewrite_refs(&mut doc);
+    add_security(&mut doc);
     doc
+}
+
+/// Paths that need no credentials (docs/server.md, "Crew access").
+const OPEN: [&str; 3] = ["/healthz", "/api/v1/openapi.json", "/api/v1/session"];
+
+/// The security schemes (bearer token, session cookie), and on every guarded operation its
+/// requirement and the refusals every one of them can answer (401, 403, 429).
+fn add_security(doc: &mut Value) {
+    let refusal = |d: &str| {
+        serde_json::json!({
+            "description": d,
+            "content": {"application/json": {"schema": {"$ref": "#/components/schemas/ApiError"}}}
+        })
+    };
+    if let Some(Value::Object(comp)) = doc.pointer_mut("/components") {
+        comp.insert(
+            "securitySchemes".into(),
+            serde_json::json!({
+                "bearer": {"type": "http", "scheme": "bearer", "description": "A viewer or operator token (the operator token file, or `[[auth.tokens]]`)"},
+                "session": {"type": "apiKey", "in": "cookie", "name": crate::auth::COOKIE, "description": "Browser session opened by POST /api/v1/session (the login link)"}
+            }),
+        );
+    }
+    let Some(Value::Object(paths)) = doc.pointer_mut("/paths") else {
+        return;
+    };
+    for (path, item) in paths.iter_mut() {
+        let Value::Object(ops) = item else { continue };
+        for (method, op) in ops.iter_mut() {
+            let Value::Object(op) = op else { continue };
+            let write = method != "get" && method != "head";
+            if OPEN.contains(&path.as_str()) && !(path == "/api/v1/session" && method == "delete") {
+                if path == "/api/v1/session" {
+                    op.insert("security".into(), serde_json::json!([]));
+                }
+                continue;
+            }
+            op.insert(
+                "security".into(),
+                serde_json::json!([{"bearer": []}, {"session": []}]),
+            );
+            let Some(Value::Object(responses)) = op.get_mut("responses") else {
+                continue;
+            };
+            responses.entry("401").or_insert_with(|| {
+                refusal("No credentials (unless `auth.anonymous_viewer`), an unknown token, or an expired session")
+            });
+            if write || path.ends_with("/live") || path.ends_with("/events") {
+                responses.entry("403").or_insert_with(|| {
+                    refusal(if write {
+                        "Needs an operator, or the Origin is neither this server's nor in `http.allowed_origins`"
+                    } else {
+                        "Origin neither this server's nor in `http.allowed_origins`"
+                    })
+                });
+            }
+            responses.entry("429").or_insert_with(|| {
+                refusal(if write {
+                    "Too many writes for this token (`auth.writes_per_minute`) or failed authentications from this address"
+                } else {
+                    "Too many failed authentications from this address (`auth.failed_auth_per_minute`)"
+                })
+            });
+        }
+    }
 }

@@ -215,3 +215,55 @@ fn print_fusion_defaults() {
         toml::to_string(&sarmap_fusion::FusionConfig::default()).unwrap()
     );
 }
+
+#[test]
+fn auth_keys_are_checked_on_load() {
+    let p = Path::new("inline.toml");
+    let invalid = |text: &str| match ServerConfig::from_toml(text, p) {
+        Err(ConfigError::Invalid { key, .. }) => key,
+        other => panic!("{text}: {other:?}"),
+    };
+    let e = ServerConfig::from_toml("[auth]\nanonymous = true", p).unwrap_err();
+    assert!(matches!(e, ConfigError::Parse { .. }), "unknown key: {e}");
+    let e = ServerConfig::from_toml(
+        "[[auth.tokens]]\nname = \"a\"\nrole = \"admin\"\nsha256 = \"\"",
+        p,
+    )
+    .unwrap_err();
+    assert!(matches!(e, ConfigError::Parse { .. }), "unknown role: {e}");
+    let digest = "0".repeat(64);
+    let token = |name: &str, sha: &str| {
+        format!("[[auth.tokens]]\nname = \"{name}\"\nrole = \"viewer\"\nsha256 = \"{sha}\"\n")
+    };
+    assert_eq!(invalid(&token("a", "00")), "auth.tokens.sha256");
+    assert_eq!(
+        invalid(&token("a", &digest.to_uppercase().replace('0', "A"))),
+        "auth.tokens.sha256"
+    );
+    assert_eq!(invalid(&token("a b", &digest)), "auth.tokens.name");
+    let dup = token("a", &digest) + &token("a", &"1".repeat(64));
+    let e = ServerConfig::from_toml(&dup, p).unwrap_err();
+    assert!(e.to_string().contains("duplicate token name"), "{e}");
+    let dup = token("a", &digest) + &token("b", &digest);
+    let e = ServerConfig::from_toml(&dup, p).unwrap_err();
+    assert!(e.to_string().contains("duplicate token digest"), "{e}");
+    assert_eq!(
+        invalid("[auth]\nwrites_per_minute = 0"),
+        "auth.writes_per_minute"
+    );
+    assert_eq!(
+        invalid("[http]\nallowed_origins = [\"https://a.example/path\"]"),
+        "http.allowed_origins"
+    );
+    assert_eq!(
+        invalid("[http]\nmax_body_bytes = 10"),
+        "http.max_body_bytes"
+    );
+    let cfg = ServerConfig::from_toml(
+        &(String::from("[http]\nallowed_origins = [\"https://sar.example.org\"]\n")
+            + &token("medic-1", &digest)),
+        p,
+    )
+    .unwrap();
+    assert_eq!(cfg.auth.tokens[0].name, "medic-1");
+}

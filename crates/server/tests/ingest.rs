@@ -6,60 +6,7 @@ mod common;
 use common::*;
 use sarmap_bus::Publisher;
 use sarmap_protocol::{Encoding, Message};
-use sarmap_sim::realtime::{RealtimeOptions, publish_realtime};
-use sarmap_sim::{Scenario, SimRun};
 use std::time::Duration;
-
-/// The CyberZoo run (ball on a 1 m circle at 6 rpm; ground robot at 15 fps and drone at 30 fps
-/// with noise, misses and false positives), cut to `secs`, shifted to start now, with the ground
-/// robot blind (no detection frames) between 3 s and 5 s.
-fn cyberzoo_run(mission: &str, secs: f64, extra_targets: bool) -> SimRun {
-    let mut sc = Scenario::builtin("cyberzoo-1.0").unwrap();
-    sc.mission = mission.into();
-    if extra_targets {
-        let base = sc.targets[0].clone();
-        for (i, (cx, cy)) in [(1.5, 1.5), (-1.5, 1.2)].into_iter().enumerate() {
-            let mut t = base.clone();
-            t.id = format!("ball{}", i + 2);
-            t.motion = sarmap_sim::scenario::Motion::Static {
-                position: [cx, cy, 0.0],
-                yaw_deg: 0.0,
-            };
-            sc.targets.push(t);
-        }
-    }
-    let run = sc.generate(11).unwrap();
-    let mut run = run.shifted(sarmap_bus::now_ns() + 200_000_000 - run.start_ns, 0);
-    let t0 = run.start_ns;
-    let end = t0 + (secs * 1e9) as i64;
-    run.messages.retain(|(t, m)| {
-        let rel = (*t - t0) as f64 / 1e9;
-        let blind =
-            m.robot() == "ugv" && matches!(m, Message::Detections(_)) && (3.0..5.0).contains(&rel);
-        *t < end && !blind
-    });
-    run.end_ns = end;
-    run
-}
-
-async fn play(session: &sarmap_bus::zenoh::Session, mission: &str, run: &SimRun) {
-    let p = Publisher::new(session.clone(), mission, Encoding::Cbor);
-    let opts = RealtimeOptions {
-        speed: 1.0,
-        looped: false,
-        restamp_to_now: false,
-    };
-    publish_realtime(&p, run, opts).await.unwrap();
-}
-
-/// The newest capture stamp in `run`.
-fn newest(run: &SimRun) -> i64 {
-    run.messages
-        .iter()
-        .map(|(_, m)| m.stamp_ns())
-        .max()
-        .unwrap()
-}
 
 fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
@@ -399,10 +346,7 @@ async fn crew_actions_are_recorded_pushed_and_replayed() {
     let id = v["victims"][0]["id"].as_u64().unwrap();
 
     // A live client connected before the action gets the snapshot, then the change.
-    let tcp = tokio::net::TcpStream::connect(addr).await.unwrap();
-    let (mut ws, _) = tokio_tungstenite::client_async(format!("ws://{addr}/api/v1/live"), tcp)
-        .await
-        .unwrap();
+    let (mut ws, _) = live_socket(addr, &[]).await.unwrap();
     let first = ws.next().await.unwrap().unwrap().into_text().unwrap();
     let first: serde_json::Value = serde_json::from_str(&first).unwrap();
     assert_eq!(first["type"], "victims");

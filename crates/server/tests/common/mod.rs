@@ -2,9 +2,12 @@
 //! session, a minimal HTTP client.
 #![allow(dead_code, clippy::unwrap_used)]
 
-use sarmap_bus::BusConfig;
+use sarmap_bus::{BusConfig, Publisher};
+use sarmap_protocol::{Encoding, Message};
 use sarmap_server::config::{RobotConfig, RobotKind};
 use sarmap_server::{Server, ServerConfig};
+use sarmap_sim::realtime::{RealtimeOptions, publish_realtime};
+use sarmap_sim::{Scenario, SimRun};
 use std::path::Path;
 use std::time::Duration;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
@@ -42,9 +45,83 @@ pub fn config(mission: &str, zenoh_port: u16, db: &Path) -> ServerConfig {
     cfg
 }
 
-/// Starts a server.
+/// Starts a server; [`http`] then authenticates to it as its operator.
 pub async fn start(cfg: ServerConfig) -> Server {
-    Server::start(cfg).await.unwrap()
+    let server = Server::start(cfg).await.unwrap();
+    let token = std::fs::read_to_string(server.operator_token_path()).unwrap();
+    TOKENS
+        .lock()
+        .unwrap()
+        .insert(server.http_addr, token.trim().to_string());
+    server
+}
+
+/// Operator token of each test server, by HTTP address (tests in one binary run in parallel,
+/// each with its own server).
+static TOKENS: std::sync::Mutex<std::collections::BTreeMap<std::net::SocketAddr, String>> =
+    std::sync::Mutex::new(std::collections::BTreeMap::new());
+
+/// The operator token of the server at `addr` (started with [`start`]).
+pub fn operator_token(addr: std::net::SocketAddr) -> String {
+    TOKENS.lock().unwrap().get(&addr).cloned().unwrap()
+}
+
+/// An answer: status, head (lower-cased header names), body.
+pub struct Answer {
+    pub status: u16,
+    pub head: String,
+    pub body: String,
+}
+
+impl Answer {
+    /// Values of header `name` (lower case).
+    pub fn headers(&self, name: &str) -> Vec<String> {
+        self.head
+            .lines()
+            .filter_map(|l| l.split_once(':'))
+            .filter(|(k, _)| k.trim().eq_ignore_ascii_case(name))
+            .map(|(_, v)| v.trim().to_string())
+            .collect()
+    }
+}
+
+/// One HTTP/1.1 request with exactly the given extra headers (no credentials added).
+pub async fn raw(
+    addr: std::net::SocketAddr,
+    method: &str,
+    path: &str,
+    headers: &[(&str, &str)],
+    body: &str,
+) -> Answer {
+    let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
+    let extra: String = headers
+        .iter()
+        .map(|(k, v)| format!("{k}: {v}\r\n"))
+        .collect();
+    let req = format!(
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Type: application/json\r\n{extra}Content-Length: {}\r\n\r\n{body}",
+        body.len()
+    );
+    s.write_all(req.as_bytes()).await.unwrap();
+    let mut buf = Vec::new();
+    // A server refusing a large body may close before reading it all: what was answered counts.
+    let _ = s.read_to_end(&mut buf).await;
+    let text = String::from_utf8_lossy(&buf).to_string();
+    let (head, rest) = text.split_once("\r\n\r\n").unwrap();
+    let status: u16 = head.split_whitespace().nth(1).unwrap().parse().unwrap();
+    let body = if head
+        .to_ascii_lowercase()
+        .contains("transfer-encoding: chunked")
+    {
+        dechunk(rest)
+    } else {
+        rest.to_string()
+    };
+    Answer {
+        status,
+        head: head.to_string(),
+        body,
+    }
 }
 
 /// Deadline for anything the tests wait on: far beyond what a loaded machine needs, so it only
@@ -122,34 +199,24 @@ pub async fn settled(server: &Server, sent: usize, newest_stamp_ns: i64) {
     }
 }
 
-/// `GET` or `POST` over HTTP/1.1 with `Connection: close`; returns (status, body).
+/// `GET` or `POST` over HTTP/1.1 with `Connection: close`, as the server's operator (see
+/// [`start`]); returns (status, body).
 pub async fn http(
     addr: std::net::SocketAddr,
     method: &str,
     path: &str,
     body: Option<&str>,
 ) -> (u16, String) {
-    let mut s = tokio::net::TcpStream::connect(addr).await.unwrap();
-    let body = body.unwrap_or("");
-    let req = format!(
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
-        body.len()
-    );
-    s.write_all(req.as_bytes()).await.unwrap();
-    let mut buf = Vec::new();
-    s.read_to_end(&mut buf).await.unwrap();
-    let text = String::from_utf8_lossy(&buf).to_string();
-    let (head, rest) = text.split_once("\r\n\r\n").unwrap();
-    let status: u16 = head.split_whitespace().nth(1).unwrap().parse().unwrap();
-    let body = if head
-        .to_ascii_lowercase()
-        .contains("transfer-encoding: chunked")
-    {
-        dechunk(rest)
-    } else {
-        rest.to_string()
-    };
-    (status, body)
+    let bearer = format!("Bearer {}", operator_token(addr));
+    let a = raw(
+        addr,
+        method,
+        path,
+        &[("Authorization", &bearer)],
+        body.unwrap_or(""),
+    )
+    .await;
+    (a.status, a.body)
 }
 
 fn dechunk(mut s: &str) -> String {
@@ -177,4 +244,100 @@ pub fn metric(text: &str, series: &str) -> f64 {
     text.lines()
         .find_map(|l| l.strip_prefix(series).and_then(|r| r.trim().parse().ok()))
         .unwrap_or(0.0)
+}
+
+/// The CyberZoo run (ball on a 1 m circle at 6 rpm; ground robot at 15 fps and drone at 30 fps
+/// with noise, misses and false positives), cut to `secs`, shifted to start now, with the ground
+/// robot blind (no detection frames) between 3 s and 5 s.
+pub fn cyberzoo_run(mission: &str, secs: f64, extra_targets: bool) -> SimRun {
+    let mut sc = Scenario::builtin("cyberzoo-1.0").unwrap();
+    sc.mission = mission.into();
+    if extra_targets {
+        let base = sc.targets[0].clone();
+        for (i, (cx, cy)) in [(1.5, 1.5), (-1.5, 1.2)].into_iter().enumerate() {
+            let mut t = base.clone();
+            t.id = format!("ball{}", i + 2);
+            t.motion = sarmap_sim::scenario::Motion::Static {
+                position: [cx, cy, 0.0],
+                yaw_deg: 0.0,
+            };
+            sc.targets.push(t);
+        }
+    }
+    let run = sc.generate(11).unwrap();
+    let mut run = run.shifted(sarmap_bus::now_ns() + 200_000_000 - run.start_ns, 0);
+    let t0 = run.start_ns;
+    let end = t0 + (secs * 1e9) as i64;
+    run.messages.retain(|(t, m)| {
+        let rel = (*t - t0) as f64 / 1e9;
+        let blind =
+            m.robot() == "ugv" && matches!(m, Message::Detections(_)) && (3.0..5.0).contains(&rel);
+        *t < end && !blind
+    });
+    run.end_ns = end;
+    run
+}
+
+pub async fn play(session: &sarmap_bus::zenoh::Session, mission: &str, run: &SimRun) {
+    let p = Publisher::new(session.clone(), mission, Encoding::Cbor);
+    let opts = RealtimeOptions {
+        speed: 1.0,
+        looped: false,
+        restamp_to_now: false,
+    };
+    publish_realtime(&p, run, opts).await.unwrap();
+}
+
+/// The newest capture stamp in `run`.
+pub fn newest(run: &SimRun) -> i64 {
+    run.messages
+        .iter()
+        .map(|(_, m)| m.stamp_ns())
+        .max()
+        .unwrap()
+}
+
+/// Opens the live WebSocket as the server's operator with `headers` added (e.g. `Origin`);
+/// the handshake's refusal status on failure.
+pub async fn live_socket(
+    addr: std::net::SocketAddr,
+    headers: &[(&'static str, &str)],
+) -> Result<
+    (
+        tokio_tungstenite::WebSocketStream<tokio::net::TcpStream>,
+        tokio_tungstenite::tungstenite::handshake::client::Response,
+    ),
+    u16,
+> {
+    let bearer = format!("Bearer {}", operator_token(addr));
+    let mut all = vec![("authorization", bearer.as_str())];
+    all.extend_from_slice(headers);
+    live_socket_with(addr, &all).await
+}
+
+/// Opens the live WebSocket with exactly `headers` (no credentials added).
+pub async fn live_socket_with(
+    addr: std::net::SocketAddr,
+    headers: &[(&'static str, &str)],
+) -> Result<
+    (
+        tokio_tungstenite::WebSocketStream<tokio::net::TcpStream>,
+        tokio_tungstenite::tungstenite::handshake::client::Response,
+    ),
+    u16,
+> {
+    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+    let mut req = format!("ws://{addr}/api/v1/live")
+        .into_client_request()
+        .unwrap();
+    for (k, v) in headers {
+        req.headers_mut().insert(*k, v.parse().unwrap());
+    }
+    let tcp = tokio::net::TcpStream::connect(addr).await.unwrap();
+    tokio_tungstenite::client_async(req, tcp)
+        .await
+        .map_err(|e| match e {
+            tokio_tungstenite::tungstenite::Error::Http(r) => r.status().as_u16(),
+            other => panic!("websocket: {other}"),
+        })
 }
