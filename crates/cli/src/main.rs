@@ -10,6 +10,7 @@ mod record;
 mod replay;
 mod serve;
 mod sim;
+mod token;
 
 use clap::{Parser, Subcommand};
 
@@ -40,6 +41,8 @@ enum Cmd {
     Export(export::Args),
     /// Estimate drone altitude from detection frames of objects of known size.
     Altitude(altitude::Args),
+    /// Make a crew access token (viewer or operator) and its `[[auth.tokens]]` config entry.
+    Token(token::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -59,6 +62,7 @@ fn main() -> std::process::ExitCode {
         Cmd::Eval(a) => eval::run(a),
         Cmd::Export(a) => export::run(a),
         Cmd::Altitude(a) => altitude::run(a),
+        Cmd::Token(a) => token::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

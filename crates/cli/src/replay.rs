@@ -32,6 +32,10 @@ pub struct Args {
     /// `cyberzoo-foreign`: the live server's HTTP address (victims are polled there).
     #[arg(long, default_value = "127.0.0.1:8080")]
     pub http: std::net::SocketAddr,
+    /// `cyberzoo-foreign`: a viewer token for the server's HTTP API (`sarmap token`, or the
+    /// operator token file's contents).
+    #[arg(long, env = "SARMAP_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
     /// `cyberzoo-foreign`: mission id (default: the server's, from /api/v1/mission).
     #[arg(long)]
     pub mission: Option<String>,
@@ -67,6 +71,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     clip: &args.file,
                     robots: &args.robots,
                     http: args.http,
+                    token: args.token.as_deref(),
                     mission: args.mission.as_deref(),
                     poll: std::time::Duration::from_millis(args.poll_ms),
                     duration_s: args.duration,

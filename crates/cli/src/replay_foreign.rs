@@ -26,6 +26,8 @@ pub struct ForeignReplay<'a> {
     pub robots: &'a str,
     /// The server's HTTP address.
     pub http: SocketAddr,
+    /// Viewer (or operator) token for the server's HTTP API.
+    pub token: Option<&'a str>,
     /// Mission (default: the server's, from `/api/v1/mission`).
     pub mission: Option<&'a str>,
     /// Poll period of `/api/v1/victims`.
@@ -39,12 +41,15 @@ pub struct ForeignReplay<'a> {
 }
 
 /// Body of a `GET` over HTTP/1.1 (`Connection: close`; plain or chunked body).
-pub async fn http_get(addr: SocketAddr, path: &str) -> anyhow::Result<String> {
+pub async fn http_get(addr: SocketAddr, token: Option<&str>, path: &str) -> anyhow::Result<String> {
     let mut s = tokio::time::timeout(Duration::from_secs(5), tokio::net::TcpStream::connect(addr))
         .await
         .with_context(|| format!("connecting to http://{addr}: timed out"))?
         .with_context(|| format!("connecting to http://{addr}"))?;
-    let req = format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n");
+    let auth = token
+        .map(|t| format!("Authorization: Bearer {t}\r\n"))
+        .unwrap_or_default();
+    let req = format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\n{auth}Connection: close\r\n\r\n");
     s.write_all(req.as_bytes()).await?;
     let mut buf = Vec::new();
     tokio::time::timeout(Duration::from_secs(10), s.read_to_end(&mut buf))
@@ -81,9 +86,10 @@ pub async fn http_get(addr: SocketAddr, path: &str) -> anyhow::Result<String> {
 
 async fn get_json<T: serde::de::DeserializeOwned>(
     addr: SocketAddr,
+    token: Option<&str>,
     path: &str,
 ) -> anyhow::Result<T> {
-    let body = http_get(addr, path).await?;
+    let body = http_get(addr, token, path).await?;
     serde_json::from_str(&body).with_context(|| format!("GET {path}: unexpected body"))
 }
 
@@ -103,7 +109,7 @@ pub fn run(args: ForeignReplay<'_>, bus: &sarmap_bus::BusConfig) -> anyhow::Resu
         let mission = match args.mission {
             Some(m) => m.to_string(),
             None => {
-                let m: serde_json::Value = get_json(args.http, "/api/v1/mission").await?;
+                let m: serde_json::Value = get_json(args.http, args.token, "/api/v1/mission").await?;
                 m["mission"]
                     .as_str()
                     .context("/api/v1/mission has no mission")?
@@ -112,7 +118,7 @@ pub fn run(args: ForeignReplay<'_>, bus: &sarmap_bus::BusConfig) -> anyhow::Resu
         };
         // The server decides how a robot is localized by its configured kind: say so when it
         // does not know these robots as the clip's kinds.
-        let known: serde_json::Value = get_json(args.http, "/api/v1/robots").await?;
+        let known: serde_json::Value = get_json(args.http, args.token, "/api/v1/robots").await?;
         for id in &robots {
             let want = clip.robot(id).map(|r| r.kind.as_str()).unwrap_or("?");
             let have = known["robots"]
@@ -157,6 +163,7 @@ pub fn run(args: ForeignReplay<'_>, bus: &sarmap_bus::BusConfig) -> anyhow::Resu
         let stop = Arc::new(AtomicBool::new(false));
         let poller = {
             let (stop, addr, period) = (stop.clone(), args.http, args.poll);
+            let token = args.token.map(str::to_string);
             tokio::spawn(async move {
                 let mut log = DisplayLog::default();
                 let mut errors = 0u64;
@@ -164,7 +171,7 @@ pub fn run(args: ForeignReplay<'_>, bus: &sarmap_bus::BusConfig) -> anyhow::Resu
                 tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
                 while !stop.load(Ordering::Relaxed) {
                     tick.tick().await;
-                    match get_json::<VictimsSnapshot>(addr, "/api/v1/victims").await {
+                    match get_json::<VictimsSnapshot>(addr, token.as_deref(), "/api/v1/victims").await {
                         Ok(s) => log.observe(sarmap_bus::now_ns(), &s.victims, epoch_ns),
                         Err(_) => errors += 1,
                     }
@@ -186,8 +193,8 @@ pub fn run(args: ForeignReplay<'_>, bus: &sarmap_bus::BusConfig) -> anyhow::Resu
         tokio::time::sleep(Duration::from_millis(1500)).await;
         stop.store(true, Ordering::Relaxed);
         let (log, poll_errors) = poller.await.context("victim poller")?;
-        let final_map: VictimsSnapshot = get_json(args.http, "/api/v1/victims").await?;
-        let server_robots: serde_json::Value = get_json(args.http, "/api/v1/robots").await?;
+        let final_map: VictimsSnapshot = get_json(args.http, args.token, "/api/v1/victims").await?;
+        let server_robots: serde_json::Value = get_json(args.http, args.token, "/api/v1/robots").await?;
         let _ = session.close().await;
 
         let victims = final_map

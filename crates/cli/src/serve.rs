@@ -66,16 +66,40 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .build()
         .context("starting the async runtime")?;
     rt.block_on(async move {
-        let server = Server::start(cfg).await?;
+        let mut server = Server::start(cfg).await?;
         eprintln!(
             "sarmap serving mission {:?} on http://{} (victims: http://{}/api/v1/victims)",
             server.shared.cfg.mission, server.http_addr, server.http_addr
         );
+        let base = login_base(server.http_addr);
+        let file = server.operator_token_path().display().to_string();
+        // The one place the secret is shown: stdout, once, never the log (stderr).
+        match server.take_new_operator_token() {
+            Some(token) => {
+                println!("Crew login (operator; shown this once, kept in {file}):");
+                println!("  {base}/login#token={token}");
+            }
+            None => println!(
+                "Operator token kept in {file}: log in at {base}/login#token=<the token in that file>"
+            ),
+        }
+        use std::io::Write as _;
+        let _ = std::io::stdout().flush();
         wait_for_signal().await;
         tracing::info!("shutting down");
         server.shutdown().await;
         Ok(())
     })
+}
+
+/// The address a browser on this machine reaches the server at (a wildcard bind is reached on
+/// loopback).
+fn login_base(addr: std::net::SocketAddr) -> String {
+    let mut a = addr;
+    if a.ip().is_unspecified() {
+        a.set_ip(std::net::Ipv4Addr::LOCALHOST.into());
+    }
+    format!("http://{a}")
 }
 
 async fn wait_for_signal() {

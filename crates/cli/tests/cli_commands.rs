@@ -290,6 +290,7 @@ fn covered() -> BTreeMap<&'static str, (Vec<&'static str>, Vec<&'static str>)> {
                     "duration",
                     "json",
                     "out",
+                    "token",
                 ]),
             ),
         ),
@@ -326,6 +327,7 @@ fn covered() -> BTreeMap<&'static str, (Vec<&'static str>, Vec<&'static str>)> {
                 ],
             ),
         ),
+        ("token", (vec![], vec!["name", "role", "url"])),
         (
             "altitude",
             (
@@ -593,6 +595,7 @@ fn sim_and_serve_build_a_map_that_export_writes_in_every_format() {
     let db = dir.join("s1.db");
     let (zport, hport) = (port(), port());
     let addr: SocketAddr = format!("127.0.0.1:{hport}").parse().unwrap();
+    serves(addr, &db);
     let s1 = Proc::spawn(
         &[
             "--log",
@@ -823,6 +826,7 @@ fn record_captures_the_demo_mission_and_a_looping_sim() {
     server_config(&cfg, "demo2", false);
     let hport = port();
     let addr: SocketAddr = format!("127.0.0.1:{hport}").parse().unwrap();
+    serves(addr, &dir.join("s2.db"));
     let server = Proc::spawn(
         &[
             "serve",
@@ -1622,4 +1626,53 @@ fn altitude_reads_stdin_and_yaml_and_applies_pitch_and_widths() {
     ]);
     assert!(e.contains("holds no detection frames"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+// ------------------------------------------------------------------------------------------
+// token: a crew access token and its config entry.
+// ------------------------------------------------------------------------------------------
+
+#[test]
+fn token_prints_a_login_link_and_the_digest_the_server_is_configured_with() {
+    let out = Command::new(env!("CARGO_BIN_EXE_sarmap"))
+        .args(["token", "--name", "medic-1", "--role", "operator"])
+        .args(["--url", "http://10.0.0.2:8080/"])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let text = String::from_utf8(out.stdout).unwrap();
+    let token = text
+        .split("http://10.0.0.2:8080/login#token=")
+        .nth(1)
+        .unwrap_or_else(|| panic!("no login link in:\n{text}"))
+        .trim();
+    assert_eq!(token.len(), 43, "32 random bytes, base64url");
+    // The printed entry is valid config, and admits exactly this token.
+    let entry: String = text
+        .lines()
+        .filter(|l| !l.starts_with('#'))
+        .collect::<Vec<_>>()
+        .join("\n");
+    let cfg = sarmap_server::ServerConfig::from_toml(&entry, Path::new("printed")).unwrap();
+    let t = &cfg.auth.tokens[0];
+    assert_eq!((t.name.as_str(), t.role.as_str()), ("medic-1", "operator"));
+    assert_eq!(t.sha256, sarmap_server::auth::token_sha256_hex(token));
+    // Default role: viewer; a second token differs.
+    let again = Command::new(env!("CARGO_BIN_EXE_sarmap"))
+        .args(["token", "--name", "medic-2"])
+        .output()
+        .unwrap();
+    let again = String::from_utf8(again.stdout).unwrap();
+    assert!(again.contains("role = \"viewer\""), "{again}");
+    assert!(
+        again.contains("http://127.0.0.1:8080/login#token="),
+        "{again}"
+    );
+    assert!(!again.contains(token));
+    let e = fails(&["token", "--name", "x", "--role", "admin"]);
+    assert!(e.contains("expected viewer or operator"), "{e}");
+    let e = fails(&["token", "--name", "operator"]);
+    assert!(e.contains("choose another name"), "{e}");
+    let e = fails(&["token", "--name", "two words"]);
+    assert!(e.contains("[A-Za-z0-9_-]"), "{e}");
 }

@@ -92,6 +92,15 @@ fn live_replay_scores_like_the_offline_eval() {
             v.pixel_sigma, v.box_sigma_rel
         )
     };
+    // A viewer token suffices to poll the map: made with `sarmap token`, admitted by digest.
+    let made = Command::new(env!("CARGO_BIN_EXE_sarmap"))
+        .args(["token", "--name", "replay"])
+        .output()
+        .unwrap();
+    let made = String::from_utf8(made.stdout).unwrap();
+    let viewer = made.split("#token=").nth(1).unwrap().trim().to_string();
+    let entry: Vec<&str> = made.lines().filter(|l| !l.starts_with('#')).collect();
+    let entry = entry.join("\n");
     let cfg = dir.join("sarmap.toml");
     std::fs::write(
         &cfg,
@@ -111,6 +120,7 @@ listen = ["tcp/127.0.0.1:{zport}"]
 bind = "{http}"
 [store]
 path = "{db}"
+{entry}
 "#,
             db = dir.join("mission.db").display(),
             ground = n("ground"),
@@ -151,6 +161,8 @@ path = "{db}"
         &format!("tcp/127.0.0.1:{zport}"),
         "--http",
         &http.to_string(),
+        "--token",
+        &viewer,
         "--mission",
         "foreign",
         "--poll-ms",

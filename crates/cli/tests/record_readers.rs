@@ -140,6 +140,7 @@ path = "{db}"
     let mut serve = sarmap(&["serve", "--config"]);
     serve.arg(&cfg);
     let server = spawn(serve);
+    serves(addr, &db);
     wait_until("the server", 60, || http(addr, "/healthz").is_some());
     let endpoint = format!("tcp/127.0.0.1:{zport}");
     let sim = spawn(sarmap(&[
@@ -233,6 +234,7 @@ path = "{db}"
     let mut serve = sarmap(&["serve", "--config"]);
     serve.arg(&cfg);
     let server = spawn(serve);
+    serves(addr, &db);
     wait_until("the restarted server", 60, || {
         http(addr, "/healthz").is_some()
     });
@@ -320,6 +322,7 @@ fn every_export_format_works_on_the_default_demo_record() {
     ]);
     serve.arg(&db);
     let server = spawn(serve);
+    serves(addr, &db);
     wait_until("victims from the default demo", 120, || {
         http(addr, "/api/v1/victims")
             .and_then(|(_, b)| serde_json::from_str::<serde_json::Value>(&b).ok())
@@ -461,6 +464,7 @@ fn the_disaster_site_demo_loses_no_marker_sighting_as_a_duplicate() {
     let mut serve = sarmap(&["serve", "--config"]);
     serve.arg(&cfg);
     let server = spawn(serve);
+    serves(addr, &dir.join("m.db"));
     let sightings = |m: &str, robot: &str| {
         metric(
             m,
