@@ -27,6 +27,8 @@ const st = {
   // Crew actions go to the server one after another, in the order clicked, so a fast
   // "confirm, urgent, save note" cannot be applied out of order or answered with a stale victim.
   actions: Promise.resolve(),
+  // Who is signed in ({name, role, via}); null until known. Writes are offered to operators only.
+  who: null, authLost: false,
 };
 window.__sarmap = { state: st, worldToScreen, screenToWorld, render };
 
@@ -111,9 +113,39 @@ function pushTimeline() {
 
 async function getJSON(path) {
   const r = await fetch(API + path, { cache: 'no-store' });
+  if (r.status === 401) authLost((await r.json().catch(() => ({}))).error);
   if (!r.ok) throw new Error(`${path}: HTTP ${r.status}`);
   return r.json();
 }
+
+// ---------- crew access ----------
+const isOperator = () => st.who?.role === 'operator';
+const LOGIN_HINT = 'Open your login link again: `sarmap serve` prints it on the base station console, or the crew lead makes one with `sarmap token`.';
+/** The session is missing or expired: say so and stop retrying (a retry cannot fix it). */
+function authLost(why) {
+  st.authLost = true; st.who = null;
+  const m = $('authmsg');
+  m.textContent = `Not signed in${why ? ` (${why})` : ''}. ${LOGIN_HINT}`;
+  m.hidden = false;
+  renderWho(); renderConn(); renderDetail();
+}
+function renderWho() {
+  $('who').textContent = st.who ? `${st.who.name} · ${st.who.role}` : '';
+  $('signout').hidden = st.who?.via !== 'cookie';
+}
+async function whoami() {
+  try {
+    const r = await fetch(`${API}/session`, { cache: 'no-store' });
+    if (r.status === 401) { authLost((await r.json().catch(() => ({}))).error); return false; }
+    if (!r.ok) return true; // the server is there but unwell: the socket's retries show it
+    st.who = await r.json(); st.authLost = false; $('authmsg').hidden = true;
+    renderWho(); renderDetail();
+    return true;
+  } catch { return true; } // unreachable (restarting): keep retrying
+}
+$('signout').onclick = async () => {
+  try { await fetch(`${API}/session`, { method: 'DELETE' }); } finally { location.replace('/login?signed-out'); }
+};
 
 function connect() {
   const proto = location.protocol === 'https:' ? 'wss:' : 'ws:';
@@ -126,8 +158,11 @@ function connect() {
     else if (m.type === 'robots') onRobots(m.data);
     else if (m.type === 'terrain') onTerrain(m.data);
   };
-  ws.onclose = () => {
+  ws.onclose = async () => {
     st.connected = false; renderConn();
+    // A refused upgrade looks like any other close: ask who we are before retrying, and stop
+    // when the session is gone (the message says what to do).
+    if (!(await whoami())) return;
     // Back off up to 5 s: the base station may be restarting; crews should not have to reload.
     const delay = Math.min(5000, 300 * 2 ** st.retry++);
     setTimeout(connect, delay);
@@ -162,7 +197,11 @@ async function sendAction(id, body) {
     const r = await fetch(`${API}/victims/${id}/actions`, {
       method: 'POST', headers: { 'content-type': 'application/json' }, body: JSON.stringify({ author: 'crew-ui', ...body }),
     });
-    if (!r.ok) throw new Error((await r.json().catch(() => ({}))).error || `HTTP ${r.status}`);
+    if (!r.ok) {
+      const e = (await r.json().catch(() => ({}))).error || `HTTP ${r.status}`;
+      if (r.status === 401) authLost(e);
+      throw new Error(e);
+    }
     const v = await r.json();
     const i = st.victims.findIndex((x) => x.id === v.id);
     if (i >= 0) st.victims[i] = v;
@@ -439,6 +478,7 @@ function buildDetail(box, id) {
     <dl id="detinfo"></dl>
     <div class="actions">${ACTIONS.map(([cls, label]) => `<button class="${cls}">${label}</button>`).join('')}</div>
     <form class="notebox" id="noteform"><input id="note" placeholder="Note for the crew"><button>Save note</button></form>
+    <div id="viewonly" class="viewonly" hidden>View only: crew actions need an operator sign-in.</div>
     <div id="actmsg" class="msg"></div>
     <div id="detskel"></div>`;
   box.dataset.victim = id;
@@ -463,7 +503,7 @@ function renderDetail(error) {
   if (box.dataset.victim !== String(v.id)) buildDetail(box, v.id);
   const [a] = ellipse(v.covariance_xy);
   const ll = v.geodetic ? [v.geodetic.lat_deg, v.geodetic.lon_deg] : lonlat(v.position_enu[0], v.position_enu[1]);
-  const ro = !!st.scrubbed;
+  const ro = !!st.scrubbed || !isOperator();
   setHtml($('dettitle'), `V${v.id} · <span style="color:${STATUS_COLOR[v.status]}">${STATUS_WORD[v.status]}</span>`);
   setHtml($('detinfo'), `
       <dt>Position</dt><dd>E ${v.position_enu[0].toFixed(2)} m, N ${v.position_enu[1].toFixed(2)} m (±${fmtM(2 * a)} m, 2σ)</dd>
@@ -482,6 +522,10 @@ function renderDetail(error) {
     b.disabled = ro;
     if (cls === 'reopen') b.hidden = v.status === 'detected';
   });
+  // A viewer gets no write controls at all, an operator looking at the past gets them disabled.
+  box.querySelector('.actions').hidden = !isOperator();
+  $('noteform').hidden = !isOperator();
+  $('viewonly').hidden = isOperator() || !st.who;
   const note = $('note');
   note.disabled = ro; $('noteform').querySelector('button').disabled = ro;
   // The unsaved draft if there is one, else the recorded note; never under the typing finger.
@@ -493,7 +537,7 @@ function renderDetail(error) {
 function renderConn() {
   const c = $('conn');
   c.className = 'conn ' + (st.connected ? 'on' : 'off');
-  c.textContent = st.connected ? 'LIVE LINK' : 'NO LINK — retrying';
+  c.textContent = st.connected ? 'LIVE LINK' : st.authLost ? 'NOT SIGNED IN' : 'NO LINK — retrying';
 }
 
 function render() {
@@ -539,7 +583,10 @@ getJSON('/timeline').then((t) => { st.serverTimeline = t; }).catch(() => { st.se
 
 setInterval(() => { if (!st.scrubbed) renderList(); }, 5000); // keep "last seen" ages fresh
 renderConn();
-// First paint over HTTP (the socket sends the same snapshots once it is up).
-Promise.allSettled([getJSON('/victims').then(onVictims), getJSON('/robots').then(onRobots), getJSON('/terrain').then(onTerrain)]);
-loadMission();
-connect();
+whoami().then((ok) => {
+  if (!ok) return;
+  // First paint over HTTP (the socket sends the same snapshots once it is up).
+  Promise.allSettled([getJSON('/victims').then(onVictims), getJSON('/robots').then(onRobots), getJSON('/terrain').then(onTerrain)]);
+  loadMission();
+  connect();
+});

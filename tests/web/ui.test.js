@@ -3,7 +3,8 @@
 import { test, before, after } from 'node:test';
 import assert from 'node:assert/strict';
 import { spawn } from 'node:child_process';
-import { mkdtempSync, mkdirSync, rmSync } from 'node:fs';
+import { mkdtempSync, mkdirSync, rmSync, readFileSync, writeFileSync } from 'node:fs';
+import { createHash, randomBytes } from 'node:crypto';
 import { tmpdir } from 'node:os';
 import { join, resolve, dirname } from 'node:path';
 import { fileURLToPath } from 'node:url';
@@ -17,6 +18,27 @@ const WEB_ROOT = resolve(here, '../../web');
 const ARTIFACTS = resolve(here, '../artifacts');
 const tmp = mkdtempSync(join(tmpdir(), 'sarmap-web-'));
 const DB = join(tmp, 'mission.db');
+const CONFIG = join(tmp, 'sarmap.toml');
+// A viewer token, admitted by its digest as `sarmap token` would configure it.
+const VIEWER = randomBytes(32).toString('base64url');
+// The embedded demo's mission (robots, origin, demo on), plus the viewer.
+writeFileSync(CONFIG, `mission = "demo"
+origin = { lat_deg = 51.99, lon_deg = 4.375, alt_m = 43.0 }
+[[robots]]
+id = "drone"
+kind = "drone"
+[[robots]]
+id = "ugv"
+kind = "ground"
+[demo]
+enabled = true
+[[auth.tokens]]
+name = "medic-1"
+role = "viewer"
+sha256 = "${createHash('sha256').update(VIEWER).digest('hex')}"
+`);
+// The operator token: from the login link the first start prints.
+let OPERATOR = null;
 
 function freePort() {
   return new Promise((res, rej) => {
@@ -33,15 +55,24 @@ const WAIT_MS = 60000;
 const WAIT = { timeout: WAIT_MS };
 
 async function startServer() {
-  server = spawn(BIN, ['serve', '--demo', '--db', DB, '--http', `127.0.0.1:${httpPort}`,
+  server = spawn(BIN, ['serve', '--config', CONFIG, '--db', DB, '--http', `127.0.0.1:${httpPort}`,
     '--listen', `tcp/127.0.0.1:${zenohPort}`, '--web-root', WEB_ROOT], { stdio: ['ignore', 'pipe', 'pipe'] });
-  let log = '';
-  server.stdout.on('data', (d) => { log += d; });
+  let log = '', out = '';
+  server.stdout.on('data', (d) => { log += d; out += d; });
   server.stderr.on('data', (d) => { log += d; });
   const t0 = Date.now();
   while (Date.now() - t0 < WAIT_MS) {
     if (server.exitCode !== null) throw new Error(`sarmap serve exited ${server.exitCode}:\n${log}`);
-    try { const r = await fetch(`${base}/healthz`); if (r.ok) return; } catch { /* not up yet */ }
+    try {
+      const r = await fetch(`${base}/healthz`);
+      // The console line comes right after the listener is up: wait for it too.
+      if (r.ok && /login#token=|Operator token kept in/.test(out)) {
+        const link = /^\s+http:\/\/\S+\/login#token=([A-Za-z0-9_-]{43})$/m.exec(out);
+        if (link) OPERATOR = link[1];
+        else if (!OPERATOR) OPERATOR = readFileSync(join(tmp, 'sarmap-operator.token'), 'utf8').trim();
+        return;
+      }
+    } catch { /* not up yet */ }
     await new Promise((r) => setTimeout(r, 200));
   }
   throw new Error(`sarmap serve did not answer /healthz in ${WAIT_MS / 1000} s:\n${log}`);
@@ -52,19 +83,26 @@ async function stopServer(signal = 'SIGKILL') {
   server.kill(signal);
   await done;
 }
-async function api(path) { const r = await fetch(`${base}/api/v1${path}`); assert.ok(r.ok, `${path}: ${r.status}`); return r.json(); }
+async function api(path) {
+  const r = await fetch(`${base}/api/v1${path}`, { headers: { authorization: `Bearer ${OPERATOR}` } });
+  assert.ok(r.ok, `${path}: ${r.status}`); return r.json();
+}
 // Uncaught errors in the page fail the test that opened it (see closePages).
 const pageErrors = [];
 async function closePages(...pages) {
   for (const p of pages) await p.context().close();
   assert.deepEqual(pageErrors.splice(0), [], 'uncaught errors in the page');
 }
-async function newPage() {
+/** A page signed in through the login link with `token` (the operator's by default); `null`: none. */
+async function newPage(token = OPERATOR) {
   const ctx = await browser.newContext({ viewport: { width: 1024, height: 768 } }); // tablet, landscape
   ctx.setDefaultTimeout(WAIT_MS);
   const page = await ctx.newPage();
   page.on('pageerror', (e) => pageErrors.push(`${e.message}\n${e.stack}`));
-  await page.goto(base + '/');
+  if (token === null) { await page.goto(base + '/'); return page; }
+  await page.goto(`${base}/login#token=${token}`);
+  await page.waitForURL(`${base}/`, WAIT);
+  await page.waitForSelector('#who:not(:empty)', WAIT);
   return page;
 }
 
@@ -257,4 +295,58 @@ test('a tap on a marker, a row or a button counts even when a live redraw falls 
   await page.waitForSelector(`#list li[data-victim-id="${rowId}"][data-status="${next}"]`, WAIT);
   assert.equal((await api(`/victims/${rowId}`)).victim.status, next);
   await closePages(page);
+});
+
+test('the login link signs in with a strict cookie; a viewer cannot act, an operator can', async () => {
+  // No session: the page says so instead of an empty map.
+  const none = await newPage(null);
+  await none.waitForSelector('#authmsg:not([hidden])', WAIT);
+  assert.match(await none.textContent('#authmsg'), /Not signed in.*login link/);
+  assert.equal(await none.textContent('#conn'), 'NOT SIGNED IN');
+
+  const op = await newPage();
+  assert.equal(op.url(), `${base}/`, 'the token left the address bar');
+  assert.equal(await op.textContent('#who'), 'operator · operator');
+  const [cookie] = await op.context().cookies();
+  assert.equal(cookie.name, 'sarmap_session');
+  assert.equal(cookie.httpOnly, true);
+  assert.equal(cookie.sameSite, 'Strict');
+  assert.equal(cookie.path, '/');
+  assert.notEqual(cookie.value, OPERATOR, 'the cookie is a session, not the token');
+  assert.equal(await op.evaluate(() => document.cookie), '', 'scripts cannot read it');
+
+  const viewer = await newPage(VIEWER);
+  assert.equal(await viewer.textContent('#who'), 'medic-1 · viewer');
+  await viewer.waitForSelector('#list li', WAIT);
+  const id = Number(await viewer.$eval('#list li', (li) => li.dataset.victimId));
+  await viewer.click(`#list li[data-victim-id="${id}"]`);
+  await viewer.waitForSelector('#viewonly:not([hidden])', WAIT);
+  assert.equal(await viewer.isHidden('#detail .actions'), true, 'no write controls for a viewer');
+  assert.equal(await viewer.isHidden('#noteform'), true);
+  // Even a hand-made request from the viewer's page is refused by the server.
+  const refused = await viewer.evaluate(async (vid) => {
+    const r = await fetch(`/api/v1/victims/${vid}/actions`, { method: 'POST', headers: { 'content-type': 'application/json' }, body: '{"action":"false_alarm"}' });
+    return [r.status, (await r.json()).error];
+  }, id);
+  assert.equal(refused[0], 403);
+  assert.match(refused[1], /needs an operator/);
+  assert.notEqual((await api(`/victims/${id}`)).victim.status, 'false_alarm');
+
+  // The operator acts on the same victim; the viewer sees it live.
+  await op.waitForSelector(`#list li[data-victim-id="${id}"]`, WAIT);
+  await op.click(`#list li[data-victim-id="${id}"]`);
+  await op.waitForSelector('#detail .actions button.false_alarm', WAIT);
+  await op.click('#detail button.false_alarm');
+  await viewer.waitForSelector(`#list li[data-victim-id="${id}"][data-status="false_alarm"]`, WAIT);
+  assert.equal((await api(`/victims/${id}`)).victim.status, 'false_alarm');
+  await op.click('#detail button.reopen');
+  await viewer.waitForSelector(`#list li[data-victim-id="${id}"][data-status="detected"]`, WAIT);
+
+  // Sign-out ends the session: the map then says how to sign in again.
+  await viewer.click('#signout');
+  await viewer.waitForURL(/\/login\?signed-out$/, WAIT);
+  assert.match(await viewer.textContent('#loginmsg'), /Signed out/);
+  await viewer.goto(base + '/');
+  await viewer.waitForSelector('#authmsg:not([hidden])', WAIT);
+  await closePages(none, op, viewer);
 });
