@@ -456,3 +456,29 @@ async fn anonymous_viewers_read_but_never_write() {
     );
     server.shutdown().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_openapi_document_states_the_security_and_the_refusals() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = start(config("oa", free_port(), &dir.path().join("m.db"))).await;
+    let a = raw(server.http_addr, "GET", "/api/v1/openapi.json", &[], "").await;
+    assert_eq!(a.status, 200, "open without credentials");
+    let doc: serde_json::Value = serde_json::from_str(&a.body).unwrap();
+    let schemes = &doc["components"]["securitySchemes"];
+    assert_eq!(schemes["bearer"]["scheme"], "bearer");
+    assert_eq!(schemes["session"]["in"], "cookie");
+    let post = &doc["paths"]["/api/v1/victims/{id}/actions"]["post"];
+    for code in ["401", "403", "413", "422", "429"] {
+        assert!(post["responses"][code].is_object(), "{code}: {post}");
+    }
+    assert!(post["security"].is_array());
+    let get = &doc["paths"]["/api/v1/victims"]["get"];
+    assert!(get["responses"]["401"].is_object() && get["responses"]["429"].is_object());
+    assert!(
+        get["responses"]["403"].is_null(),
+        "a read has no Origin rule"
+    );
+    assert!(doc["paths"]["/healthz"]["get"]["security"].is_null());
+    assert!(doc["paths"]["/api/v1/session"]["post"].is_object());
+    server.shutdown().await;
+}
