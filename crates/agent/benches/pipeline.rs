@@ -11,9 +11,9 @@ mod common;
 
 use std::time::Instant;
 
-use sarmap_agent::decode::DecodeConfig;
-use sarmap_agent::model::{Model, ModelConfig};
-use sarmap_agent::pipeline::{Pipeline, PipelineConfig};
+use sarmap_agent::DecodeConfig;
+use sarmap_agent::{Model, ModelConfig};
+use sarmap_agent::{Pipeline, PipelineConfig};
 use sarmap_protocol::Message;
 
 fn main() {
@@ -94,7 +94,7 @@ fn main() {
         .drop_detections_when_congested(true);
 
     // Warm-up (first run allocates ONNX Runtime's arena).
-    let f = sarmap_agent::source::decode_image(&raw[0], "warm", 0, 0).unwrap();
+    let f = sarmap_agent::decode_image(&raw[0], "warm", 0, 0).unwrap();
     pipe.process(&f).unwrap();
 
     let mut sum = [0f64; 5];
@@ -102,8 +102,7 @@ fn main() {
     let t_all = Instant::now();
     for i in 0..frames {
         let f =
-            sarmap_agent::source::decode_image(&raw[i % raw.len()], "bench", i as u64, i as i64)
-                .unwrap();
+            sarmap_agent::decode_image(&raw[i % raw.len()], "bench", i as u64, i as i64).unwrap();
         let (df, t) = pipe.process(&f).unwrap();
         dets += df.detections.len();
         let t0 = Instant::now();
@@ -179,9 +178,9 @@ orientation = [0.0, 0.0, 0.0, 1.0]
         ),
     )
     .unwrap();
-    let cfg = sarmap_agent::config::AgentConfig::load(&cfg_path).unwrap();
+    let cfg = sarmap_agent::AgentConfig::load(&cfg_path).unwrap();
     let stats = rt
-        .block_on(sarmap_agent::run::run(cfg, std::future::pending()))
+        .block_on(sarmap_agent::run(cfg, std::future::pending()))
         .unwrap();
     let m = stats.mean_ms();
     println!(

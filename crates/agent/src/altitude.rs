@@ -12,11 +12,11 @@
 
 use nalgebra::{UnitQuaternion, Vector3};
 use sarmap_geometry::PinholeCamera;
-use sarmap_navigation::altitude::{
+use sarmap_navigation::AltitudeFilterConfig;
+use sarmap_navigation::{
     AltitudeConfig, AltitudeError, AltitudeEstimate, CameraAttitude, ObbBox, VehicleClass,
     estimate_altitude,
 };
-use sarmap_navigation::altitude_filter::AltitudeFilterConfig;
 use sarmap_protocol::{DetectionFrame, Transform};
 
 use crate::config::ConfigError;

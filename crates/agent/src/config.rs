@@ -227,9 +227,9 @@ pub fn load_calibration(path: &Path) -> Result<PinholeCamera, ConfigError> {
     };
     let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
     if text.contains("opencv-matrix") {
-        sarmap_geometry::calib::from_opencv_yaml(&text).map_err(|e| err(e.to_string()))
+        sarmap_geometry::from_opencv_yaml(&text).map_err(|e| err(e.to_string()))
     } else {
-        sarmap_geometry::calib::from_ros_yaml(&text).map_err(|e| err(e.to_string()))
+        sarmap_geometry::from_ros_yaml(&text).map_err(|e| err(e.to_string()))
     }
 }
 

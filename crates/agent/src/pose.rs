@@ -8,10 +8,10 @@
 use std::io::BufRead;
 use std::path::PathBuf;
 
-use sarmap_navigation::altitude::AltitudeEstimate;
-use sarmap_navigation::altitude_filter::{AltitudeFilter, AltitudeFilterConfig};
-use sarmap_navigation::gps::{FixTrackerConfig, GpsFix, GpsFixTracker, GpsState};
-use sarmap_navigation::nmea::{FixQuality, Sentence};
+use sarmap_navigation::AltitudeEstimate;
+use sarmap_navigation::{AltitudeFilter, AltitudeFilterConfig};
+use sarmap_navigation::{FixQuality, Sentence};
+use sarmap_navigation::{FixTrackerConfig, GpsFix, GpsFixTracker, GpsState};
 use sarmap_protocol::{GeoPoint, PROTOCOL_VERSION, PoseSource, RobotPose};
 use thiserror::Error;
 
@@ -693,7 +693,7 @@ pub fn read_nmea<R: BufRead>(
 
 /// UTC time of day of a GGA/RMC/GNS line, seconds (for pacing a log).
 pub fn line_time_of_day_s(line: &str) -> Option<f64> {
-    match sarmap_navigation::nmea::parse_sentence(line.trim()).ok()? {
+    match sarmap_navigation::parse_sentence(line.trim()).ok()? {
         Sentence::Gga(g) => g.time.map(|t| t.seconds_of_day()),
         Sentence::Rmc(r) => r.time.map(|t| t.seconds_of_day()),
         Sentence::Gns(g) => g.time.map(|t| t.seconds_of_day()),
@@ -825,7 +825,7 @@ mod tests {
         let body = format!("GPGGA,{t},4807.038,N,01131.000,E,{q},08,{hdop},545.4,M,46.9,M,,");
         format!(
             "${body}*{:02X}",
-            sarmap_navigation::nmea::checksum(body.as_bytes())
+            sarmap_navigation::checksum(body.as_bytes())
         )
     }
 

@@ -5,7 +5,7 @@ mod common;
 
 use std::time::Duration;
 
-use sarmap_agent::config::AgentConfig;
+use sarmap_agent::AgentConfig;
 use sarmap_protocol::Message;
 use serde_json::json;
 
@@ -95,7 +95,7 @@ position_enu = [1.0, 2.0, 30.0]
         let mut sub = sarmap_bus::subscribe(&session, &sarmap_protocol::mission_selector("m1"), 64)
             .await
             .unwrap();
-        let stats = sarmap_agent::run::run(cfg, std::future::pending())
+        let stats = sarmap_agent::run(cfg, std::future::pending())
             .await
             .unwrap();
         assert_eq!((stats.processed, stats.dropped, stats.published), (2, 0, 2));

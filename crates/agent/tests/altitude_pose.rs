@@ -9,7 +9,7 @@ mod common;
 
 use std::time::Duration;
 
-use sarmap_agent::config::AgentConfig;
+use sarmap_agent::AgentConfig;
 use sarmap_protocol::{Message, PoseSource, RobotPose};
 use serde_json::json;
 
@@ -17,7 +17,7 @@ fn gga(t: &str, q: u8, hdop: f64) -> String {
     let body = format!("GPGGA,{t},4807.038,N,01131.000,E,{q},08,{hdop},545.4,M,46.9,M,,");
     format!(
         "${body}*{:02X}",
-        sarmap_navigation::nmea::checksum(body.as_bytes())
+        sarmap_navigation::checksum(body.as_bytes())
     )
 }
 
@@ -35,7 +35,7 @@ fn run_agent(
     nmea: &str,
     frames: u32,
     extra_pose: &str,
-) -> (sarmap_agent::run::RunStats, Vec<RobotPose>) {
+) -> (sarmap_agent::RunStats, Vec<RobotPose>) {
     // Rows: cx, cy, w, h, car score, angle. Three cars, short side 20 px, length 45–50 px
     // (aspect 2.25–2.5), away from each other so NMS keeps all three.
     let out = common::output_json(
@@ -109,7 +109,7 @@ path = "{nmea}"
             sarmap_bus::subscribe(&session, &sarmap_protocol::mission_selector("alt"), 1024)
                 .await
                 .unwrap();
-        let stats = sarmap_agent::run::run(cfg, std::future::pending())
+        let stats = sarmap_agent::run(cfg, std::future::pending())
             .await
             .unwrap();
         let mut poses = Vec::new();

@@ -7,7 +7,7 @@ mod common;
 
 use std::time::{Duration, Instant};
 
-use sarmap_server::config::{RobotConfig, RobotKind};
+use sarmap_server::{RobotConfig, RobotKind};
 use sarmap_server::{Server, ServerConfig};
 use serde_json::json;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};

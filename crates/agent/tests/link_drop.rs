@@ -9,7 +9,7 @@ mod common;
 
 use std::time::Duration;
 
-use sarmap_agent::config::AgentConfig;
+use sarmap_agent::AgentConfig;
 use sarmap_protocol::Message;
 use serde_json::json;
 
@@ -129,7 +129,7 @@ position_enu = [4.0, 5.0, 0.5]
     let rt = tokio::runtime::Runtime::new().unwrap();
     rt.block_on(async {
         let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-        let agent = tokio::spawn(sarmap_agent::run::run(cfg, async move {
+        let agent = tokio::spawn(sarmap_agent::run(cfg, async move {
             let _ = stop_rx.await;
         }));
 

@@ -6,9 +6,9 @@ mod common;
 
 use std::f32::consts::FRAC_PI_4;
 
-use sarmap_agent::decode::{DecodeConfig, Task};
-use sarmap_agent::model::{Model, ModelConfig, Provider};
-use sarmap_agent::pipeline::{Pipeline, PipelineConfig};
+use sarmap_agent::{DecodeConfig, Task};
+use sarmap_agent::{Model, ModelConfig, Provider};
+use sarmap_agent::{Pipeline, PipelineConfig};
 use serde_json::json;
 
 fn load(lib: &std::path::Path, model: std::path::PathBuf) -> Model {

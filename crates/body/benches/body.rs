@@ -2,12 +2,12 @@
 #![allow(missing_docs, clippy::unwrap_used)]
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use sarmap_body::body3d::{Posture, synthetic_view};
 use sarmap_body::{
     BodySizes, GaussianCompleter, Joint, ShapeModel, Skeleton, SplitMix64, classify, distance,
     parse_annotations,
 };
 use sarmap_body::{EvalOptions, build_completers, fit_split};
+use sarmap_body::{Posture, synthetic_view};
 use std::hint::black_box;
 
 fn training() -> Vec<Skeleton> {

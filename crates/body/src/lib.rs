@@ -4,7 +4,7 @@
 //! Pixels: origin top-left corner of the top-left pixel, x right, y down. Keypoints given to
 //! [`distance`] must be undistorted (ideal pinhole) pixels.
 
-pub mod body3d;
+mod body3d;
 mod classify;
 mod coco;
 mod distance;
@@ -16,6 +16,10 @@ mod rng;
 mod rules;
 mod skeleton;
 
+pub use body3d::{
+    Articulation, BodyJoints, BodyModel, Pinhole, Posture, SyntheticView, body_joints,
+    body_to_world, look_at, project_joints, synthetic_view, to_world,
+};
 pub use classify::{
     PostureClass, PostureEstimate, SyntheticReport, View, classify, evaluate_synthetic,
 };

@@ -2,11 +2,11 @@
 #![allow(clippy::unwrap_used)]
 
 use proptest::prelude::*;
-use sarmap_body::body3d::{Posture, synthetic_view};
 use sarmap_body::{
     BodySizes, Completer, FitOptions, GaussianCompleter, Joint, NUM_JOINTS, PointStatus,
     RuleCompleter, RuleTable, ShapeModel, Skeleton, SplitMix64, classify, distance,
 };
+use sarmap_body::{Posture, synthetic_view};
 use std::sync::OnceLock;
 
 fn completers() -> &'static Vec<Box<dyn Completer>> {

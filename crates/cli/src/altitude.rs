@@ -3,10 +3,8 @@
 
 use anyhow::{Context, bail};
 use sarmap_geometry::PinholeCamera;
-use sarmap_navigation::altitude::{
-    AltitudeConfig, AltitudeFrame, CameraAttitude, ObbBox, estimate_frames,
-};
-use sarmap_navigation::focal::fit_focal;
+use sarmap_navigation::fit_focal;
+use sarmap_navigation::{AltitudeConfig, AltitudeFrame, CameraAttitude, ObbBox, estimate_frames};
 use sarmap_protocol::DetectionFrame;
 use std::io::BufRead;
 use std::path::PathBuf;
@@ -64,9 +62,9 @@ fn load_camera(path: &PathBuf) -> anyhow::Result<PinholeCamera> {
         return sarmap_fusion::pinhole_from_camera_info(&ci)
             .with_context(|| format!("camera model in {}", path.display()));
     }
-    sarmap_geometry::calib::from_ros_yaml(&text)
+    sarmap_geometry::from_ros_yaml(&text)
         .or_else(|ros| {
-            sarmap_geometry::calib::from_opencv_yaml(&text).map_err(|cv| {
+            sarmap_geometry::from_opencv_yaml(&text).map_err(|cv| {
                 anyhow::anyhow!("neither ROS camera_info ({ros}) nor OpenCV YAML ({cv})")
             })
         })
@@ -122,7 +120,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         match cfg.classes.iter_mut().find(|c| c.name == *class) {
             Some(c) => c.width_m = *width,
             None => {
-                let mut c = sarmap_navigation::altitude::VehicleClass::car();
+                let mut c = sarmap_navigation::VehicleClass::car();
                 c.name = class.clone();
                 c.width_m = *width;
                 cfg.classes.push(c);

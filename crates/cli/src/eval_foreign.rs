@@ -6,8 +6,8 @@ use std::path::Path;
 
 use anyhow::Context;
 use sarmap_eval::MeanSd;
-use sarmap_eval::foreign::{self, ReferenceRow};
-use sarmap_eval::foreign_eval::{self, ClipScore, ForeignSummary, RobotTally};
+use sarmap_eval::{self, ClipScore, ForeignSummary, RobotTally};
+use sarmap_eval::{self, ReferenceRow};
 
 /// Robot sets from `--robots` (`ground`, `air`, `both`, comma-separated, or `all`).
 pub fn robot_sets(arg: &str) -> anyhow::Result<Vec<String>> {
@@ -213,7 +213,7 @@ pub fn run(
             scores.push(s);
         }
     }
-    let summary = foreign_eval::summarize(&scores);
+    let summary = foreign_eval::summarize_foreign(&scores);
     let refs = reference(data);
     if json {
         println!(

@@ -93,12 +93,11 @@ fn terrain(args: &Args) -> anyhow::Result<()> {
 }
 
 fn altitude(args: &Args) -> anyhow::Result<()> {
-    let mut opts = sarmap_navigation::eval::AltitudeEvalOptions::default();
+    let mut opts = sarmap_navigation::AltitudeEvalOptions::default();
     if let Some(t) = args.trials {
         opts.frames_per_height = t;
     }
-    let report =
-        sarmap_navigation::eval::evaluate_altitude(&opts).context("altitude evaluation")?;
+    let report = sarmap_navigation::evaluate_altitude(&opts).context("altitude evaluation")?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {

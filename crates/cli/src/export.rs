@@ -7,7 +7,7 @@ use sarmap_export::{CotOptions, MapView};
 use sarmap_fusion::Fusion;
 use sarmap_geometry::{EnuFrame, Geodetic};
 use sarmap_protocol::{PROTOCOL_VERSION, RobotsSnapshot, VictimsSnapshot};
-use sarmap_server::config::ServerConfig;
+use sarmap_server::ServerConfig;
 use std::io::Write;
 use std::path::PathBuf;
 

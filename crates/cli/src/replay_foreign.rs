@@ -13,8 +13,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use anyhow::Context;
-use sarmap_eval::foreign::{self, ImportOptions};
-use sarmap_eval::foreign_eval::{self, Clock, DisplayLog};
+use sarmap_eval::{self, Clock, DisplayLog};
+use sarmap_eval::{self, ImportOptions};
 use sarmap_protocol::{RobotState, VictimsSnapshot};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 

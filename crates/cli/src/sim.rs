@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 use sarmap_protocol::Encoding;
 use sarmap_sim::Scenario;
-use sarmap_sim::realtime::{RealtimeOptions, publish_realtime};
+use sarmap_sim::{RealtimeOptions, publish_realtime};
 
 /// Zenoh options shared by `sim`, `record` and `replay`.
 #[derive(clap::Args, Clone, Debug)]

@@ -3,7 +3,7 @@
 //! The server is configured with the token's SHA-256 only; the token itself is printed once,
 //! here, for the crew lead to hand to the crew member (as the login link).
 
-use sarmap_server::auth::{Role, new_token, token_sha256_hex};
+use sarmap_server::{Role, new_token, token_sha256_hex};
 
 /// Arguments of `sarmap token`.
 #[derive(clap::Args)]
@@ -32,7 +32,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.name
     );
     anyhow::ensure!(
-        args.name != sarmap_server::auth::OPERATOR_NAME,
+        args.name != sarmap_server::OPERATOR_NAME,
         "--name operator is the operator token file's token: choose another name"
     );
     let token = new_token()?;

@@ -3,7 +3,7 @@
 #![allow(clippy::unwrap_used)]
 
 use sarmap_geometry::PinholeCamera;
-use sarmap_navigation::altitude::{CameraAttitude, GroundVehicle, obb_of_quad, project_vehicle};
+use sarmap_navigation::{CameraAttitude, GroundVehicle, obb_of_quad, project_vehicle};
 use sarmap_protocol::*;
 use std::process::Command;
 

@@ -1397,9 +1397,7 @@ const F: f64 = 1416.0;
 /// protocol JSON line plus `extra` fields.
 fn altitude_line(frame: u64, height: f64, pitch_deg: f64, extra: serde_json::Value) -> String {
     use sarmap_geometry::PinholeCamera;
-    use sarmap_navigation::altitude::{
-        CameraAttitude, GroundVehicle, obb_of_quad, project_vehicle,
-    };
+    use sarmap_navigation::{CameraAttitude, GroundVehicle, obb_of_quad, project_vehicle};
     use sarmap_protocol::{BBox, Detection, DetectionFrame, OrientedBox};
     let cam = PinholeCamera::ideal(1920, 1080, F, F, 960.0, 540.0).unwrap();
     let att = CameraAttitude {
@@ -1656,7 +1654,7 @@ fn token_prints_a_login_link_and_the_digest_the_server_is_configured_with() {
     let cfg = sarmap_server::ServerConfig::from_toml(&entry, Path::new("printed")).unwrap();
     let t = &cfg.auth.tokens[0];
     assert_eq!((t.name.as_str(), t.role.as_str()), ("medic-1", "operator"));
-    assert_eq!(t.sha256, sarmap_server::auth::token_sha256_hex(token));
+    assert_eq!(t.sha256, sarmap_server::token_sha256_hex(token));
     // Default role: viewer; a second token differs.
     let again = Command::new(env!("CARGO_BIN_EXE_sarmap"))
         .args(["token", "--name", "medic-2"])

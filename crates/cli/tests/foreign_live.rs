@@ -79,9 +79,9 @@ fn live_replay_scores_like_the_offline_eval() {
         .unwrap();
     // The clip's robots with their kinds and the detector noise measured on the calibration
     // clip, as an integrator configures them (the offline eval uses the same); defaults otherwise.
-    let noise = sarmap_eval::foreign::estimate_noise(
-        &sarmap_eval::foreign::load_clip(
-            &sarmap_eval::foreign::find_calibration(std::path::Path::new(clip_s)).unwrap(),
+    let noise = sarmap_eval::estimate_noise(
+        &sarmap_eval::load_clip(
+            &sarmap_eval::find_calibration(std::path::Path::new(clip_s)).unwrap(),
         )
         .unwrap(),
     );

@@ -295,7 +295,7 @@ fn parse_xml(text: &str, what: &str) -> (Vec<Element>, Vec<String>) {
 }
 
 fn near_origin(lat: f64, lon: f64) -> bool {
-    let o = sarmap_server::config::DEMO_ORIGIN;
+    let o = sarmap_server::DEMO_ORIGIN;
     // The CyberZoo arena is 10 m across: within 1e-3 degrees (~100 m) of the origin.
     (lat - o.lat_deg).abs() < 1e-3 && (lon - o.lon_deg).abs() < 1e-3
 }

@@ -10,13 +10,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
     let dir = args.next().ok_or("usage: CLIP_DIR ROBOT")?;
     let robot = args.next().ok_or("usage: CLIP_DIR ROBOT")?;
-    let clip = sarmap_eval::foreign::load_clip(std::path::Path::new(&dir))?;
-    let opts = sarmap_eval::foreign::ImportOptions::default();
-    let msgs = sarmap_eval::foreign::messages(&clip, std::slice::from_ref(&robot), &opts)?;
-    let mut cfg = sarmap_eval::foreign::fusion_config(&clip, "diag");
+    let clip = sarmap_eval::load_clip(std::path::Path::new(&dir))?;
+    let opts = sarmap_eval::ImportOptions::default();
+    let msgs = sarmap_eval::messages(&clip, std::slice::from_ref(&robot), &opts)?;
+    let mut cfg = sarmap_eval::fusion_config(&clip, "diag");
     if let Some(cal) = args.next() {
-        let cal = sarmap_eval::foreign::load_clip(std::path::Path::new(&cal))?;
-        let noise = sarmap_eval::foreign::estimate_noise(&cal);
+        let cal = sarmap_eval::load_clip(std::path::Path::new(&cal))?;
+        let noise = sarmap_eval::estimate_noise(&cal);
         println!("noise from the calibration clip: {noise:?}");
         for r in &mut cfg.robots {
             r.noise = noise.get(&r.id).copied();

@@ -319,7 +319,7 @@ fn add_all(into: &mut BTreeMap<String, u64>, from: &BTreeMap<String, u64>) {
 }
 
 /// Groups clip scores by (scenario, robot set), in first-seen order, mean ± sample sd over seeds.
-pub fn summarize(scores: &[ClipScore]) -> Vec<ForeignSummary> {
+pub fn summarize_foreign(scores: &[ClipScore]) -> Vec<ForeignSummary> {
     let mut keys: Vec<(String, String)> = Vec::new();
     for s in scores {
         let k = (s.scenario.clone(), s.robots.clone());

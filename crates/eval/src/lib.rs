@@ -7,10 +7,28 @@
 //! identity switches for several targets); [`evaluate_scenario`] repeats over seeds and reports
 //! mean ± sd. Positions are ENU metres.
 
-pub mod foreign;
-pub mod foreign_eval;
-pub mod metrics;
-pub mod trajectory;
+mod foreign;
+pub use foreign::{
+    CAMERA_ID, Calib, Clip, ClipRobot, ForeignError, FrameLine, ImportOptions, LineDetection,
+    OFFLINE_EPOCH_NS, ReferenceRow, camera_info, detection_frame, estimate_noise, find_calibration,
+    fusion_config, list_clips, load_clip, messages, parse_calib, parse_frames,
+    parse_reference_table, parse_truth, radius_from_name, robot_pose, split_rotation, stamp_ns,
+};
+pub use foreign_eval::{
+    ClipScore, Clock, DisplayLog, ForeignSummary, ROBOT_SETS, RobotTally, Shown, T0_S, estimates,
+    evaluate_clip, robot_set, score_shown, summarize_foreign,
+};
+pub use metrics::{
+    AREA_SCANLINES, AreaRatio, ErrorStats, Gospa, GospaSummary, IdentityReport, Labeled,
+    MetricsError, Point, align_linear, area_ratio, gospa, gospa_series, identity_switches,
+    match_within, max_radial_deviation, position_errors,
+};
+pub use trajectory::{
+    Held, HeldErrors, enclosed_area_ratio, enclosed_outline, evaluate, sample_hold,
+};
+mod foreign_eval;
+mod metrics;
+mod trajectory;
 
 use std::collections::BTreeMap;
 

@@ -7,9 +7,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
-use sarmap_eval::foreign::{self, ImportOptions};
-use sarmap_eval::foreign_eval::{self, Clock};
 use sarmap_eval::trajectory;
+use sarmap_eval::{self, Clock};
+use sarmap_eval::{self, ImportOptions};
 use sarmap_fusion::RobotKind;
 use sarmap_protocol::{Message, Validate};
 

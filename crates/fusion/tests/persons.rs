@@ -3,7 +3,7 @@
 #![allow(clippy::unwrap_used)]
 
 use nalgebra::{Isometry3, Point3, Translation3};
-use sarmap_body::body3d::{
+use sarmap_body::{
     Articulation, BodyModel, Pinhole, Posture, body_joints, body_to_world, look_at, project_joints,
     to_world,
 };

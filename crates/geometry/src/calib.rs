@@ -13,7 +13,7 @@ use nalgebra::Matrix3;
 use serde_yaml_ng::{Mapping, Value};
 
 use crate::camera::{Distortion, Intrinsics, PinholeCamera};
-pub use crate::error::GeometryError;
+use crate::error::GeometryError;
 
 /// Offset added to OpenCV/ROS principal points (and pixel coordinates) to get sarmap pixels.
 pub const OPENCV_TO_SARMAP_PX: f64 = 0.5;

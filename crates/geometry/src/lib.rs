@@ -21,18 +21,19 @@
 //! # Ok::<(), sarmap_geometry::GeometryError>(())
 //! ```
 
-pub mod calib;
+mod calib;
 mod camera;
 mod error;
 mod geodesy;
 mod ground;
 mod homography;
 
+pub use calib::{OPENCV_TO_SARMAP_PX, from_opencv_yaml, from_ros_yaml};
 pub use camera::{Distortion, Intrinsics, PinholeCamera};
 pub use error::GeometryError;
 pub use geodesy::{
-    EnuFrame, Geodetic, WGS84_A, WGS84_B, WGS84_E2, WGS84_EP2, WGS84_F,
-    ecef_to_geodetic, geodetic_to_ecef,
+    EnuFrame, Geodetic, WGS84_A, WGS84_B, WGS84_E2, WGS84_EP2, WGS84_F, ecef_to_geodetic,
+    geodetic_to_ecef,
 };
 pub use ground::{
     ground_point_with_covariance, ground_point_with_pixel_covariance, intersect_ground,

@@ -2,7 +2,7 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use sarmap_geometry::PinholeCamera;
-use sarmap_navigation::altitude::{
+use sarmap_navigation::{
     AltitudeConfig, CameraAttitude, GroundVehicle, ObbBox, estimate_altitude, obb_of_quad,
     project_vehicle,
 };

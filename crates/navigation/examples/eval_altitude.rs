@@ -1,8 +1,8 @@
 //! Prints the altitude evaluation table (default settings, then sensitivity variants).
 //! `cargo run --release -p sarmap-navigation --example eval_altitude [-- --json]`
 
-use sarmap_navigation::altitude::AltitudeConfig;
-use sarmap_navigation::eval::{AltitudeEvalOptions, evaluate_altitude};
+use sarmap_navigation::AltitudeConfig;
+use sarmap_navigation::{AltitudeEvalOptions, evaluate_altitude};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let json = std::env::args().any(|a| a == "--json");

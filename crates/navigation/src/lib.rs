@@ -14,10 +14,30 @@
 //!
 //! Conventions, formulas and measured error curves: `docs/localization.md`.
 
-pub mod altitude;
-pub mod altitude_filter;
-pub mod eval;
-pub mod focal;
-pub mod geolocate;
-pub mod gps;
-pub mod nmea;
+mod altitude;
+pub use altitude::{
+    AltitudeConfig, AltitudeError, AltitudeEstimate, AltitudeFrame, BoxOutcome, BoxStatus,
+    CameraAttitude, FrameAltitude, GroundVehicle, ObbBox, VehicleClass, estimate_altitude,
+    estimate_altitude_detailed, estimate_frames, obb_of_quad, project_vehicle,
+};
+pub use altitude_filter::{
+    AltitudeFilter, AltitudeFilterConfig, AltitudeFilterError, FilteredAltitude,
+};
+pub use eval::{AltitudeEvalOptions, AltitudeReport, AltitudeRow, evaluate_altitude};
+pub use focal::{FocalError, FocalFit, FocalResidual, fit_focal, fit_focal_from_widths};
+pub use geolocate::{
+    ContactPoint, DronePose, GeolocateError, Geolocation, GeolocationSigmas, Ground, M_PER_DEG,
+    RESEARCH_LON_M_PER_DEG, ResearchGeoInput, contact_pixel, geolocate_pixel,
+    geolocate_with_covariance, research_closed_form,
+};
+pub use gps::{FixRejection, FixStats, FixTrackerConfig, GpsFix, GpsFixTracker, GpsState};
+pub use nmea::{
+    FixQuality, Gga, Gns, NmeaError, ParseOptions, Rmc, Sentence, UtcDate, UtcTime, checksum,
+    parse_sentence, parse_sentence_bytes, parse_sentence_with,
+};
+mod altitude_filter;
+mod eval;
+mod focal;
+mod geolocate;
+mod gps;
+mod nmea;

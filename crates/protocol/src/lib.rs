@@ -17,7 +17,7 @@ mod error;
 mod keys;
 mod messages;
 mod output;
-pub mod schema;
+mod schema;
 mod validate;
 
 pub use codec::{Encoding, decode, decode_message, encode, encode_message};
@@ -27,6 +27,7 @@ pub use keys::{
 };
 pub use messages::*;
 pub use output::*;
+pub use schema::all;
 pub use validate::{BOX_TOLERANCE_PX, MAX_IMAGE_EDGE, Validate, check_bbox, is_valid_id};
 
 /// The protocol version this crate speaks; payloads and key expressions carry it.

@@ -19,10 +19,15 @@
 //! corner of the top-left pixel.
 
 mod config;
-pub mod convert;
-pub mod limit;
+mod convert;
+mod limit;
 
 pub use config::{RerunConfig, RerunConfigError, RerunMode};
+pub use convert::{
+    COCO_SKELETON, ConvertError, TerrainDrawing, ellipse_axes, ellipse_points, pinhole_matrix,
+    ramp, skeleton_segments, status_color, status_name, terrain_drawing,
+};
+pub use limit::{RateLimiter, Throttle, Trail};
 
 #[cfg(feature = "sdk")]
 mod bridge;

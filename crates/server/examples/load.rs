@@ -14,7 +14,7 @@
 
 use sarmap_bus::{BusConfig, Publisher};
 use sarmap_protocol::{BBox, CameraInfo, Detection, DetectionFrame, Encoding, Keypoint, Message};
-use sarmap_server::config::{RobotConfig, RobotKind};
+use sarmap_server::{RobotConfig, RobotKind};
 use sarmap_server::{Server, ServerConfig};
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
@@ -250,7 +250,7 @@ async fn main() {
         .to_string();
     let ms = |q: f64| m.stamp_to_applied.quantile_s(q).unwrap_or(f64::NAN) * 1e3;
     let vis = |q: f64| m.stamp_to_visible.quantile_s(q).unwrap_or(f64::NAN) * 1e3;
-    let stage = |h: &sarmap_server::metrics::Histogram| {
+    let stage = |h: &sarmap_server::Histogram| {
         format!(
             "p50 {:.2} ms p99 {:.2} ms max {:.2} ms",
             h.quantile_s(0.5).unwrap_or(0.0) * 1e3,

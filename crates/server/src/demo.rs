@@ -3,7 +3,7 @@
 
 use crate::ServerError;
 use crate::config::{RobotConfig, RobotKind, ServerConfig};
-use sarmap_sim::realtime::{RealtimeOptions, publish_realtime};
+use sarmap_sim::{RealtimeOptions, publish_realtime};
 use sarmap_sim::{Scenario, SimRun};
 use tokio::sync::watch;
 use tokio::task::JoinHandle;

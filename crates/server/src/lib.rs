@@ -11,16 +11,31 @@
 //! and SSE go out at a bounded rate from a separate task, so a slow network or client never
 //! slows ingest.
 
-pub mod auth;
-pub mod config;
-pub mod demo;
-pub mod geojson;
-pub mod http;
-pub mod metrics;
-pub mod openapi;
+mod auth;
+mod config;
+mod demo;
+mod geojson;
+mod http;
+mod metrics;
+mod openapi;
 
-pub use config::{ConfigError, ServerConfig};
-pub use metrics::Metrics;
+pub use auth::{
+    AUTHOR_MAX_BYTES, Auth, AuthConfig, AuthConfigError, AuthError, COOKIE, NOTE_MAX_BYTES,
+    OPERATOR_NAME, OperatorToken, Principal, Refusal, Role, TokenConfig,
+    load_or_create_operator_token, new_token, token_sha256_hex,
+};
+pub use config::{
+    ConfigError, DEMO_ORIGIN, DemoConfig, HttpConfig, IngestConfig, RobotConfig, RobotKind,
+    ServerConfig, StoreConfig,
+};
+pub use demo::{generate, robots, spawn};
+pub use geojson::{map, terrain_cells};
+pub use http::{
+    ActionRequest, ApiError, LoginRequest, MissionInfo, SessionInfo, TrackPoint, VictimDetail,
+    router,
+};
+pub use metrics::{Histogram, Metrics, render_fusion};
+pub use openapi::document;
 
 use sarmap_bus::{QueueStats, RawSample};
 use sarmap_fusion::{CrewAction, Fusion, FusionError};

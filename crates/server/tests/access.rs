@@ -5,7 +5,7 @@
 mod common;
 
 use common::*;
-use sarmap_server::auth::{Role, TokenConfig, new_token, token_sha256_hex};
+use sarmap_server::{Role, TokenConfig, new_token, token_sha256_hex};
 
 /// A server with one victim on the map and a viewer token `medic-1`; returns it with the
 /// viewer token and the victim's id.

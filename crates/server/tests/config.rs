@@ -202,7 +202,7 @@ fn embedded_demo_is_valid() {
     assert_eq!(c.robots.len(), 2);
     // Its placeholder origin lets every export work (docs/assumptions.md); a config file has
     // none unless it sets one.
-    assert_eq!(c.origin, Some(sarmap_server::config::DEMO_ORIGIN));
+    assert_eq!(c.origin, Some(sarmap_server::DEMO_ORIGIN));
     assert_eq!(ServerConfig::default().origin, None);
 }
 

@@ -6,7 +6,7 @@ use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3}
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Poisson, StandardNormal};
-use sarmap_body::body3d::{self, Articulation, BodyModel, Posture};
+use sarmap_body::{self, Articulation, BodyModel, Posture};
 use sarmap_body::{Joint, SplitMix64};
 use sarmap_geometry::{Distortion, GeometryError, Homography, PinholeCamera};
 use sarmap_protocol as proto;

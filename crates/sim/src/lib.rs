@@ -13,7 +13,7 @@
 
 mod engine;
 #[cfg(feature = "realtime")]
-pub mod realtime;
+mod realtime;
 mod scenario;
 
 pub use engine::{
@@ -21,6 +21,7 @@ pub use engine::{
     Truth, TruthSample, calibrate_homography, camera_model, camera_to_body, lawnmower, motion_at,
     restamp,
 };
+pub use realtime::{RealtimeOptions, publish_realtime};
 pub use scenario::{
     Activity, BUILTIN, CYBERZOO, CameraSpec, Hill, Hover, IntrinsicsSpec, MarkerSpec, Motion,
     Mount, Occluder, PoseReport, RobotSpec, Scenario, Sector, TargetKind, TargetSpec, World,

@@ -3,11 +3,11 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use nalgebra::{Point2, Point3, Unit, Vector3};
-use sarmap_terrain::pinhole::{Pinhole, level_camera_pose};
 use sarmap_terrain::{
     DroneRange, ElevationGrid, GridConfig, MarkerRays, MarkerSpec, ObservationNoise, Occlusion,
     estimate_marker,
 };
+use sarmap_terrain::{Pinhole, level_camera_pose};
 use std::hint::black_box;
 
 fn grid_with(n_side: usize) -> ElevationGrid {

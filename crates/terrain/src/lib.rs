@@ -14,7 +14,7 @@ mod error;
 mod eval;
 mod grid;
 mod marker;
-pub mod pinhole;
+mod pinhole;
 
 pub use error::{Result, TerrainError};
 pub use eval::{
@@ -29,3 +29,4 @@ pub use marker::{
     DroneRange, MarkerEstimate, MarkerRays, MarkerSpec, ObservationNoise, Occlusion, PixelBox,
     Range, RangeSource, Ray, TENNIS_BALL_DIAMETER_M, estimate_marker,
 };
+pub use pinhole::{Pinhole, level_camera_pose};

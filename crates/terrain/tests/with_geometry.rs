@@ -3,7 +3,7 @@
 
 use nalgebra::{Isometry3, Point2, Point3, Vector3};
 use sarmap_geometry::{Distortion, Intrinsics, PinholeCamera};
-use sarmap_terrain::pinhole::level_camera_pose;
+use sarmap_terrain::level_camera_pose;
 use sarmap_terrain::{
     MarkerRays, MarkerSpec, ObservationNoise, Occlusion, PixelBox, estimate_marker,
 };

@@ -116,8 +116,8 @@ pub fn output_json(
 }
 
 /// A solid RGB frame.
-pub fn frame(w: u32, h: u32, index: u64) -> sarmap_agent::source::Frame {
-    sarmap_agent::source::Frame {
+pub fn frame(w: u32, h: u32, index: u64) -> sarmap_agent::Frame {
+    sarmap_agent::Frame {
         index,
         stamp_ns: 1_700_000_000_000_000_000 + index as i64,
         width: w,

@@ -4,9 +4,9 @@
 
 use sarmap_bus::{BusConfig, Publisher};
 use sarmap_protocol::{Encoding, Message};
-use sarmap_server::config::{RobotConfig, RobotKind};
+use sarmap_server::{RobotConfig, RobotKind};
 use sarmap_server::{Server, ServerConfig};
-use sarmap_sim::realtime::{RealtimeOptions, publish_realtime};
+use sarmap_sim::{RealtimeOptions, publish_realtime};
 use sarmap_sim::{Scenario, SimRun};
 use std::path::Path;
 use std::time::Duration;
