@@ -38,7 +38,7 @@ impl Fusion {
         let out = match msg {
             Message::Camera(c) => self.ingest_camera(c),
             Message::Pose(p) => self.ingest_pose(p),
-            Message::Detections(f) => self.ingest_detections(f),
+            Message::Detections(f) => self.ingest_detections(f, recv_ns),
             Message::MarkerDrop(d) => {
                 self.markers.insert(d.marker.clone(), d.diameter_m);
                 Ok(IngestOutcome {
@@ -56,7 +56,7 @@ impl Fusion {
                     ..Default::default()
                 })
             }
-            Message::MarkerSighting(s) => self.ingest_sighting(s),
+            Message::MarkerSighting(s) => self.ingest_sighting(s, recv_ns),
         };
         match out {
             Ok(o) => {
@@ -203,7 +203,7 @@ impl Fusion {
     }
 
     /// Duplicate, late and restart rules for one frame of `stream` (a message kind, or one
-    /// marker's sightings) of a camera.
+    /// marker's sightings) of a camera, received at `recv_ns`.
     pub(crate) fn check_frame(
         &mut self,
         robot: &str,
@@ -211,7 +211,12 @@ impl Fusion {
         stream: &str,
         frame: u64,
         stamp: i64,
+        recv_ns: i64,
     ) -> Result<(), (&'static str, String)> {
+        // The newest stamp that later frames are judged late against never runs ahead of the
+        // receive time: one frame from a clock a few seconds fast (inside `max_future_s`) must
+        // not make the camera's correct frames that follow look late.
+        let reference = stamp.min(recv_ns);
         let late_ns = (self.cfg.late_horizon_s * 1e9) as i64;
         let Some(r) = self.robots.get_mut(robot) else {
             return Err(("unknown_robot", robot.to_owned()));
@@ -221,7 +226,7 @@ impl Fusion {
             .entry((camera.to_owned(), stream.to_owned()))
             .or_default();
         if w.seen.is_empty() {
-            w.newest_stamp = stamp;
+            w.newest_stamp = reference;
             w.max_frame = frame;
             w.seen.insert(frame);
             return Ok(());
@@ -260,7 +265,7 @@ impl Fusion {
         }
         w.seen.insert(frame);
         w.max_frame = w.max_frame.max(frame);
-        w.newest_stamp = w.newest_stamp.max(stamp);
+        w.newest_stamp = w.newest_stamp.max(reference);
         while w.seen.len() > 512 {
             w.seen.pop_first();
         }
@@ -270,6 +275,7 @@ impl Fusion {
     pub(crate) fn ingest_detections(
         &mut self,
         f: &DetectionFrame,
+        recv_ns: i64,
     ) -> Result<IngestOutcome, (&'static str, String)> {
         let robot = self
             .robots
@@ -291,7 +297,14 @@ impl Fusion {
             ));
         }
         let kind = robot.kind;
-        self.check_frame(&f.robot, &f.camera, "detections", f.frame, f.stamp_ns)?;
+        self.check_frame(
+            &f.robot,
+            &f.camera,
+            "detections",
+            f.frame,
+            f.stamp_ns,
+            recv_ns,
+        )?;
         let body = self.pose_at(&f.robot, f.stamp_ns);
         let mut out = IngestOutcome {
             kind: "detections",

@@ -6,6 +6,7 @@ impl Fusion {
     pub(crate) fn ingest_sighting(
         &mut self,
         s: &sarmap_protocol::MarkerSighting,
+        recv_ns: i64,
     ) -> Result<IngestOutcome, (&'static str, String)> {
         use sarmap_terrain::{
             DroneRange, MarkerRays, MarkerSpec, ObservationNoise, Occlusion, PixelBox,
@@ -27,7 +28,7 @@ impl Fusion {
             Some(m) if self.markers.contains_key(m) => format!("marker_sighting/{m}"),
             _ => "marker_sighting".to_owned(),
         };
-        self.check_frame(&s.robot, &s.camera, &stream, s.frame, s.stamp_ns)?;
+        self.check_frame(&s.robot, &s.camera, &stream, s.frame, s.stamp_ns, recv_ns)?;
         let c2w = match self.pose_at(&s.robot, s.stamp_ns) {
             Some((p, _)) => p * cam.cam_to_body,
             None => match cam.h_pose {

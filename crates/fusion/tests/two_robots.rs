@@ -320,6 +320,36 @@ fn bad_messages_are_counted_and_change_nothing() {
     assert_eq!(clean.counters().localized, dirty.counters().localized);
 }
 
+/// A drone whose clock jumps 4.5 s ahead for one frame (inside `max_future_s`): that frame is
+/// accepted, and the correct frames after it are not refused as late (they were, for the 2.5 s
+/// until real time caught up with the fast stamp).
+#[test]
+fn one_frame_from_a_fast_clock_does_not_make_the_next_frames_late() {
+    let (msgs, clean) = ten_seconds_and_their_clean_map();
+    let at = T0 + 5_000_000_000;
+    let mut f = Fusion::new(config()).unwrap();
+    let mut fast_accepted = false;
+    for (m, recv) in &msgs {
+        let _ = f.ingest(m, *recv);
+        if m.stamp_ns() == at
+            && let Message::Detections(d) = m
+            && d.robot == "drone"
+        {
+            let mut fast = d.clone();
+            fast.frame = 90_000;
+            fast.stamp_ns = *recv + 4_500_000_000;
+            fast_accepted = f.ingest(&Message::Detections(fast), *recv).is_ok();
+        }
+        f.advance(m.stamp_ns());
+    }
+    f.flush();
+    assert!(fast_accepted, "a stamp 4.5 s ahead is inside max_future_s");
+    let c = f.counters();
+    assert_eq!(c.rejected_for("drone", "late_frame"), 0, "{c:?}");
+    let accepted = |f: &Fusion| f.counters().robots["drone"].accepted["detections"];
+    assert_eq!(accepted(&f), accepted(&clean) + 1);
+}
+
 #[test]
 fn pose_extrapolation_is_refused() {
     // Drone without homography: ray casting needs its pose; poses stop after 2 s.

@@ -58,6 +58,15 @@ pub enum ProtocolError {
         /// What is wrong.
         reason: String,
     },
+    /// A value is well-formed but physically impossible for what it describes (a focal length in
+    /// the wrong unit, a principal point outside the image, a lens that folds the image back).
+    #[error("field `{field}` is implausible: {reason}")]
+    Implausible {
+        /// Field path.
+        field: String,
+        /// Why it cannot describe a real camera or robot.
+        reason: String,
+    },
     /// An identifier (mission, robot, camera, marker) has characters not allowed in key expressions.
     #[error("identifier `{field}` = {value:?} must be 1-64 characters of [A-Za-z0-9_-]")]
     BadId {
@@ -96,6 +105,7 @@ impl ProtocolError {
             ProtocolError::NotFinite { .. } => "not_finite",
             ProtocolError::OutOfRange { .. } => "out_of_range",
             ProtocolError::Invalid { .. } => "invalid",
+            ProtocolError::Implausible { .. } => "implausible",
             ProtocolError::BadId { .. } => "bad_id",
             ProtocolError::BadKey { .. } => "bad_key",
             ProtocolError::KeyMismatch { .. } => "key_mismatch",

@@ -10,6 +10,18 @@ pub const MAX_IMAGE_EDGE: u32 = 16_384;
 /// Boxes may overhang the image by this many pixels (detectors round and pad at the border).
 pub const BOX_TOLERANCE_PX: f64 = 2.0;
 
+/// Narrowest and widest field of view, degrees, that a pinhole model may claim along either image
+/// axis: beyond them the focal length is in another unit (mm, metres) or for another image size.
+pub const FOV_RANGE_DEG: (f64, f64) = (0.5, 175.0);
+
+/// Largest distance of a camera from its robot's body origin, m (a telescopic mast on a fixed
+/// camera; a drone's or ground robot's mount is well under a metre).
+pub const MAX_MOUNT_OFFSET_M: f64 = 20.0;
+
+/// Largest tangential distortion coefficient accepted (real lenses stay below 0.01); radial
+/// coefficients are bounded at 10, 100 and 1000 (k1, k2, k3).
+pub const MAX_TANGENTIAL: f64 = 0.1;
+
 /// A message that can check itself after decoding.
 pub trait Validate {
     /// Ok when every field is in range; otherwise the first problem found.
@@ -261,6 +273,132 @@ fn check_score(field: &str, s: f64) -> Result<(), ProtocolError> {
     in_range(field, s, 0.0, 1.0, "[0, 1]")
 }
 
+fn implausible(field: &str, reason: String) -> Result<(), ProtocolError> {
+    Err(ProtocolError::Implausible {
+        field: field.to_string(),
+        reason,
+    })
+}
+
+/// Physical plausibility of a camera model: focal lengths give a field of view in
+/// [`FOV_RANGE_DEG`], pixels are not more than 2:1, the principal point lies in the image, the
+/// skew is small, the lens does not fold the image back on itself, and the mount is within
+/// [`MAX_MOUNT_OFFSET_M`] of the body.
+fn check_camera_plausible(c: &CameraInfo) -> Result<(), ProtocolError> {
+    let k = &c.intrinsics;
+    let (w, h) = (f64::from(c.width), f64::from(c.height));
+    let (lo, hi) = FOV_RANGE_DEG;
+    for (field, f, edge) in [("intrinsics.fx", k.fx, w), ("intrinsics.fy", k.fy, h)] {
+        let fov = 2.0 * (edge / (2.0 * f)).atan().to_degrees();
+        if !(lo..=hi).contains(&fov) {
+            return implausible(
+                field,
+                format!(
+                    "{f} px over {edge} px is a {fov:.3}° field of view, outside [{lo}, {hi}]° \
+                     (focal length in pixels of this image size?)"
+                ),
+            );
+        }
+    }
+    let aspect = k.fx / k.fy;
+    if !(0.5..=2.0).contains(&aspect) {
+        return implausible(
+            "intrinsics.fy",
+            format!("fx / fy = {aspect:.3}: pixels more than 2:1 from square"),
+        );
+    }
+    for (field, v, edge) in [("intrinsics.cx", k.cx, w), ("intrinsics.cy", k.cy, h)] {
+        if !(0.0..=edge).contains(&v) {
+            return implausible(
+                field,
+                format!("principal point {v} px lies outside the image [0, {edge}] px"),
+            );
+        }
+    }
+    if k.skew.abs() > 0.1 * k.fx {
+        return implausible(
+            "intrinsics.skew",
+            format!("{} px is more than 10 % of fx", k.skew),
+        );
+    }
+    let d = &c.distortion;
+    for (field, v) in [("distortion.p1", d.p1), ("distortion.p2", d.p2)] {
+        if v.abs() > MAX_TANGENTIAL {
+            return implausible(field, format!("|{v}| > {MAX_TANGENTIAL}"));
+        }
+    }
+    // Brown-Conrady coefficients of real lenses, even wide ones, stay orders of magnitude below
+    // these; beyond, the model describes no lens (or the units are wrong).
+    for (field, v, limit) in [
+        ("distortion.k1", d.k1, 10.0),
+        ("distortion.k2", d.k2, 100.0),
+        ("distortion.k3", d.k3, 1000.0),
+    ] {
+        if v.abs() > limit {
+            return implausible(field, format!("|{v}| > {limit}"));
+        }
+    }
+    // The radial model r_d = r (1 + k1 r² + k2 r⁴ + k3 r⁶) must grow with r until it reaches the
+    // image's farthest corner, or two directions map to one pixel and undistortion has no answer.
+    let corner = [(0.0, 0.0), (w, 0.0), (0.0, h), (w, h)]
+        .iter()
+        .map(|(u, v)| ((u - k.cx) / k.fx).hypot((v - k.cy) / k.fy))
+        .fold(0.0, f64::max);
+    let radial = |r: f64| {
+        let r2 = r * r;
+        r * (1.0 + r2 * (d.k1 + r2 * (d.k2 + r2 * d.k3)))
+    };
+    let slope = |r: f64| {
+        let r2 = r * r;
+        1.0 + r2 * (3.0 * d.k1 + r2 * (5.0 * d.k2 + r2 * 7.0 * d.k3))
+    };
+    // Undistorted radius 12 is 85° off axis: a pinhole model ends well before.
+    let (steps, r_end) = (4096, 12.0);
+    let mut reached = false;
+    for i in 1..=steps {
+        let r = r_end * f64::from(i) / f64::from(steps);
+        if slope(r) <= 0.0 {
+            return implausible(
+                "distortion",
+                format!(
+                    "radial distortion (k1 {}, k2 {}, k3 {}) folds back at normalised radius \
+                     {r:.3}, inside the image (corner at {corner:.3})",
+                    d.k1, d.k2, d.k3
+                ),
+            );
+        }
+        if radial(r) >= corner {
+            reached = true;
+            break;
+        }
+    }
+    if !reached {
+        return implausible(
+            "distortion",
+            format!(
+                "radial distortion (k1 {}, k2 {}, k3 {}) never reaches the image corner \
+                 (normalised radius {corner:.3}): the corners would be more than 85° off axis",
+                d.k1, d.k2, d.k3
+            ),
+        );
+    }
+    let t = &c.camera_to_body.translation;
+    let offset = (t[0] * t[0] + t[1] * t[1] + t[2] * t[2]).sqrt();
+    if offset > MAX_MOUNT_OFFSET_M {
+        return implausible(
+            "camera_to_body.translation",
+            format!("camera {offset:.3} m from the body origin (limit {MAX_MOUNT_OFFSET_M} m)"),
+        );
+    }
+    in_range(
+        "ground_z_m",
+        c.ground_z_m,
+        -11_000.0,
+        10_000.0,
+        "[-11 km, 10 km]",
+    )
+}
+
 impl Validate for CameraInfo {
     fn validate(&self) -> Result<(), ProtocolError> {
         check_version(self.v)?;
@@ -297,7 +435,7 @@ impl Validate for CameraInfo {
                 });
             }
         }
-        Ok(())
+        check_camera_plausible(self)
     }
 }
 

@@ -290,6 +290,64 @@ fn wrong_units_are_caught() {
     ));
 }
 
+/// Each absurd camera model an adversarial tester sent (and one per remaining rule) is refused as
+/// `implausible` naming the field; a real wide-angle and a real telephoto model pass.
+#[test]
+fn physically_implausible_camera_models_are_refused_with_the_field() {
+    let cases: Vec<(&str, Box<dyn Fn(&mut CameraInfo)>)> = vec![
+        ("intrinsics.fx", Box::new(|c| c.intrinsics.fx = 1e6)),
+        ("intrinsics.fx", Box::new(|c| c.intrinsics.fx = 8.0)),
+        ("intrinsics.fy", Box::new(|c| c.intrinsics.fy = 600.0)),
+        ("intrinsics.cx", Box::new(|c| c.intrinsics.cx = 5000.0)),
+        ("intrinsics.cy", Box::new(|c| c.intrinsics.cy = -10.0)),
+        ("intrinsics.skew", Box::new(|c| c.intrinsics.skew = 500.0)),
+        ("distortion.k1", Box::new(|c| c.distortion.k1 = 1e30)),
+        ("distortion.p2", Box::new(|c| c.distortion.p2 = 0.5)),
+        // Strong barrel distortion whose radial curve turns back before the image corner.
+        ("distortion", Box::new(|c| c.distortion.k1 = -1.5)),
+        (
+            "camera_to_body.translation",
+            Box::new(|c| c.camera_to_body.translation = [0.0, 0.0, 1e12]),
+        ),
+        (
+            "camera_to_body.translation",
+            Box::new(|c| c.camera_to_body.translation = [0.0, 0.0, 50.0]),
+        ),
+        ("ground_z_m", Box::new(|c| c.ground_z_m = 5e4)),
+    ];
+    for (field, edit) in &cases {
+        let mut c = camera();
+        edit(&mut c);
+        match c.validate() {
+            Err(ProtocolError::Implausible { field: f, reason }) => {
+                assert_eq!(&f, field, "{reason}");
+                assert_eq!(
+                    ProtocolError::Implausible {
+                        field: f,
+                        reason
+                    }
+                    .reason_label(),
+                    "implausible"
+                );
+            }
+            Err(ProtocolError::OutOfRange { field: f, .. }) if f == *field => {}
+            other => panic!("{field}: expected implausible, got {other:?}"),
+        }
+    }
+    // A 120° wide-angle lens with real barrel distortion, and a 5° telephoto.
+    let mut wide = camera();
+    wide.intrinsics.fx = 554.0;
+    wide.intrinsics.fy = 554.0;
+    wide.distortion.k1 = -0.28;
+    wide.distortion.k2 = 0.07;
+    wide.validate().unwrap();
+    let mut tele = camera();
+    tele.intrinsics.fx = 22_000.0;
+    tele.intrinsics.fy = 22_000.0;
+    tele.distortion = Distortion::default();
+    tele.validate().unwrap();
+}
+
 #[test]
 fn homographies_far_from_the_origin_are_valid_and_singular_ones_are_not() {
     let mut c = camera();
