@@ -21,6 +21,18 @@ impl Fusion {
                     format!("robot {robot:?} is not in the configuration"),
                 ));
             }
+            let unconfigured = self.robots.len().saturating_sub(self.cfg.robots.len());
+            if unconfigured >= MAX_UNKNOWN_ROBOTS {
+                return Err(self.reject(
+                    &robot,
+                    "too_many_robots",
+                    format!(
+                        "robot {robot:?} would be unconfigured robot number {} (limit \
+                         {MAX_UNKNOWN_ROBOTS}); list it in [[robots]]",
+                        unconfigured + 1
+                    ),
+                ));
+            }
             self.robots.insert(
                 robot.clone(),
                 RobotEntry::new(self.cfg.unknown_robot_kind, self.cfg.default_noise()),

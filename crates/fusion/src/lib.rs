@@ -41,6 +41,14 @@ pub use localize::{
     camera_from_homography, fuse, isometry, sphere_range,
 };
 
+/// Robots outside the configuration that get entries of their own: accepted as new robots
+/// (with `accept_unknown_robots`; more are refused as `too_many_robots`) or counted when
+/// refused (more are counted under [`OTHER_ROBOTS`]).
+pub const MAX_UNKNOWN_ROBOTS: usize = 64;
+
+/// Counter key shared by refused robot ids beyond [`MAX_UNKNOWN_ROBOTS`].
+pub const OTHER_ROBOTS: &str = "_other";
+
 /// Epoch of the tracker's f64 seconds (2020-01-01T00:00:00Z), so 2020s stamps keep ~30 ns resolution.
 pub const TIME_EPOCH_NS: i64 = 1_577_836_800_000_000_000;
 
@@ -672,7 +680,16 @@ impl Fusion {
     }
 
     fn reject(&mut self, robot: &str, reason: &'static str, detail: String) -> Rejection {
-        let rc = self.counters.robots.entry(robot.to_owned()).or_default();
+        // Refusals of ids the mission does not know share one entry past the first few, so
+        // traffic from made-up ids cannot grow the counters without bound.
+        let known = self.robots.contains_key(robot) || self.counters.robots.contains_key(robot);
+        let key = if known || self.counters.robots.len() < self.robots.len() + MAX_UNKNOWN_ROBOTS
+        {
+            robot
+        } else {
+            OTHER_ROBOTS
+        };
+        let rc = self.counters.robots.entry(key.to_owned()).or_default();
         *rc.rejected.entry(reason.to_owned()).or_insert(0) += 1;
         Rejection {
             robot: robot.to_owned(),

@@ -121,3 +121,46 @@ fn bad_config_values_are_refused_with_the_key() {
             .contains("size_m")
     );
 }
+
+/// Poses from thousands of made-up robot ids: refused, every one counted, yet the counters hold
+/// at most `MAX_UNKNOWN_ROBOTS` ids of their own plus one shared entry; with
+/// `accept_unknown_robots` only that many new robots are taken in, the rest refused by name.
+#[test]
+fn made_up_robot_ids_cost_bounded_memory() {
+    use sarmap_fusion::{MAX_UNKNOWN_ROBOTS, OTHER_ROBOTS};
+    let cam = drone_cam();
+    let n = 5_000;
+    let mut f = Fusion::new(config()).unwrap();
+    for i in 0..n {
+        let mut p = pose(&cam, T0 + i);
+        p.robot = format!("ghost{i}");
+        let r = f.ingest(&Message::Pose(p), T0 + i).unwrap_err();
+        assert_eq!(r.reason, "unknown_robot");
+    }
+    let c = f.counters();
+    assert!(c.robots.len() <= 2 + MAX_UNKNOWN_ROBOTS + 1, "{}", c.robots.len());
+    let refused: u64 = c
+        .robots
+        .values()
+        .map(|r| r.rejected.get("unknown_robot").copied().unwrap_or(0))
+        .sum();
+    assert_eq!(refused, n as u64, "every refusal counted");
+    assert!(c.rejected_for(OTHER_ROBOTS, "unknown_robot") > 0);
+
+    let mut open = Fusion::new(FusionConfig {
+        accept_unknown_robots: true,
+        ..config()
+    })
+    .unwrap();
+    let mut accepted = 0;
+    for i in 0..(MAX_UNKNOWN_ROBOTS + 10) {
+        let mut p = pose(&cam, T0);
+        p.robot = format!("guest{i}");
+        match open.ingest(&Message::Pose(p), T0) {
+            Ok(_) => accepted += 1,
+            Err(r) => assert_eq!(r.reason, "too_many_robots", "{r}"),
+        }
+    }
+    assert_eq!(accepted, MAX_UNKNOWN_ROBOTS);
+    assert_eq!(open.robots().len(), 2 + MAX_UNKNOWN_ROBOTS);
+}

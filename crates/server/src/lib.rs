@@ -34,7 +34,7 @@ pub use http::{
     ActionRequest, ApiError, LoginRequest, MissionInfo, SessionInfo, TrackPoint, VictimDetail,
     router,
 };
-pub use metrics::{Histogram, Metrics, render_fusion};
+pub use metrics::{Histogram, MAX_UNCONFIGURED_LABELS, Metrics, OTHER_ROBOTS, render_fusion};
 pub use openapi::document;
 
 use sarmap_bus::{QueueStats, RawSample};
@@ -339,9 +339,31 @@ fn decode_for_mission(
     }
 }
 
+/// Who may write to the record, decided before a message is stored: the mission's robots, or
+/// anyone when `ingest.accept_unknown_robots` is set. A refused robot's traffic costs no row in
+/// the record (the pipeline refuses it again on every replay of older records).
+#[derive(Clone)]
+struct Admission {
+    mission: String,
+    robots: Arc<std::collections::HashSet<String>>,
+    accept_unknown: bool,
+}
+
+impl Admission {
+    fn new(cfg: &ServerConfig) -> Result<Self, ServerError> {
+        let eff = effective_config(cfg)?;
+        Ok(Admission {
+            mission: cfg.mission.clone(),
+            robots: Arc::new(eff.robots.iter().map(|r| r.id.clone()).collect()),
+            accept_unknown: cfg.ingest.accept_unknown_robots,
+        })
+    }
+}
+
 /// Decodes and validates a batch; runs beside the sequencer (it needs no state), so the
 /// sequencer's time goes to the record and the map only.
-fn decode_batch(mission: &str, batch: Vec<RawSample>) -> Decoded {
+fn decode_batch(admission: &Admission, batch: Vec<RawSample>) -> Decoded {
+    let mission = admission.mission.as_str();
     let t0 = Instant::now();
     let mut entries = Vec::with_capacity(batch.len() + 1);
     let mut msgs = Vec::with_capacity(batch.len());
@@ -349,6 +371,13 @@ fn decode_batch(mission: &str, batch: Vec<RawSample>) -> Decoded {
     for s in batch {
         match decode_for_mission(mission, &s.key, &s.payload, s.encoding) {
             Err(r) => rejects.push(r),
+            Ok(msg) if !admission.accept_unknown && !admission.robots.contains(msg.robot()) => {
+                rejects.push((
+                    msg.robot().to_owned(),
+                    "unknown_robot",
+                    format!("robot {:?} is not in the configuration", msg.robot()),
+                ));
+            }
             Ok(msg) => {
                 entries.push(Entry::Observation(Observation {
                     key: s.key,
@@ -374,7 +403,10 @@ fn decode_batch(mission: &str, batch: Vec<RawSample>) -> Decoded {
 impl Core {
     fn reject(&mut self, robot: &str, reason: &str, detail: &dyn std::fmt::Display) {
         self.shared.metrics.reject(robot, reason);
-        self.rejects.note(robot, reason, detail);
+        // Logged under the metrics' label, so a flood from made-up ids is rate limited as one
+        // source, not one line per id.
+        let label = self.shared.metrics.robot_label(robot);
+        self.rejects.note(&label, reason, detail);
     }
 
     /// Records, then applies one decoded batch followed by a tick at `now_ns`.
@@ -687,6 +719,8 @@ impl Server {
             store.checkpoint_in_background(Duration::from_millis(250))?;
             let mut fusion = pipeline(&pcfg)?;
             let metrics = Metrics::default();
+            let eff = effective_config(&pcfg)?;
+            metrics.set_configured(eff.robots.iter().map(|r| r.id.as_str()));
             let t0 = Instant::now();
             let n = replay_record(&store, &mut fusion, None, |robot, kind| {
                 metrics.accept(robot, kind)
@@ -757,7 +791,7 @@ impl Server {
         // One decoded batch waits at most: a longer hand-over queue only adds latency.
         let (decoded_tx, decoded_rx) = mpsc::channel(1);
         tasks.push(tokio::spawn(decoder(
-            cfg.mission.clone(),
+            Admission::new(&cfg)?,
             cfg.store.batch_max,
             sub,
             decoded_tx,
@@ -874,7 +908,7 @@ async fn blocking<R: Send + 'static>(
 /// one batch ahead of the sequencer. The hand-over queue is short: when the sequencer lags, the
 /// decoder waits and the subscription's bounded queue takes the backlog (and counts its drops).
 async fn decoder(
-    mission: String,
+    admission: Admission,
     batch_max: usize,
     mut sub: sarmap_bus::Subscription,
     out: mpsc::Sender<Decoded>,
@@ -896,8 +930,8 @@ async fn decoder(
                 Err(_) => break,
             }
         }
-        let m = mission.clone();
-        let Ok(decoded) = tokio::task::spawn_blocking(move || decode_batch(&m, batch)).await else {
+        let a = admission.clone();
+        let Ok(decoded) = tokio::task::spawn_blocking(move || decode_batch(&a, batch)).await else {
             return;
         };
         if out.send(decoded).await.is_err() {

@@ -107,9 +107,24 @@ impl Histogram {
     }
 }
 
+/// Distinct robot ids outside `[[robots]]` that get series of their own in `/metrics` and lines
+/// of their own in the log; beyond them every unconfigured id counts as [`OTHER_ROBOTS`], so a
+/// peer sending from 10^5 made-up ids costs one series per reason, not 10^5.
+pub const MAX_UNCONFIGURED_LABELS: usize = 16;
+
+pub use sarmap_fusion::OTHER_ROBOTS;
+
+/// Which robot ids are labelled as themselves.
+#[derive(Default)]
+struct RobotLabels {
+    configured: std::collections::HashSet<String>,
+    unconfigured: std::collections::HashSet<String>,
+}
+
 /// Every metric the server exposes at `/metrics`.
 #[derive(Default)]
 pub struct Metrics {
+    labels: Mutex<RobotLabels>,
     accepted: Mutex<BTreeMap<(String, &'static str), u64>>,
     rejected: Mutex<BTreeMap<(String, String), u64>>,
     /// Samples Zenoh handed to the ingest queue.
@@ -151,20 +166,44 @@ fn esc(s: &str) -> String {
 }
 
 impl Metrics {
-    /// Counts an accepted message.
-    pub fn accept(&self, robot: &str, kind: &'static str) {
-        if let Ok(mut m) = self.accepted.lock() {
-            *m.entry((robot.to_string(), kind)).or_default() += 1;
+    /// The robots of `[[robots]]`: always labelled as themselves.
+    pub fn set_configured<'a>(&self, ids: impl IntoIterator<Item = &'a str>) {
+        if let Ok(mut l) = self.labels.lock() {
+            l.configured = ids.into_iter().map(str::to_owned).collect();
         }
     }
 
-    /// Counts a rejected message; returns the new count for that robot and reason.
+    /// The label `robot` is counted and logged under: itself for configured robots and the
+    /// first [`MAX_UNCONFIGURED_LABELS`] other ids, [`OTHER_ROBOTS`] for the rest.
+    pub fn robot_label(&self, robot: &str) -> String {
+        let Ok(mut l) = self.labels.lock() else {
+            return OTHER_ROBOTS.to_owned();
+        };
+        if l.configured.contains(robot) || l.unconfigured.contains(robot) {
+            return robot.to_owned();
+        }
+        if l.unconfigured.len() < MAX_UNCONFIGURED_LABELS {
+            l.unconfigured.insert(robot.to_owned());
+            return robot.to_owned();
+        }
+        OTHER_ROBOTS.to_owned()
+    }
+
+    /// Counts an accepted message.
+    pub fn accept(&self, robot: &str, kind: &'static str) {
+        let robot = self.robot_label(robot);
+        if let Ok(mut m) = self.accepted.lock() {
+            *m.entry((robot, kind)).or_default() += 1;
+        }
+    }
+
+    /// Counts a rejected message (under [`Metrics::robot_label`]); returns the new count for
+    /// that label and reason.
     pub fn reject(&self, robot: &str, reason: &str) -> u64 {
+        let robot = self.robot_label(robot);
         match self.rejected.lock() {
             Ok(mut m) => {
-                let c = m
-                    .entry((robot.to_string(), reason.to_string()))
-                    .or_default();
+                let c = m.entry((robot, reason.to_string())).or_default();
                 *c += 1;
                 *c
             }

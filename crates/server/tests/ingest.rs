@@ -321,12 +321,75 @@ async fn hostile_messages_are_counted_and_change_nothing() {
         "hostile traffic changed the map"
     );
     let rec_after = get_json(addr, "/api/v1/mission").await["record"]["observations"].clone();
-    // Only the intruder's well-formed pose (the pipeline refuses it there) and the cone frames
-    // reach the record.
+    // Only the cone frames reach the record: the intruder is refused before it (no row for a
+    // robot the mission does not have).
     assert_eq!(
         rec_after.as_u64().unwrap(),
-        rec_before.as_u64().unwrap() + 6
+        rec_before.as_u64().unwrap() + 3
     );
+    server.shutdown().await;
+}
+
+/// A peer publishing poses under 300 made-up robot ids: each refused and counted, none recorded,
+/// and `/metrics` grows by a bounded number of series (the ids past the first few share
+/// `robot="_other"`), not one per id.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn made_up_robot_ids_are_refused_before_the_record_with_bounded_series() {
+    use sarmap_bus::zenoh::qos::CongestionControl::Block;
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let server = start(config("g", port, &dir.path().join("m.db"))).await;
+    let pubs = publisher_session(port, "g").await;
+    let pose = cyberzoo_run("g", 1.0, false)
+        .messages
+        .iter()
+        .find_map(|(_, m)| match m {
+            Message::Pose(p) => Some(p.clone()),
+            _ => None,
+        })
+        .unwrap();
+    let p = Publisher::new(pubs.clone(), "g", Encoding::Json);
+    let n = 300;
+    for i in 0..n {
+        let mut ghost = pose.clone();
+        ghost.robot = format!("ghost{i}");
+        let key = format!("sarmap/@v1/g/ghost{i}/pose");
+        p.put_raw(&key, serde_json::to_vec(&ghost).unwrap(), Encoding::Json, Block)
+            .await
+            .unwrap();
+    }
+    let addr = server.http_addr;
+    let t0 = tokio::time::Instant::now();
+    let m = loop {
+        let (_, m) = http(addr, "GET", "/metrics", None).await;
+        if handled(&m) >= n || t0.elapsed() > WAIT {
+            break m;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
+    let series: Vec<&str> = m
+        .lines()
+        .filter(|l| l.starts_with("sarmap_messages_rejected_total{"))
+        .collect();
+    let refused: f64 = series
+        .iter()
+        .filter(|l| l.contains("reason=\"unknown_robot\""))
+        .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
+        .sum();
+    assert_eq!(refused, n as f64, "{m}");
+    assert!(
+        series.len() <= sarmap_server::MAX_UNCONFIGURED_LABELS + 1,
+        "{} rejection series for {n} made-up ids",
+        series.len()
+    );
+    assert!(
+        metric(
+            &m,
+            "sarmap_messages_rejected_total{robot=\"_other\",reason=\"unknown_robot\"}"
+        ) > 0.0
+    );
+    let record = get_json(addr, "/api/v1/mission").await["record"]["observations"].clone();
+    assert_eq!(record.as_u64(), Some(0), "refused robots wrote to the record");
     server.shutdown().await;
 }
 
