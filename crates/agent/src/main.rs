@@ -20,12 +20,12 @@ fn main() -> anyhow::Result<()> {
         )
         .init();
     let cli = Cli::parse();
-    let cfg = sarmap_agent::config::AgentConfig::load(&cli.config)?;
+    let cfg = sarmap_agent::AgentConfig::load(&cli.config)?;
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
         .enable_all()
         .build()?;
-    let stats = rt.block_on(sarmap_agent::run::run(cfg, async {
+    let stats = rt.block_on(sarmap_agent::run(cfg, async {
         let _ = tokio::signal::ctrl_c().await;
     }))?;
     let [d, p, i, post, publ] = stats.mean_ms();

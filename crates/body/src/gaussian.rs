@@ -792,12 +792,11 @@ impl PatternCache {
         }
         let p: Arc<[Option<Pattern>]> = make().into();
         let size: usize = p.iter().flatten().map(Pattern::floats).sum();
-        if self.floats.load(Ordering::Relaxed) + size <= Self::MAX_FLOATS {
-            if let Ok(mut m) = self.map.lock() {
-                if m.insert(mask, p.clone()).is_none() {
-                    self.floats.fetch_add(size, Ordering::Relaxed);
-                }
-            }
+        if self.floats.load(Ordering::Relaxed) + size <= Self::MAX_FLOATS
+            && let Ok(mut m) = self.map.lock()
+            && m.insert(mask, p.clone()).is_none()
+        {
+            self.floats.fetch_add(size, Ordering::Relaxed);
         }
         p
     }

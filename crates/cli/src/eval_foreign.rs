@@ -5,16 +5,11 @@
 use std::path::Path;
 
 use anyhow::Context;
-use sarmap_eval::MeanSd;
-use sarmap_eval::{self, ClipScore, ForeignSummary, RobotTally};
-use sarmap_eval::{self, ReferenceRow};
+use sarmap_eval::*;
 
 /// Robot sets from `--robots` (`ground`, `air`, `both`, comma-separated, or `all`).
 pub fn robot_sets(arg: &str) -> anyhow::Result<Vec<String>> {
-    let names: Vec<String> = foreign_eval::ROBOT_SETS
-        .iter()
-        .map(|(n, _)| n.to_string())
-        .collect();
+    let names: Vec<String> = ROBOT_SETS.iter().map(|(n, _)| n.to_string()).collect();
     if arg == "all" {
         return Ok(names);
     }
@@ -57,7 +52,7 @@ fn reference(data: &Path) -> Vec<ReferenceRow> {
         .take(3)
         .map(|p| p.join("README.md"))
         .find_map(|p| std::fs::read_to_string(p).ok())
-        .map(|t| foreign::parse_reference_table(&t))
+        .map(|t| parse_reference_table(&t))
         .unwrap_or_default()
 }
 
@@ -95,7 +90,7 @@ fn tally_line(robot: &str, t: &RobotTally) -> String {
 pub fn print_table(summary: &[ForeignSummary], refs: &[ReferenceRow], seeds_note: &str) {
     println!(
         "cyberzoo-foreign ({seeds_note}; metrics.py: t >= {} s, held display estimate at the truth's 100 Hz, every victim an estimate of the ball)",
-        foreign_eval::T0_S
+        T0_S
     );
     println!(
         "  {:<16} {:<13} {:>14} {:>14} {:>16} {:>14} {:>11} {:>14}",
@@ -173,17 +168,17 @@ pub fn run(
     let sets = robot_sets(robots)?;
     if let Some(d) = duration {
         anyhow::ensure!(
-            d.is_finite() && d > foreign_eval::T0_S,
+            d.is_finite() && d > T0_S,
             "--duration {d} must exceed the {} s that are not scored",
-            foreign_eval::T0_S
+            T0_S
         );
     }
-    let clips = foreign::list_clips(data, seeds.as_deref())?;
+    let clips = list_clips(data, seeds.as_deref())?;
     // Each robot's detector noise, measured on the folder's calibration clip as a live server's
     // `[[robots]] noise` would be set; the fleet default without one.
-    let noise = match foreign::find_calibration(data) {
+    let noise = match find_calibration(data) {
         Some(dir) => {
-            let n = foreign::estimate_noise(&foreign::load_clip(&dir)?);
+            let n = estimate_noise(&load_clip(&dir)?);
             eprintln!(
                 "detector noise from {} (server config form):",
                 dir.display()
@@ -206,20 +201,20 @@ pub fn run(
     };
     let mut scores: Vec<ClipScore> = Vec::new();
     for (_, _, dir) in &clips {
-        let clip = foreign::load_clip(dir)?;
+        let clip = load_clip(dir)?;
         for set in &sets {
-            let (s, _) = foreign_eval::evaluate_clip(&clip, set, duration, &noise)
+            let (s, _) = evaluate_clip(&clip, set, duration, &noise)
                 .with_context(|| format!("evaluating {} ({set})", clip.label()))?;
             scores.push(s);
         }
     }
-    let summary = foreign_eval::summarize_foreign(&scores);
+    let summary = summarize_foreign(&scores);
     let refs = reference(data);
     if json {
         println!(
             "{}",
             serde_json::to_string_pretty(&serde_json::json!({
-                "t0_s": foreign_eval::T0_S,
+                "t0_s": T0_S,
                 "clips": scores,
                 "summary": summary,
                 "reference": refs,

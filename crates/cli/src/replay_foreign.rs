@@ -13,8 +13,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use anyhow::Context;
-use sarmap_eval::{self, Clock, DisplayLog};
-use sarmap_eval::{self, ImportOptions};
+use sarmap_eval::*;
 use sarmap_protocol::{RobotState, VictimsSnapshot};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
@@ -95,13 +94,13 @@ async fn get_json<T: serde::de::DeserializeOwned>(
 
 /// Runs the live replay; returns after the server's map has settled after the last message.
 pub fn run(args: ForeignReplay<'_>, bus: &sarmap_bus::BusConfig) -> anyhow::Result<()> {
-    let clip = foreign::load_clip(args.clip)?;
-    let robots = foreign_eval::robot_set(&clip, args.robots)?;
+    let clip = load_clip(args.clip)?;
+    let robots = robot_set(&clip, args.robots)?;
     if let Some(d) = args.duration_s {
         anyhow::ensure!(
-            d.is_finite() && d > foreign_eval::T0_S,
+            d.is_finite() && d > T0_S,
             "--duration {d} must exceed the {} s that are not scored",
-            foreign_eval::T0_S
+            T0_S
         );
     }
     let rt = tokio::runtime::Runtime::new()?;
@@ -151,7 +150,7 @@ pub fn run(args: ForeignReplay<'_>, bus: &sarmap_bus::BusConfig) -> anyhow::Resu
 
         let epoch_ns = sarmap_bus::now_ns();
         let wall0 = tokio::time::Instant::now();
-        let msgs = foreign::messages(
+        let msgs = messages(
             &clip,
             &robots,
             &ImportOptions {
@@ -203,7 +202,7 @@ pub fn run(args: ForeignReplay<'_>, bus: &sarmap_bus::BusConfig) -> anyhow::Resu
             .filter(|v| v.last_seen_ns >= epoch_ns)
             .count();
         let mut capture =
-            foreign_eval::score_shown(
+            score_shown(
             &clip,
             args.robots,
             &log.shown,
@@ -212,7 +211,7 @@ pub fn run(args: ForeignReplay<'_>, bus: &sarmap_bus::BusConfig) -> anyhow::Resu
             args.duration_s,
         )?;
         let mut display =
-            foreign_eval::score_shown(
+            score_shown(
             &clip,
             args.robots,
             &log.shown,

@@ -111,9 +111,10 @@ fn export(db: &Path, config: Option<&Path>, format: &str, out: &Path) -> String 
 #[test]
 fn a_robot_refused_live_is_refused_by_every_reader_of_the_record() {
     // The server expects only the drone; `sarmap sim` publishes the CyberZoo run with both its
-    // robots, so the ground robot `ugv` is an intruder: refused live (`unknown_robot`) after
-    // its messages were recorded. Before 2026-12-16 the record's readers accepted unknown
-    // robots, and the intruder appeared in the timeline and the export but not on the map.
+    // robots, so the ground robot `ugv` is an intruder: refused live (`unknown_robot`), since
+    // 2026-12-21 before the record (it costs no row). Before 2026-12-16 the record's readers
+    // accepted unknown robots, and the intruder appeared in the timeline and the export but not
+    // on the map; the readers still apply the live rule to records made before.
     let dir = fresh_dir("intruder");
     let db = dir.join("mission.db");
     let cfg = dir.join("sarmap.toml");
@@ -187,9 +188,11 @@ path = "{db}"
         .as_u64()
         .unwrap();
     let accepted = metric(&m, "sarmap_messages_accepted_total", &[]);
+    // The intruder is refused before the record: the record holds what was admitted (every
+    // accepted message), none of the intruder's.
     assert!(
-        recorded as f64 >= accepted + intruded,
-        "refused messages are recorded: {recorded} recorded, {accepted} accepted"
+        recorded as f64 >= accepted && (recorded as f64) < accepted + intruded,
+        "{recorded} recorded, {accepted} accepted, {intruded} refused intruder messages"
     );
 
     // Live map.

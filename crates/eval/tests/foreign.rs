@@ -3,13 +3,11 @@
 //! `shared/data/cyberzoo-foreign` (skipped with a message when `shared/` is absent), and the
 //! Rust port of its metrics.py checked against metrics.py itself (numpy + shapely).
 
+use sarmap_eval::*;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
-use sarmap_eval::trajectory;
-use sarmap_eval::{self, Clock};
-use sarmap_eval::{self, ImportOptions};
 use sarmap_fusion::RobotKind;
 use sarmap_protocol::{Message, Validate};
 
@@ -34,7 +32,7 @@ fn quat(q: [f64; 4]) -> UnitQuaternion<f64> {
 fn real_clip_becomes_valid_protocol_messages_with_the_files_calibration() {
     let Some(d) = data() else { return };
     let dir = d.join("r1.00/seed100");
-    let clip = foreign::load_clip(&dir).unwrap();
+    let clip = load_clip(&dir).unwrap();
     assert_eq!((clip.scenario.as_str(), clip.seed), ("r1.00", Some(100)));
     assert_eq!(clip.radius_m, Some(1.0));
     assert_eq!(clip.truth.len(), 3001);
@@ -48,7 +46,7 @@ fn real_clip_becomes_valid_protocol_messages_with_the_files_calibration() {
             &std::fs::read_to_string(dir.join(format!("{}.calib.json", r.calib.robot))).unwrap(),
         )
         .unwrap();
-        let info = foreign::camera_info(&r.calib, 5);
+        let info = camera_info(&r.calib, 5);
         // The homography is passed on bit for bit.
         let h: [[f64; 3]; 3] =
             serde_json::from_value(raw["homography_image_to_ground"].clone()).unwrap();
@@ -67,7 +65,7 @@ fn real_clip_becomes_valid_protocol_messages_with_the_files_calibration() {
             assert!((q.x / q.z - w[0]).abs() < 1e-6 && (q.y / q.z - w[1]).abs() < 1e-6);
         }
         // Body pose · camera → body = R_wc, the body level (yaw only) and at the camera.
-        let pose = foreign::robot_pose(&r.calib, 5);
+        let pose = robot_pose(&r.calib, 5);
         let body = quat(pose.orientation);
         let c2w = body * quat(info.camera_to_body.rotation);
         let want = Matrix3::from_row_slice(&r.calib.r_wc.concat());
@@ -85,7 +83,7 @@ fn real_clip_becomes_valid_protocol_messages_with_the_files_calibration() {
     }
 
     let opts = ImportOptions::default();
-    let msgs = foreign::messages(&clip, &[], &opts).unwrap();
+    let msgs = messages(&clip, &[], &opts).unwrap();
     assert!(msgs.windows(2).all(|w| w[0].0 <= w[1].0));
     let mut frames = 0;
     for (t, m) in &msgs {
@@ -93,7 +91,7 @@ fn real_clip_becomes_valid_protocol_messages_with_the_files_calibration() {
         assert_eq!(*t, m.stamp_ns());
         if let Message::Detections(f) = m {
             frames += 1;
-            assert_eq!(f.camera, foreign::CAMERA_ID);
+            assert_eq!(f.camera, CAMERA_ID);
         }
     }
     assert_eq!(frames, 1350);
@@ -132,7 +130,7 @@ fn real_clip_becomes_valid_protocol_messages_with_the_files_calibration() {
         "{before:?}"
     );
     // A robot subset and a duration cut.
-    let short = foreign::messages(
+    let short = messages(
         &clip,
         &["air".to_string()],
         &ImportOptions {
@@ -149,27 +147,23 @@ fn real_clip_becomes_valid_protocol_messages_with_the_files_calibration() {
             .count(),
         150
     );
-    assert!(foreign::messages(&clip, &["ugv".to_string()], &opts).is_err());
+    assert!(messages(&clip, &["ugv".to_string()], &opts).is_err());
 }
 
 #[test]
 fn every_clip_is_listed_and_the_reference_table_is_read() {
     let Some(d) = data() else { return };
-    let clips = foreign::list_clips(&d, None).unwrap();
+    let clips = list_clips(&d, None).unwrap();
     assert_eq!(clips.len(), 15, "{clips:?}");
     assert!(clips.iter().all(|c| c.0 != "calibration"));
-    let some = foreign::list_clips(&d, Some(&[101])).unwrap();
+    let some = list_clips(&d, Some(&[101])).unwrap();
     assert_eq!(some.len(), 5);
     assert_eq!(
-        foreign::list_clips(&d.join("r0.75/seed102"), None).unwrap()[0].0,
+        list_clips(&d.join("r0.75/seed102"), None).unwrap()[0].0,
         "r0.75"
     );
-    assert_eq!(
-        foreign::list_clips(&d.join("r0.75"), None).unwrap().len(),
-        3
-    );
-    let rows =
-        foreign::parse_reference_table(&std::fs::read_to_string(d.join("README.md")).unwrap());
+    assert_eq!(list_clips(&d.join("r0.75"), None).unwrap().len(), 3);
+    let rows = parse_reference_table(&std::fs::read_to_string(d.join("README.md")).unwrap());
     assert_eq!(rows.len(), 15);
     let ss = rows
         .iter()
@@ -186,30 +180,26 @@ fn malformed_files_get_errors_naming_file_and_line() {
     let good = r#"{"robot":"x","width":10,"height":10,"fps":15,"fx":5,"fy":5,"cx":5,"cy":5,
         "position":[0,0,1],"R_wc":[[1,0,0],[0,1,0],[0,0,1]],
         "homography_image_to_ground":[[1,0,0],[0,1,0],[0,0,1]]}"#;
-    assert!(foreign::parse_calib(good, "x.calib.json").is_ok());
+    assert!(parse_calib(good, "x.calib.json").is_ok());
     let euler = good.replace(
         "[[1,0,0],[0,1,0],[0,0,1]],\n",
         "[[1,0,0],[0,1,0],[0,0,2]],\n",
     );
-    let e = foreign::parse_calib(&euler, "x.calib.json")
-        .unwrap_err()
-        .to_string();
+    let e = parse_calib(&euler, "x.calib.json").unwrap_err().to_string();
     assert!(e.contains("x.calib.json") && e.contains("R_wc"), "{e}");
-    let e = foreign::parse_calib(&good.replace("\"fx\":5", "\"fx\":-5"), "c")
+    let e = parse_calib(&good.replace("\"fx\":5", "\"fx\":-5"), "c")
         .unwrap_err()
         .to_string();
     assert!(e.contains("fx"), "{e}");
     let lines = "{\"robot\":\"x\",\"stamp\":0.1,\"frame\":0,\"width\":10,\"height\":10,\"detections\":[]}\n{\"robot\":\"x\",\"stamp\":\"late\"}\n";
-    let e = foreign::parse_frames(lines, "x.jsonl")
-        .unwrap_err()
-        .to_string();
+    let e = parse_frames(lines, "x.jsonl").unwrap_err().to_string();
     assert!(e.contains("x.jsonl line 2"), "{e}");
-    let e = foreign::parse_truth("stamp,x,y\n0.0,1,2\n0.0,1,2\n", "gt.csv")
+    let e = parse_truth("stamp,x,y\n0.0,1,2\n0.0,1,2\n", "gt.csv")
         .unwrap_err()
         .to_string();
     assert!(e.contains("gt.csv line 3"), "{e}");
-    assert!(foreign::parse_truth("stamp,x,y\n0.0,1\n", "gt.csv").is_err());
-    assert!(foreign::load_clip(Path::new("/nonexistent/seed1")).is_err());
+    assert!(parse_truth("stamp,x,y\n0.0,1\n", "gt.csv").is_err());
+    assert!(load_clip(Path::new("/nonexistent/seed1")).is_err());
 }
 
 /// Python with numpy and shapely: `SARMAP_PYTHON`, else the repository's `.venv`.
@@ -285,13 +275,13 @@ fn rel_close(a: f64, b: f64) -> bool {
 fn rust_metrics_equal_metrics_py_on_the_same_estimates() {
     let Some(d) = data() else { return };
     let Some(py) = python() else { return };
-    let clip = foreign::load_clip(&d.join("r1.25-cluttered/seed101")).unwrap();
+    let clip = load_clip(&d.join("r1.25-cluttered/seed101")).unwrap();
     let gt = d.join("r1.25-cluttered/seed101/gt.csv");
     // The pipeline's own display samples (whatever they are today), and two hostile sequences:
     // every raw box centre pushed through the air homography (noisy, many self-crossings, a
     // clutter jump or two), and a second "victim" alternating far outside the circle.
-    let (_, shown) = foreign_eval::evaluate_clip(&clip, "both", None, &Default::default()).unwrap();
-    let pipeline = foreign_eval::estimates(&shown, foreign::OFFLINE_EPOCH_NS, Clock::Capture);
+    let (_, shown) = evaluate_clip(&clip, "both", None, &Default::default()).unwrap();
+    let pipeline = estimates(&shown, OFFLINE_EPOCH_NS, Clock::Capture);
     let air = clip.robot("air").unwrap();
     let h = Matrix3::from_row_slice(&air.calib.homography_image_to_ground.concat());
     let raw: Vec<(f64, [f64; 2])> = air
@@ -326,7 +316,7 @@ fn rust_metrics_equal_metrics_py_on_the_same_estimates() {
         ("two victims", two),
     ] {
         let want = metrics_py(&py, &d, &est, &gt, 1.25);
-        let got = trajectory::evaluate(&est, &clip.truth, 1.25, 2.0).unwrap();
+        let got = evaluate(&est, &clip.truth, 1.25, 2.0).unwrap();
         assert!(
             rel_close(got.coverage_pct, want["coverage"].as_f64().unwrap()),
             "{name}: coverage {} vs {want}",
@@ -369,11 +359,8 @@ fn rust_metrics_equal_metrics_py_on_the_same_estimates() {
 #[test]
 fn fused_foreign_streams_beat_stone_soup_with_one_victim() {
     let Some(d) = data() else { return };
-    let noise = foreign::estimate_noise(
-        &foreign::load_clip(&foreign::find_calibration(&d).unwrap()).unwrap(),
-    );
-    let refs =
-        foreign::parse_reference_table(&std::fs::read_to_string(d.join("README.md")).unwrap());
+    let noise = estimate_noise(&load_clip(&find_calibration(&d).unwrap()).unwrap());
+    let refs = parse_reference_table(&std::fs::read_to_string(d.join("README.md")).unwrap());
     for scenario in [
         "r0.75",
         "r1.00",
@@ -384,8 +371,8 @@ fn fused_foreign_streams_beat_stone_soup_with_one_victim() {
         let (mut rmse, mut max) = (0.0, 0.0);
         let seeds = [100, 101, 102];
         for seed in seeds {
-            let clip = foreign::load_clip(&d.join(scenario).join(format!("seed{seed}"))).unwrap();
-            let (score, _) = foreign_eval::evaluate_clip(&clip, "both", None, &noise).unwrap();
+            let clip = load_clip(&d.join(scenario).join(format!("seed{seed}"))).unwrap();
+            let (score, _) = evaluate_clip(&clip, "both", None, &noise).unwrap();
             assert_eq!(score.victims, 1, "{scenario}/seed{seed}");
             let e = score.held.errors.unwrap();
             rmse += e.rmse_r_pct / seeds.len() as f64;

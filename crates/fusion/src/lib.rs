@@ -683,8 +683,7 @@ impl Fusion {
         // Refusals of ids the mission does not know share one entry past the first few, so
         // traffic from made-up ids cannot grow the counters without bound.
         let known = self.robots.contains_key(robot) || self.counters.robots.contains_key(robot);
-        let key = if known || self.counters.robots.len() < self.robots.len() + MAX_UNKNOWN_ROBOTS
-        {
+        let key = if known || self.counters.robots.len() < self.robots.len() + MAX_UNKNOWN_ROBOTS {
             robot
         } else {
             OTHER_ROBOTS

@@ -138,7 +138,11 @@ fn made_up_robot_ids_cost_bounded_memory() {
         assert_eq!(r.reason, "unknown_robot");
     }
     let c = f.counters();
-    assert!(c.robots.len() <= 2 + MAX_UNKNOWN_ROBOTS + 1, "{}", c.robots.len());
+    assert!(
+        c.robots.len() <= 2 + MAX_UNKNOWN_ROBOTS + 1,
+        "{}",
+        c.robots.len()
+    );
     let refused: u64 = c
         .robots
         .values()

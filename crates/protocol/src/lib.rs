@@ -27,7 +27,7 @@ pub use keys::{
 };
 pub use messages::*;
 pub use output::*;
-pub use schema::all;
+pub use schema::all_schemas;
 pub use validate::{BOX_TOLERANCE_PX, MAX_IMAGE_EDGE, Validate, check_bbox, is_valid_id};
 
 /// The protocol version this crate speaks; payloads and key expressions carry it.

@@ -6,7 +6,7 @@ use crate::output::*;
 use schemars::schema_for;
 
 /// `(file stem, schema)` for every message on the wire.
-pub fn all() -> Vec<(&'static str, serde_json::Value)> {
+pub fn all_schemas() -> Vec<(&'static str, serde_json::Value)> {
     let v = |s: schemars::Schema| s.to_value();
     vec![
         ("camera_info", v(schema_for!(CameraInfo))),

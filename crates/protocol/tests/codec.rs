@@ -294,7 +294,8 @@ fn wrong_units_are_caught() {
 /// `implausible` naming the field; a real wide-angle and a real telephoto model pass.
 #[test]
 fn physically_implausible_camera_models_are_refused_with_the_field() {
-    let cases: Vec<(&str, Box<dyn Fn(&mut CameraInfo)>)> = vec![
+    type Edit = Box<dyn Fn(&mut CameraInfo)>;
+    let cases: Vec<(&str, Edit)> = vec![
         ("intrinsics.fx", Box::new(|c| c.intrinsics.fx = 1e6)),
         ("intrinsics.fx", Box::new(|c| c.intrinsics.fx = 8.0)),
         ("intrinsics.fy", Box::new(|c| c.intrinsics.fy = 600.0)),
@@ -322,11 +323,7 @@ fn physically_implausible_camera_models_are_refused_with_the_field() {
             Err(ProtocolError::Implausible { field: f, reason }) => {
                 assert_eq!(&f, field, "{reason}");
                 assert_eq!(
-                    ProtocolError::Implausible {
-                        field: f,
-                        reason
-                    }
-                    .reason_label(),
+                    ProtocolError::Implausible { field: f, reason }.reason_label(),
                     "implausible"
                 );
             }
@@ -436,7 +433,7 @@ fn keys_parse_and_print_symmetrically_and_bad_keys_fail() {
 fn committed_json_schemas_match_the_types() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../docs/schemas");
     let update = std::env::var_os("SARMAP_UPDATE_SCHEMAS").is_some();
-    for (name, schema) in schema::all() {
+    for (name, schema) in all_schemas() {
         let path = dir.join(format!("{name}.schema.json"));
         let text = serde_json::to_string_pretty(&schema).unwrap() + "\n";
         if update {

@@ -118,7 +118,10 @@ pub fn document() -> Value {
     ];
     // `Victim` is defined inside the victims snapshot's `$defs`; hoisting puts it in place.
     for (file, name) in names {
-        if let Some((_, s)) = sarmap_protocol::all().into_iter().find(|(f, _)| *f == file) {
+        if let Some((_, s)) = sarmap_protocol::all_schemas()
+            .into_iter()
+            .find(|(f, _)| *f == file)
+        {
             let s = hoist(s, &mut schemas);
             schemas.insert(name.to_string(), s);
         }

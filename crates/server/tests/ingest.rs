@@ -354,9 +354,14 @@ async fn made_up_robot_ids_are_refused_before_the_record_with_bounded_series() {
         let mut ghost = pose.clone();
         ghost.robot = format!("ghost{i}");
         let key = format!("sarmap/@v1/g/ghost{i}/pose");
-        p.put_raw(&key, serde_json::to_vec(&ghost).unwrap(), Encoding::Json, Block)
-            .await
-            .unwrap();
+        p.put_raw(
+            &key,
+            serde_json::to_vec(&ghost).unwrap(),
+            Encoding::Json,
+            Block,
+        )
+        .await
+        .unwrap();
     }
     let addr = server.http_addr;
     let t0 = tokio::time::Instant::now();
@@ -389,7 +394,11 @@ async fn made_up_robot_ids_are_refused_before_the_record_with_bounded_series() {
         ) > 0.0
     );
     let record = get_json(addr, "/api/v1/mission").await["record"]["observations"].clone();
-    assert_eq!(record.as_u64(), Some(0), "refused robots wrote to the record");
+    assert_eq!(
+        record.as_u64(),
+        Some(0),
+        "refused robots wrote to the record"
+    );
     server.shutdown().await;
 }
 

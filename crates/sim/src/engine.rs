@@ -6,7 +6,9 @@ use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3}
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Poisson, StandardNormal};
-use sarmap_body::{self, Articulation, BodyModel, Posture};
+use sarmap_body::{
+    Articulation, BodyJoints, BodyModel, Posture, body_joints, body_to_world, to_world,
+};
 use sarmap_body::{Joint, SplitMix64};
 use sarmap_geometry::{Distortion, GeometryError, Homography, PinholeCamera};
 use sarmap_protocol as proto;
@@ -531,7 +533,7 @@ fn person_joints(
     pos: &Point3<f64>,
     yaw: f64,
     t: f64,
-) -> body3d::BodyJoints {
+) -> BodyJoints {
     let mut art = base.clone();
     if activity == Activity::Walking {
         let s = (std::f64::consts::TAU * 0.9 * t).sin();
@@ -540,8 +542,8 @@ fn person_joints(
         art.knee_flexion = [a * 0.8 * (1.0 - s).max(0.0), a * 0.8 * (1.0 + s).max(0.0)];
         art.arm_flexion = [-a * 0.8 * s, a * 0.8 * s];
     }
-    let local = body3d::body_joints(model, &art);
-    body3d::to_world(&local, &body3d::body_to_world(pos.x, pos.y, pos.z, yaw))
+    let local = body_joints(model, &art);
+    to_world(&local, &body_to_world(pos.x, pos.y, pos.z, yaw))
 }
 
 fn clip_box(b: [f64; 4], w: f64, h: f64) -> Option<(proto::BBox, f64)> {
@@ -644,7 +646,7 @@ impl CamCtx<'_> {
     fn person(
         &self,
         rng: &mut ChaCha8Rng,
-        joints: &body3d::BodyJoints,
+        joints: &BodyJoints,
         yaw: f64,
         lying: bool,
     ) -> Option<Observation> {
