@@ -154,7 +154,7 @@ pub async fn spawn(
     }
     #[cfg(not(feature = "sdk"))]
     {
-        let _ = (session, cameras, shutdown);
+        let _ = (session, mission, cameras, shutdown);
         Err(RerunError::NotBuilt {
             mode: cfg.mode.as_str(),
         })
