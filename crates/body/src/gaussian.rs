@@ -143,6 +143,20 @@ fn obs_dims(mask: u32) -> (Vec<usize>, Vec<usize>) {
     (o, m)
 }
 
+/// Cholesky factor (lower, row-major) of the visible block `Sigma_oo + noise I` of a component;
+/// `None` when it is not positive definite.
+fn visible_factor(c: &Component, o: &[usize], noise: f64) -> Option<Vec<f64>> {
+    let no = o.len();
+    let mut l = vec![0.0; no * no];
+    for (a, &i) in o.iter().enumerate() {
+        for (b, &k) in o.iter().enumerate() {
+            l[a * no + b] = c.cov[i * D + k];
+        }
+        l[a * no + a] += noise;
+    }
+    cholesky(&mut l, no).then_some(l)
+}
+
 /// Conditional of a Gaussian on an observed set (training E-step, known frame).
 struct Cond {
     o: Vec<usize>,
@@ -156,16 +170,7 @@ struct Cond {
 fn condition(c: &Component, mask: u32, noise: f64) -> Option<Cond> {
     let (o, m) = obs_dims(mask);
     let (no, nm) = (o.len(), m.len());
-    let mut l = vec![0.0; no * no];
-    for (a, &i) in o.iter().enumerate() {
-        for (b, &k) in o.iter().enumerate() {
-            l[a * no + b] = c.cov[i * D + k];
-        }
-        l[a * no + a] += noise;
-    }
-    if !cholesky(&mut l, no) {
-        return None;
-    }
+    let l = visible_factor(c, &o, noise)?;
     let logdet = chol_logdet(&l, no);
     // V = L^-1 Sigma_om (one forward solve per missing dim); Sigma_mo C^-1 Sigma_om = V^T V.
     let mut v = vec![0.0; nm * no];
@@ -632,16 +637,7 @@ impl Pattern {
 fn pattern(c: &Component, mask: u32, noise: f64) -> Option<Pattern> {
     let (o, m) = obs_dims(mask);
     let (no, nm) = (o.len(), m.len());
-    let mut l = vec![0.0; no * no];
-    for (a, &i) in o.iter().enumerate() {
-        for (b, &k) in o.iter().enumerate() {
-            l[a * no + b] = c.cov[i * D + k];
-        }
-        l[a * no + a] += noise;
-    }
-    if !cholesky(&mut l, no) {
-        return None;
-    }
+    let l = visible_factor(c, &o, noise)?;
     let mut cinv = vec![0.0; no * no];
     let mut e = vec![0.0; no];
     for a in 0..no {
@@ -821,16 +817,7 @@ impl std::fmt::Debug for PatternCache {
 fn rotation_of(c: &Component, mask: u32, x: &[f64; D], noise: f64) -> Option<f64> {
     let (o, _) = obs_dims(mask);
     let no = o.len();
-    let mut l = vec![0.0; no * no];
-    for (a, &i) in o.iter().enumerate() {
-        for (b, &k) in o.iter().enumerate() {
-            l[a * no + b] = c.cov[i * D + k];
-        }
-        l[a * no + a] += noise;
-    }
-    if !cholesky(&mut l, no) {
-        return None;
-    }
+    let l = visible_factor(c, &o, noise)?;
     // Columns: a * mean, b * (mean rotated by 90 degrees), x and y translation.
     let mut cols = vec![vec![0.0; no]; 4];
     for (a, &i) in o.iter().enumerate() {
