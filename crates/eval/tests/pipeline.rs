@@ -97,3 +97,52 @@ fn the_final_disaster_map_is_scored_person_by_person() {
     );
     assert!(drone.matched_mean_m.unwrap() < 1.0, "{drone:?}");
 }
+
+/// Victims on the final map within 2 m of a still person of the disaster site.
+fn victims_at(out: &sarmap_eval::FusionOutput, person: [f64; 2]) -> usize {
+    out.victims
+        .iter()
+        .filter(|v| (v.position_enu[0] - person[0]).hypot(v.position_enu[1] - person[1]) < 2.0)
+        .count()
+}
+
+#[test]
+fn one_person_seen_twice_is_one_victim_on_the_final_map() {
+    // Disaster site, both robots, the first 25 s, the sitting person at (-8, -10). Seed 4: a
+    // ground-robot sighting off her track starts a second track beside it and the two take
+    // turns on her detections (merged by the tracker). Seed 2: clutter drags her track away,
+    // a new track starts on her while the old one coasts, and the old one is lost (taken over).
+    let mut s = short("disaster-site", 25.0);
+    s.markers.retain(|m| m.drop_s < s.duration_s);
+    let sitting = [-8.0, -10.0];
+    for seed in [4, 2] {
+        let run = s.generate(seed).unwrap();
+        let cfg = fusion_config_for(&s);
+        let out = run_fusion(&run.messages, cfg.clone()).unwrap();
+        assert_eq!(
+            victims_at(&out, sitting),
+            1,
+            "seed {seed}: {:?}",
+            out.victims
+        );
+        // The person's one victim has every robot's sightings.
+        let v = out
+            .victims
+            .iter()
+            .find(|v| (v.position_enu[0] - sitting[0]).hypot(v.position_enu[1] - sitting[1]) < 2.0)
+            .unwrap();
+        assert_eq!(v.seen_by, ["drone", "ugv"], "seed {seed}");
+
+        // Without merging and re-identification, the same stream leaves two.
+        let mut off = cfg;
+        off.tracker.merge_after_scans = 0;
+        off.reacquire_radius_m = 0.0;
+        let out = run_fusion(&run.messages, off).unwrap();
+        assert_eq!(
+            victims_at(&out, sitting),
+            2,
+            "seed {seed} without: {:?}",
+            out.victims
+        );
+    }
+}

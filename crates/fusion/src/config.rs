@@ -193,6 +193,9 @@ pub struct FusionConfig {
     pub reacquire_speed_mps: f64,
     /// Upper bound of the grown radius, m: beyond it two people are more likely than one.
     pub reacquire_max_m: f64,
+    /// Upper bound of the grown radius for a victim seen walking (its own pace, up to 1.5 m/s,
+    /// sets the growth), m: a walker lost behind rubble for 15 s comes back metres away.
+    pub reacquire_moving_max_m: f64,
     /// Terrain grid: south-west corner x, y (m), cell size (m), rows, cols.
     pub terrain_grid: TerrainGridConfig,
     /// Refresh the terrain map at most this often, mission seconds (0: at every `advance`
@@ -295,6 +298,7 @@ impl Default for FusionConfig {
             reacquire_radius_m: 1.5,
             reacquire_speed_mps: 0.2,
             reacquire_max_m: 4.0,
+            reacquire_moving_max_m: 10.0,
             terrain_grid: TerrainGridConfig::default(),
             terrain_refresh_s: 1.0,
             localization_log: 4096,

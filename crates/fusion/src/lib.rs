@@ -272,6 +272,17 @@ pub enum FusionEvent {
         /// How long the victim had been unseen, s.
         unseen_s: f64,
     },
+    /// Two victims were one person seen twice (robots with different biases, a track split
+    /// by an outlier): `id` is gone from the map, folded into `into` (crew state merged, see
+    /// docs/fusion.md); actions and lookups naming `id` reach `into`.
+    VictimMerged {
+        /// The victim id that is gone.
+        id: u64,
+        /// The victim that carries on.
+        into: u64,
+        /// Capture time of the scan that decided it.
+        stamp_ns: i64,
+    },
     /// A victim's track was deleted (kept on the map frozen when `keep_lost_victims`).
     VictimLost {
         /// Victim id.
@@ -393,6 +404,9 @@ pub struct Fusion {
     trackers: BTreeMap<String, Tracker>,
     ids: BTreeMap<(String, TrackId), u64>,
     victims: BTreeMap<u64, VictimEntry>,
+    // Victims folded into another as duplicates of one person: gone id -> the id that carries
+    // on, so a crew action or a link naming the old id still reaches the person.
+    merged_into: BTreeMap<u64, u64>,
     next_id: u64,
     seq: u64,
     log: VecDeque<Localized>,
@@ -547,6 +561,7 @@ impl Fusion {
             ("reacquire_radius_m", cfg.reacquire_radius_m, 0.0),
             ("reacquire_speed_mps", cfg.reacquire_speed_mps, 0.0),
             ("reacquire_max_m", cfg.reacquire_max_m, 0.0),
+            ("reacquire_moving_max_m", cfg.reacquire_moving_max_m, 0.0),
         ] {
             if !(v.is_finite() && v >= min) {
                 return Err(cfg_err(field, v, "must be finite and >= 0"));
@@ -653,6 +668,7 @@ impl Fusion {
             trackers: BTreeMap::new(),
             ids: BTreeMap::new(),
             victims: BTreeMap::new(),
+            merged_into: BTreeMap::new(),
             next_id: 1,
             seq: 0,
             log: VecDeque::new(),

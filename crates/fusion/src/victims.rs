@@ -138,6 +138,17 @@ impl Fusion {
                         });
                     }
                 }
+                TrackEvent::Merged { id, into, t } => {
+                    if let Some((gone, kept)) = self.merge_victims(key, id, into) {
+                        touched.remove(&gone);
+                        touched.insert(kept);
+                        out.push(FusionEvent::VictimMerged {
+                            id: gone,
+                            into: kept,
+                            stamp_ns: to_ns(t),
+                        });
+                    }
+                }
                 TrackEvent::Deleted { id, t, reason, .. } => {
                     lookup.1 = id;
                     if let Some(vid) = self.ids.remove(&lookup) {
@@ -155,6 +166,15 @@ impl Fusion {
                             stamp_ns: to_ns(t),
                             reason: reason.to_owned(),
                         });
+                        if let Some((gone, kept)) = self.take_over(key, vid) {
+                            touched.remove(&gone);
+                            touched.insert(kept);
+                            out.push(FusionEvent::VictimMerged {
+                                id: gone,
+                                into: kept,
+                                stamp_ns: to_ns(t),
+                            });
+                        }
                     }
                 }
             }
@@ -191,10 +211,8 @@ impl Fusion {
             .filter_map(|(vid, e)| {
                 let s = e.snapshot.as_ref()?;
                 let unseen_s = (now - s.last_seen_ns).max(0) as f64 * 1e-9;
-                let r = (self.cfg.reacquire_radius_m + self.cfg.reacquire_speed_mps * unseen_s)
-                    .min(self.cfg.reacquire_max_m.max(self.cfg.reacquire_radius_m));
-                let d = (s.position_enu[0] - px).hypot(s.position_enu[1] - py);
-                (d <= r).then_some((*vid, d, unseen_s))
+                self.reid_score(e, unseen_s, [px, py])
+                    .map(|score| (*vid, score, unseen_s))
             })
             .min_by(|a, b| a.1.total_cmp(&b.1))?;
         let history: Vec<(i64, [f64; 3])> = track
@@ -215,6 +233,148 @@ impl Fusion {
         }
         self.ids.insert((key.to_owned(), id), vid);
         Some((vid, unseen_s))
+    }
+
+    /// How well a position `p` seen `unseen_s` after victim `e`'s last sighting fits it, as
+    /// distance over the re-identification radius (≤ 1 fits; lower is better); None beyond it.
+    pub(crate) fn reid_score(&self, e: &VictimEntry, unseen_s: f64, p: [f64; 2]) -> Option<f64> {
+        let s = e.snapshot.as_ref()?;
+        // A victim seen walking may walk on unseen: its own pace sets the growth (and a wider
+        // bound); a still one grows at the slow default.
+        let walked = observed_speed(&e.history);
+        let (speed, cap) = if walked > self.cfg.reacquire_speed_mps {
+            (
+                walked.min(MAX_WALKING_SPEED_MPS),
+                self.cfg.reacquire_moving_max_m,
+            )
+        } else {
+            (self.cfg.reacquire_speed_mps, self.cfg.reacquire_max_m)
+        };
+        let r = (self.cfg.reacquire_radius_m + speed * unseen_s)
+            .min(cap.max(self.cfg.reacquire_radius_m));
+        // Measured from its last position or, if nearer, from where its track mostly was:
+        // clutter or a biased robot may have dragged the last few updates away.
+        let c = history_centre(&e.history).unwrap_or([s.position_enu[0], s.position_enu[1]]);
+        let d = (s.position_enu[0] - p[0])
+            .hypot(s.position_enu[1] - p[1])
+            .min((c[0] - p[0]).hypot(c[1] - p[1]));
+        // Relative to its radius: a walker's wide circle must not win a new track that sits
+        // right on a still victim.
+        (r > 0.0 && d <= r).then_some(d / r)
+    }
+
+    /// Victim `vid` was just lost. If a victim of its class was born while it coasted (after
+    /// its last sighting) where it would have been re-identified, that newer track took over
+    /// its person (a detection off its dragged prediction started it): the lost one is folded
+    /// into the live one, which the crew has been seeing since. Returns `(gone victim, kept
+    /// victim)`.
+    pub(crate) fn take_over(&mut self, key: &str, vid: u64) -> Option<(u64, u64)> {
+        if self.cfg.reacquire_radius_m <= 0.0 {
+            return None;
+        }
+        let lost = self.victims.get(&vid)?;
+        let last_seen = lost.snapshot.as_ref()?.last_seen_ns;
+        let (heir, _) = self
+            .victims
+            .iter()
+            .filter(|(id, e)| **id != vid && e.live && e.class_key == key)
+            .filter_map(|(id, e)| {
+                let s = e.snapshot.as_ref()?;
+                if s.first_seen_ns <= last_seen {
+                    return None;
+                }
+                let unseen_s = (s.first_seen_ns - last_seen) as f64 * 1e-9;
+                self.reid_score(lost, unseen_s, [s.position_enu[0], s.position_enu[1]])
+                    .map(|score| (*id, score))
+            })
+            .min_by(|a, b| a.1.total_cmp(&b.1))?;
+        let track = self.victims.get(&heir)?.track;
+        self.fold_victims(key, heir, vid, track, false)
+    }
+
+    /// The tracker folded track `gone` into `into`: one of their victims carries on (the one
+    /// first on the map, whose id the crew has most likely used) on the surviving track, with
+    /// both histories and both crews' decisions; the other leaves the map and its id becomes an
+    /// alias. Returns `(gone victim, kept victim)`.
+    pub(crate) fn merge_victims(
+        &mut self,
+        key: &str,
+        gone: TrackId,
+        into: TrackId,
+    ) -> Option<(u64, u64)> {
+        let vg = self.ids.remove(&(key.to_owned(), gone));
+        let vi = self.ids.get(&(key.to_owned(), into)).copied();
+        let (vg, vi) = match (vg, vi) {
+            (Some(a), Some(b)) => (a, b),
+            // Only one was a victim (cannot happen with confirmed tracks, kept for safety).
+            (Some(a), None) => {
+                self.ids.insert((key.to_owned(), into), a);
+                if let Some(e) = self.victims.get_mut(&a) {
+                    e.track = into;
+                }
+                return None;
+            }
+            _ => return None,
+        };
+        self.fold_victims(key, vg.min(vi), vg.max(vi), into, true)
+    }
+
+    /// Folds victim `lost` into `kept` (one person), on `track` (`tracks_merged`: the tracker
+    /// already folded the other's track into it): `kept` carries on with both histories and
+    /// both crews' decisions, `lost` leaves the map and its id becomes an alias. Returns
+    /// `(gone, kept)`.
+    pub(crate) fn fold_victims(
+        &mut self,
+        key: &str,
+        kept: u64,
+        lost: u64,
+        track: TrackId,
+        tracks_merged: bool,
+    ) -> Option<(u64, u64)> {
+        let other = self.victims.remove(&lost)?;
+        let cap = self.cfg.tracker.history_len;
+        let Some(e) = self.victims.get_mut(&kept) else {
+            self.victims.insert(lost, other);
+            return None;
+        };
+        e.live = true;
+        e.crew = merge_crew(&e.crew, &other.crew, lost);
+        // What each record adds beyond the surviving track's own counts: its earlier tracks'
+        // (reacquisitions), and its own track's too where that track is gone without the
+        // tracker having folded it into the survivor (a take-over).
+        let contribution = |x: &VictimEntry| match (&x.earlier, &x.snapshot) {
+            (earlier, Some(snap)) if !tracks_merged && x.track != track => {
+                Some(snap.clone()).or_else(|| earlier.clone())
+            }
+            (earlier, _) => earlier.clone(),
+        };
+        e.earlier = match (contribution(e), contribution(&other)) {
+            (Some(a), Some(b)) => Some(combine(&a, &b)),
+            (a, b) => a.or(b),
+        };
+        e.track = track;
+        let mut history: Vec<(i64, [f64; 3])> = e.history.drain(..).chain(other.history).collect();
+        history.sort_by_key(|h| h.0);
+        let skip = history.len().saturating_sub(cap);
+        e.history = history.into_iter().skip(skip).collect();
+        if e.posture.is_none() {
+            e.posture = other.posture;
+            e.skeleton = other.skeleton;
+        }
+        self.ids.retain(|_, v| *v != lost && *v != kept);
+        self.ids.insert((key.to_owned(), track), kept);
+        self.merged_into.insert(lost, kept);
+        for v in self.merged_into.values_mut() {
+            if *v == lost {
+                *v = kept;
+            }
+        }
+        Some((lost, kept))
+    }
+
+    /// The id a victim id stands for now (itself, or the victim it was merged into).
+    pub fn resolve_victim_id(&self, id: u64) -> u64 {
+        self.merged_into.get(&id).copied().unwrap_or(id)
     }
 
     pub(crate) fn refresh_snapshot(&mut self, vid: u64) {
@@ -310,21 +470,25 @@ impl Fusion {
             .collect()
     }
 
-    /// One victim (live or lost) by id.
+    /// One victim (live or lost) by id; an id merged into another gives that victim.
     pub fn victim(&self, id: u64) -> Option<Victim> {
-        self.victims.get(&id).and_then(|e| self.merged(e))
+        self.victims
+            .get(&self.resolve_victim_id(id))
+            .and_then(|e| self.merged(e))
     }
 
     /// Whether a victim's track is still live.
     pub fn is_live(&self, id: u64) -> Option<bool> {
-        self.victims.get(&id).map(|e| e.live)
+        self.victims
+            .get(&self.resolve_victim_id(id))
+            .map(|e| e.live)
     }
 
     /// Filtered track positions `(stamp_ns, [x, y, z])`, oldest first (bounded by the tracker's
     /// `history_len`).
     pub fn victim_history(&self, id: u64) -> Option<Vec<(i64, [f64; 3])>> {
         self.victims
-            .get(&id)
+            .get(&self.resolve_victim_id(id))
             .map(|e| e.history.iter().copied().collect())
     }
 
@@ -338,7 +502,7 @@ impl Fusion {
         }
         let e = self
             .victims
-            .get_mut(&a.victim)
+            .get_mut(&self.merged_into.get(&a.victim).copied().unwrap_or(a.victim))
             .ok_or(FusionError::UnknownVictim { id: a.victim })?;
         match &a.kind {
             CrewActionKind::Confirm => e.crew.status = VictimStatus::Confirmed,
@@ -357,5 +521,178 @@ impl Fusion {
             }
         }
         Ok(())
+    }
+}
+
+/// The crew's record of two victims found to be one person: a decision on either stands (the
+/// kept victim's where both decided), the more urgent priority, both notes.
+fn merge_crew(kept: &Crew, other: &Crew, other_id: u64) -> Crew {
+    let status = if kept.status == VictimStatus::Detected {
+        other.status
+    } else {
+        kept.status
+    };
+    let priority = match (kept.priority, other.priority) {
+        (Some(a), Some(b)) => Some(a.min(b)),
+        (a, b) => a.or(b),
+    };
+    let note = match (&kept.note, &other.note) {
+        (Some(a), Some(b)) if a != b => {
+            let joined = format!("{a}\n[victim {other_id}] {b}");
+            // Over the limit the kept note stays whole; the other is still in the record.
+            Some(if joined.len() <= MAX_NOTE_BYTES {
+                joined
+            } else {
+                a.clone()
+            })
+        }
+        (a, b) => a.clone().or_else(|| b.clone()),
+    };
+    Crew {
+        status,
+        priority,
+        note,
+    }
+}
+
+/// Fastest pace re-identification assumes for a victim seen walking (m/s): a brisk walk.
+const MAX_WALKING_SPEED_MPS: f64 = 1.5;
+
+/// Oldest track history a victim's pace is measured over, s.
+const PACE_WINDOW_S: f64 = 30.0;
+
+/// Shortest time over which a pace is measured, s (filter jitter dominates below).
+const PACE_MIN_SPAN_S: f64 = 2.0;
+
+/// Displacement that says nothing about walking, m: two robots' biases and filter jitter move a
+/// still person's track by up to about this much.
+const PACE_NOISE_M: f64 = 1.0;
+
+/// Pace of a victim (m/s): the fastest net displacement beyond [`PACE_NOISE_M`] from any
+/// point of its filtered history between [`PACE_MIN_SPAN_S`] and [`PACE_WINDOW_S`] before its
+/// newest one, so a walker seen in two short glimpses still counts as walking and a still
+/// person's jitter does not.
+fn observed_speed(history: &VecDeque<(i64, [f64; 3])>) -> f64 {
+    let Some(&(t1, p1)) = history.back() else {
+        return 0.0;
+    };
+    let from = t1 - (PACE_WINDOW_S * 1e9) as i64;
+    let until = t1 - (PACE_MIN_SPAN_S * 1e9) as i64;
+    let i = history.partition_point(|h| h.0 < from);
+    history
+        .range(i..)
+        .take_while(|h| h.0 <= until)
+        .map(|&(t0, p0)| {
+            let d = (p1[0] - p0[0]).hypot(p1[1] - p0[1]);
+            (d - PACE_NOISE_M).max(0.0) / ((t1 - t0) as f64 * 1e-9)
+        })
+        .fold(0.0, f64::max)
+}
+
+/// Coordinate-wise median of a victim's filtered positions over the newest
+/// [`PACE_WINDOW_S`] of its history: where its track mostly was, whatever dragged its last
+/// updates. None without history.
+fn history_centre(history: &VecDeque<(i64, [f64; 3])>) -> Option<[f64; 2]> {
+    let &(t1, _) = history.back()?;
+    let from = t1 - (PACE_WINDOW_S * 1e9) as i64;
+    let i = history.partition_point(|h| h.0 < from);
+    let median = |k: usize| {
+        let mut v: Vec<f64> = history.range(i..).map(|h| h.1[k]).collect();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    Some([median(0), median(1)])
+}
+
+/// Two records of one person: earliest first sighting, observations summed, robots united,
+/// best score; the rest from `a`.
+fn combine(a: &Victim, b: &Victim) -> Victim {
+    Victim {
+        first_seen_ns: a.first_seen_ns.min(b.first_seen_ns),
+        observations: a.observations + b.observations,
+        seen_by: a
+            .seen_by
+            .iter()
+            .chain(&b.seen_by)
+            .cloned()
+            .collect::<BTreeSet<_>>()
+            .into_iter()
+            .collect(),
+        score: a.score.max(b.score),
+        ..a.clone()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn crew(status: VictimStatus, priority: Option<Priority>, note: Option<&str>) -> Crew {
+        Crew {
+            status,
+            priority,
+            note: note.map(str::to_owned),
+        }
+    }
+
+    #[test]
+    fn merged_crew_records_keep_every_decision() {
+        // A decision on either victim stands; the kept victim's wins where both decided.
+        let m = merge_crew(
+            &crew(VictimStatus::Detected, None, None),
+            &crew(
+                VictimStatus::Confirmed,
+                Some(Priority::Routine),
+                Some("legs trapped"),
+            ),
+            7,
+        );
+        assert_eq!(m.status, VictimStatus::Confirmed);
+        assert_eq!(m.priority, Some(Priority::Routine));
+        assert_eq!(m.note.as_deref(), Some("legs trapped"));
+        let m = merge_crew(
+            &crew(VictimStatus::Rescued, Some(Priority::Routine), Some("out")),
+            &crew(
+                VictimStatus::Confirmed,
+                Some(Priority::Urgent),
+                Some("bleeding"),
+            ),
+            7,
+        );
+        assert_eq!(m.status, VictimStatus::Rescued);
+        assert_eq!(m.priority, Some(Priority::Urgent), "the more urgent");
+        assert_eq!(m.note.as_deref(), Some("out\n[victim 7] bleeding"));
+        // Over the note limit the kept note stays whole.
+        let long = "x".repeat(MAX_NOTE_BYTES - 5);
+        let m = merge_crew(
+            &crew(VictimStatus::Detected, None, Some(&long)),
+            &crew(VictimStatus::Detected, None, Some("more")),
+            7,
+        );
+        assert_eq!(m.note.as_deref(), Some(long.as_str()));
+    }
+
+    #[test]
+    fn pace_counts_walking_and_ignores_jitter() {
+        let s = 1_000_000_000i64;
+        // Still, jittering 0.6 m between robots: no pace.
+        let still: VecDeque<_> = (0..100)
+            .map(|k| (k * s / 10, [if k % 2 == 0 { 0.3 } else { -0.3 }, 0.0, 0.0]))
+            .collect();
+        assert_eq!(observed_speed(&still), 0.0);
+        // Two glimpses 10 s apart, 5 m apart: walking, (5 - 1) m / 10 s.
+        let glimpses: VecDeque<_> = [
+            (0, [0.0, 0.0, 0.0]),
+            (s, [0.0, 0.1, 0.0]),
+            (11 * s, [0.0, 5.1, 0.0]),
+        ]
+        .into_iter()
+        .collect();
+        assert!((observed_speed(&glimpses) - 0.4).abs() < 1e-9);
+        // The centre ignores a dragged tail.
+        let mut dragged = still.clone();
+        dragged.push_back((11 * s, [0.0, -1.6, 0.0]));
+        let c = history_centre(&dragged).unwrap();
+        assert!(c[0].abs() <= 0.3 && c[1].abs() < 1e-9, "{c:?}");
     }
 }

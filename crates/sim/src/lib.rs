@@ -8,7 +8,7 @@
 //!
 //! Frames and units: world = ENU metres (x east, y north, z up); body = FLU; camera = optical
 //! (x right, y down, z forward); poses are child -> parent isometries; times are ns since the
-//! Unix epoch. With the `realtime` feature, [`realtime::publish_realtime`] publishes a run onto
+//! Unix epoch. With the `realtime` feature, [`publish_realtime`] publishes a run onto
 //! Zenoh at wall-clock pace.
 
 mod engine;
@@ -21,6 +21,7 @@ pub use engine::{
     Truth, TruthSample, calibrate_homography, camera_model, camera_to_body, lawnmower, motion_at,
     restamp,
 };
+#[cfg(feature = "realtime")]
 pub use realtime::{RealtimeOptions, publish_realtime};
 pub use scenario::{
     Activity, BUILTIN, CYBERZOO, CameraSpec, Hill, Hover, IntrinsicsSpec, MarkerSpec, Motion,

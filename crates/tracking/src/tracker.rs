@@ -180,6 +180,9 @@ pub struct Tracker {
     bounds: Vec<Bound>,
     next_id: u64,
     counters: Counters,
+    // Pairs of confirmed tracks (lower id first) that took turns on measurements inside both
+    // gates: (scans in a row, capture time of the latest). See `merge_after_scans`.
+    rivals: BTreeMap<(TrackId, TrackId), (u32, f64)>,
 }
 
 impl Tracker {
@@ -203,6 +206,7 @@ impl Tracker {
             bounds: Vec::new(),
             next_id: 1,
             counters: Counters::default(),
+            rivals: BTreeMap::new(),
         })
     }
 
@@ -325,6 +329,7 @@ impl Tracker {
                     }
                 }
             }
+            self.rivals.retain(|k, _| k.0 != id && k.1 != id);
             self.counters.deletions += 1;
             events.push(TrackEvent::Deleted {
                 id,
@@ -563,12 +568,12 @@ impl Tracker {
         let mut in_some_gate = vec![false; ms.len()];
         let mut assigned: Vec<Option<usize>> = vec![None; ms.len()];
         let all: Vec<usize> = (0..ms.len()).collect();
-        let pairs = self.gate_pairs(&confirmed, ms, &all);
-        for &(_, mj, _) in &pairs {
+        let confirmed_pairs = self.gate_pairs(&confirmed, ms, &all);
+        for &(_, mj, _) in &confirmed_pairs {
             in_some_gate[mj] = true;
         }
         for (mj, a) in self
-            .assign(confirmed.len(), ms.len(), &pairs)
+            .assign(confirmed.len(), ms.len(), &confirmed_pairs)
             .into_iter()
             .enumerate()
         {
@@ -613,6 +618,8 @@ impl Tracker {
                 Err(_) => self.counters.numerical_failures += 1,
             }
         }
+
+        let merges = self.note_rivals(&confirmed, &confirmed_pairs, &assigned, &hits, t);
 
         // The bookkeeping covers the near tracks and every track this source has seen before (a
         // miss each when far), in the order confirmed then tentative, each by id: the same order
@@ -721,6 +728,111 @@ impl Tracker {
             self.counters.gated_out += 1;
             self.birth(m, events);
         }
+        for (id, into) in merges {
+            self.merge(id, into, t, events);
+        }
+    }
+
+    /// Updates the evidence that confirmed tracks are one target (see `merge_after_scans`) from
+    /// one scan's gating and assignment; returns the pairs `(gone, into)` to merge now.
+    fn note_rivals(
+        &mut self,
+        confirmed: &[TrackId],
+        pairs: &[(usize, usize, f64)],
+        assigned: &[Option<usize>],
+        hits: &BTreeSet<TrackId>,
+        t: f64,
+    ) -> Vec<(TrackId, TrackId)> {
+        let need = self.cfg.merge_after_scans;
+        if need == 0 {
+            return Vec::new();
+        }
+        // Both updated by one scan: two targets, whatever happened before.
+        self.rivals
+            .retain(|(a, b), _| !(hits.contains(a) && hits.contains(b)));
+        let mut shared = BTreeSet::new();
+        for &(ti, mj, _) in pairs {
+            let Some(ta) = assigned[mj].filter(|&ta| ta < confirmed.len() && ta != ti) else {
+                continue;
+            };
+            let (a, b) = (confirmed[ta], confirmed[ti]);
+            if hits.contains(&a) && !hits.contains(&b) {
+                shared.insert((a.min(b), a.max(b)));
+            }
+        }
+        let mut out = Vec::new();
+        for key in shared {
+            let e = self.rivals.entry(key).or_insert((0, t));
+            // Evidence goes stale: turns taken a while ago say little about the tracks now.
+            if t - e.1 > self.cfg.max_coast_s {
+                e.0 = 0;
+            }
+            e.0 += 1;
+            e.1 = t;
+            if e.0 >= need {
+                let first = |id: TrackId| {
+                    self.tracks
+                        .get(&id)
+                        .map_or(f64::INFINITY, |s| s.snap.first_seen)
+                };
+                let (older, younger) = if (first(key.1), key.1) < (first(key.0), key.0) {
+                    (key.1, key.0)
+                } else {
+                    (key.0, key.1)
+                };
+                if !out
+                    .iter()
+                    .any(|&(g, i)| [g, i].contains(&older) || [g, i].contains(&younger))
+                {
+                    out.push((younger, older));
+                }
+            }
+        }
+        out
+    }
+
+    /// Folds track `id` into `into`: the survivor keeps its filter state (the two estimated the
+    /// same target, partly from the same measurements, so fusing their states would count those
+    /// twice) and takes over the other's hit record, sources, class votes and scores.
+    fn merge(&mut self, id: TrackId, into: TrackId, t: f64, events: &mut Vec<TrackEvent>) {
+        if !self.tracks.contains_key(&into) {
+            return;
+        }
+        let Some(gone) = self.tracks.remove(&id) else {
+            return;
+        };
+        if let Ok(i) = self.bounds.binary_search_by_key(&id, |b| b.id) {
+            self.bounds.remove(i);
+        }
+        for src in gone.windows.keys() {
+            if let Some(set) = self.by_source.get_mut(src) {
+                set.remove(&id);
+                set.insert(into);
+            }
+        }
+        self.rivals.retain(|k, _| k.0 != id && k.1 != id);
+        let Some(s) = self.tracks.get_mut(&into) else {
+            return;
+        };
+        for (src, w) in gone.windows {
+            let mine = s.windows.entry(src).or_default();
+            mine.bits |= w.bits;
+            mine.len = mine.len.max(w.len);
+        }
+        for (src, n) in gone.snap.sources {
+            *s.snap.sources.entry(src).or_default() += n;
+        }
+        for (c, n) in gone.class_votes {
+            *s.class_votes.entry(c).or_default() += n;
+        }
+        s.snap.hits += gone.snap.hits;
+        s.score_sum += gone.score_sum;
+        s.snap.max_score = s.snap.max_score.max(gone.snap.max_score);
+        s.snap.mean_score = (s.score_sum / s.snap.hits.max(1) as f64) as f32;
+        s.snap.first_seen = s.snap.first_seen.min(gone.snap.first_seen);
+        s.snap.last_seen = s.snap.last_seen.max(gone.snap.last_seen);
+        self.counters.merges += 1;
+        events.push(TrackEvent::Merged { id, into, t });
     }
 
     fn birth(&mut self, m: &Measurement, events: &mut Vec<TrackEvent>) {

@@ -189,6 +189,16 @@ pub enum TrackEvent {
         /// Whether it had been confirmed.
         was_confirmed: bool,
     },
+    /// Two confirmed tracks turned out to be one target seen twice (see
+    /// [`TrackerConfig::merge_after_scans`]): `id` was folded into `into` and no longer exists.
+    Merged {
+        /// The track that is gone.
+        id: TrackId,
+        /// The track that carries on with both records.
+        into: TrackId,
+        /// Capture time of the scan that decided it (s).
+        t: f64,
+    },
 }
 
 /// Running counters, never reset.
@@ -225,6 +235,9 @@ pub struct Counters {
     /// Measurements applied to a track already ahead of them (released behind a newer scan of
     /// the same track); applied at the track's time, an error of about speed × delay.
     pub out_of_sequence: u64,
+    /// Confirmed tracks folded into another as duplicates of one target.
+    #[serde(default)]
+    pub merges: u64,
 }
 
 /// Tracker parameters; see docs/tracking.md for why each default is what it is.
@@ -263,6 +276,13 @@ pub struct TrackerConfig {
     pub max_coast_s: f64,
     /// A tentative track with no measurement for this long (s) is deleted.
     pub tentative_max_coast_s: f64,
+    /// Two confirmed tracks are one target seen twice after this many scans in which a
+    /// measurement inside both gates went to one and the other got nothing, with no scan in
+    /// between that updated both; the younger is then merged into the older. Two real people
+    /// side by side give two detections per frame and keep both tracks updated; one person seen
+    /// by robots with different biases, or a track split by an outlier, makes the tracks take
+    /// turns. 0 disables.
+    pub merge_after_scans: u32,
     /// Positions kept in each track's history.
     pub history_len: usize,
     /// Capacity of the reordering buffer (measurements).
@@ -286,6 +306,7 @@ impl Default for TrackerConfig {
             delete_window: 90,
             max_coast_s: 5.0,
             tentative_max_coast_s: 1.0,
+            merge_after_scans: 8,
             history_len: 512,
             max_buffered: 100_000,
         }

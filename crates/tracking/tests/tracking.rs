@@ -703,3 +703,83 @@ fn robots_watching_far_apart_areas_do_not_wait_for_each_other() {
         );
     }
 }
+
+/// One person, first seen as two: for 1 s a camera reports two detections 1 m apart (a split
+/// box, a reflection), so two tracks are confirmed; from then on one detection per frame, midway,
+/// inside both gates. `people_side_by_side` keeps two detections throughout.
+fn split_then_single(people_side_by_side: bool) -> Vec<sarmap_tracking::Measurement> {
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let cov = Matrix2::new(0.04, 0.0, 0.0, 0.04);
+    let mut ms = Vec::new();
+    for k in 0..60 {
+        let t = k as f64 / 10.0;
+        if t < 1.0 || people_side_by_side {
+            for x in [0.0, 1.0] {
+                let p = Vector2::new(x, 0.0) + gauss2(&mut rng, &cov) * 0.25;
+                ms.push(meas(t, "drone", p, cov));
+            }
+        } else {
+            let p = Vector2::new(0.5, 0.0) + gauss2(&mut rng, &cov) * 0.25;
+            ms.push(meas(t, "drone", p, cov));
+        }
+    }
+    ms
+}
+
+#[test]
+fn two_tracks_taking_turns_on_one_target_are_merged_into_the_older() {
+    let ms = split_then_single(false);
+    let (tr, events) = run(TrackerConfig::default(), &ms);
+    let merged: Vec<(TrackId, TrackId, f64)> = events
+        .iter()
+        .filter_map(|e| match e {
+            TrackEvent::Merged { id, into, t } => Some((*id, *into, *t)),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(merged.len(), 1, "{events:?}");
+    let (gone, into, t) = merged[0];
+    assert!(
+        into < gone,
+        "the older track carries on: {gone} into {into}"
+    );
+    // Eight scans of one detection after the split ended at 1 s.
+    assert!((1.7..2.5).contains(&t), "merged at {t} s");
+    assert_eq!(tr.confirmed().count(), 1);
+    assert!(tr.track(gone).is_none());
+    let kept = tr.track(into).unwrap();
+    assert_eq!(kept.hits, 70, "both tracks' hits: {kept:?}");
+    assert_eq!(tr.counters().merges, 1);
+    // Nothing about the gone track after the merge.
+    let after = events
+        .iter()
+        .skip_while(|e| !matches!(e, TrackEvent::Merged { .. }))
+        .any(|e| matches!(e, TrackEvent::Updated { id, .. } if *id == gone));
+    assert!(!after);
+
+    // Off: both tracks stay, taking turns.
+    let cfg = TrackerConfig {
+        merge_after_scans: 0,
+        ..TrackerConfig::default()
+    };
+    let (tr, events) = run(cfg, &ms);
+    assert_eq!(tr.confirmed().count(), 2);
+    assert!(
+        !events
+            .iter()
+            .any(|e| matches!(e, TrackEvent::Merged { .. }))
+    );
+}
+
+#[test]
+fn two_people_side_by_side_are_never_merged() {
+    // Both detected in every frame: every scan updates both tracks, whatever their gates share.
+    let (tr, events) = run(TrackerConfig::default(), &split_then_single(true));
+    assert_eq!(tr.confirmed().count(), 2);
+    assert!(
+        !events
+            .iter()
+            .any(|e| matches!(e, TrackEvent::Merged { .. }))
+    );
+    assert_eq!(tr.counters().merges, 0);
+}
