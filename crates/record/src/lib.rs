@@ -46,7 +46,32 @@ pub enum RecordError {
     /// Message could not be encoded or its key built.
     #[error("protocol: {0}")]
     Protocol(#[from] ProtocolError),
+    /// A record's fields do not fit in it.
+    #[error("MCAP {record} record: {detail}")]
+    BadRecord {
+        /// Record kind.
+        record: &'static str,
+        /// What is wrong.
+        detail: String,
+    },
+    /// A record or chunk claims more bytes than any recording sarmap reads holds (a corrupt or
+    /// hostile file): refused before anything is allocated for it.
+    #[error(
+        "MCAP record near byte {offset} claims {size} bytes, beyond the limit of {MAX_CHUNK_BYTES}: a corrupt or truncated recording"
+    )]
+    ChunkTooLarge {
+        /// Byte offset in the file where the reader was.
+        offset: usize,
+        /// Size the record claims (a chunk's decompressed contents included).
+        size: u64,
+    },
 }
+
+/// Largest record a recording may hold, a chunk's decompressed contents included (256 MiB;
+/// the writer's chunks are about 1 MiB). `mcap`'s message stream reserves whatever length a
+/// record inside a chunk claims, so one corrupt length aborted the process on allocation (found
+/// by `fuzz/record_bytes`); the reader below bounds every record first.
+pub const MAX_CHUNK_BYTES: u64 = 256 << 20;
 
 /// One recorded sample.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -227,29 +252,155 @@ pub fn write_messages<'a>(
 /// Reads every record of an MCAP byte buffer in log-time (receive-time) order; records with the
 /// same log time keep file order.
 pub fn read_bytes(bytes: &[u8]) -> Result<Vec<Record>, RecordError> {
+    use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+    let limit = usize::try_from(MAX_CHUNK_BYTES).unwrap_or(usize::MAX);
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default().with_record_length_limit(limit),
+    );
+    let mut channels: std::collections::HashMap<u16, (String, String)> = Default::default();
     let mut out = Vec::new();
-    for m in mcap::MessageStream::new(bytes)? {
-        let m = m?;
-        let encoding = match m.channel.message_encoding.as_str() {
-            "json" => Encoding::Json,
-            "cbor" => Encoding::Cbor,
-            other => {
-                return Err(RecordError::UnknownEncoding {
-                    topic: m.channel.topic.clone(),
-                    encoding: other.to_string(),
+    let mut rest = bytes;
+    while let Some(event) = reader.next_event() {
+        let (data, opcode) = match event {
+            Ok(LinearReadEvent::ReadRequest(need)) => {
+                let n = need.min(rest.len());
+                reader.insert(n).copy_from_slice(&rest[..n]);
+                reader.notify_read(n);
+                rest = &rest[n..];
+                continue;
+            }
+            Ok(LinearReadEvent::Record { data, opcode }) => (data, opcode),
+            Err(
+                mcap::McapError::RecordTooLarge { len: size, .. }
+                | mcap::McapError::ChunkTooLarge(size)
+                | mcap::McapError::ChunkBufferTooLarge(size),
+            ) => {
+                return Err(RecordError::ChunkTooLarge {
+                    offset: bytes.len() - rest.len(),
+                    size,
                 });
             }
+            Err(e) => return Err(e.into()),
         };
-        out.push(Record {
-            key: m.channel.topic.clone(),
-            payload: m.data.into_owned(),
-            encoding,
-            recv_ns: i64::try_from(m.log_time).unwrap_or(i64::MAX),
-            stamp_ns: i64::try_from(m.publish_time).unwrap_or(i64::MAX),
-        });
+        match opcode {
+            OP_CHANNEL => {
+                let c = parse_channel(data)?;
+                channels.insert(c.0, (c.1, c.2));
+            }
+            OP_MESSAGE => {
+                let m = parse_message(data)?;
+                let (topic, encoding) = channels
+                    .get(&m.channel)
+                    .ok_or(mcap::McapError::UnknownChannel(m.sequence, m.channel))?;
+                let encoding = match encoding.as_str() {
+                    "json" => Encoding::Json,
+                    "cbor" => Encoding::Cbor,
+                    other => {
+                        return Err(RecordError::UnknownEncoding {
+                            topic: topic.clone(),
+                            encoding: other.to_string(),
+                        });
+                    }
+                };
+                out.push(Record {
+                    key: topic.clone(),
+                    payload: m.data.to_vec(),
+                    encoding,
+                    recv_ns: i64::try_from(m.log_time).unwrap_or(i64::MAX),
+                    stamp_ns: i64::try_from(m.publish_time).unwrap_or(i64::MAX),
+                });
+            }
+            // Schemas, indexes, statistics, metadata: nothing sarmap reads.
+            _ => {}
+        }
     }
     out.sort_by_key(|r| r.recv_ns);
     Ok(out)
+}
+
+const OP_CHANNEL: u8 = 0x04;
+const OP_MESSAGE: u8 = 0x05;
+
+/// A message record's fields (MCAP spec: channel id u16, sequence u32, log and publish time
+/// u64, then the payload).
+struct RawMessage<'a> {
+    channel: u16,
+    sequence: u32,
+    log_time: u64,
+    publish_time: u64,
+    data: &'a [u8],
+}
+
+/// Little-endian field reader over one record that never reads or allocates past it.
+struct Fields<'a> {
+    rest: &'a [u8],
+    record: &'static str,
+}
+
+impl<'a> Fields<'a> {
+    fn take(&mut self, n: usize) -> Result<&'a [u8], RecordError> {
+        if n > self.rest.len() {
+            return Err(RecordError::BadRecord {
+                record: self.record,
+                detail: format!("a field needs {n} bytes, {} left", self.rest.len()),
+            });
+        }
+        let (a, b) = self.rest.split_at(n);
+        self.rest = b;
+        Ok(a)
+    }
+    fn u16(&mut self) -> Result<u16, RecordError> {
+        Ok(u16::from_le_bytes(
+            self.take(2)?.try_into().unwrap_or_default(),
+        ))
+    }
+    fn u32(&mut self) -> Result<u32, RecordError> {
+        Ok(u32::from_le_bytes(
+            self.take(4)?.try_into().unwrap_or_default(),
+        ))
+    }
+    fn u64(&mut self) -> Result<u64, RecordError> {
+        Ok(u64::from_le_bytes(
+            self.take(8)?.try_into().unwrap_or_default(),
+        ))
+    }
+    fn string(&mut self) -> Result<String, RecordError> {
+        let n = self.u32()? as usize;
+        let b = self.take(n)?;
+        String::from_utf8(b.to_vec()).map_err(|_| RecordError::BadRecord {
+            record: self.record,
+            detail: "a string is not UTF-8".into(),
+        })
+    }
+}
+
+/// A channel record's id, topic and message encoding. Parsed here, not by `mcap`: its parser
+/// allocates whatever a string's length prefix claims before checking the record holds it
+/// (3.8 GB for a 100-byte record, found by `fuzz/record_bytes`).
+fn parse_channel(data: &[u8]) -> Result<(u16, String, String), RecordError> {
+    let mut f = Fields {
+        rest: data,
+        record: "channel",
+    };
+    let id = f.u16()?;
+    let _schema = f.u16()?;
+    let topic = f.string()?;
+    let encoding = f.string()?;
+    Ok((id, topic, encoding))
+}
+
+fn parse_message(data: &[u8]) -> Result<RawMessage<'_>, RecordError> {
+    let mut f = Fields {
+        rest: data,
+        record: "message",
+    };
+    Ok(RawMessage {
+        channel: f.u16()?,
+        sequence: f.u32()?,
+        log_time: f.u64()?,
+        publish_time: f.u64()?,
+        data: f.rest,
+    })
 }
 
 /// Reads a recording file (see [`read_bytes`]).
@@ -276,4 +427,36 @@ pub fn decode_all(records: &[Record]) -> (Vec<(i64, Message)>, usize) {
         })
         .collect();
     (msgs, bad)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_string_longer_than_its_record_is_refused_before_allocating() {
+        // id, schema id, then a topic claiming 4 GB with two bytes behind it.
+        let mut rec = vec![1, 0, 0, 0];
+        rec.extend(0xFFFF_FFF0u32.to_le_bytes());
+        rec.extend(b"ab");
+        match parse_channel(&rec) {
+            Err(RecordError::BadRecord { record, detail }) => {
+                assert_eq!(record, "channel");
+                assert!(detail.contains("4294967280 bytes, 2 left"), "{detail}");
+            }
+            other => panic!("{other:?}"),
+        }
+        // A well-formed one parses.
+        let mut rec = vec![7, 0, 0, 0];
+        for s in ["sarmap/@v1/m/ugv/pose", "cbor"] {
+            rec.extend((s.len() as u32).to_le_bytes());
+            rec.extend(s.as_bytes());
+        }
+        rec.extend(0u32.to_le_bytes());
+        let (id, topic, enc) = parse_channel(&rec).unwrap();
+        assert_eq!(
+            (id, topic.as_str(), enc.as_str()),
+            (7, "sarmap/@v1/m/ugv/pose", "cbor")
+        );
+    }
 }

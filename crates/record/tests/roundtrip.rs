@@ -71,3 +71,33 @@ proptest! {
         prop_assert_eq!(back, want);
     }
 }
+
+#[test]
+fn a_record_claiming_an_absurd_length_is_refused_not_allocated() {
+    // Found by fuzz/record_bytes: a real recording with one length inside a chunk mutated to
+    // 0x0600_0000_0000_0009 bytes. The mcap crate's message stream reserved that much and the
+    // process aborted; the reader must refuse it with a reason instead.
+    let bytes = include_bytes!("data/corrupt-record-length.mcap");
+    match read_bytes(bytes) {
+        Err(sarmap_record::RecordError::ChunkTooLarge { size, .. }) => {
+            assert!(size > sarmap_record::MAX_CHUNK_BYTES, "{size}")
+        }
+        other => panic!("expected ChunkTooLarge, got {other:?}"),
+    }
+}
+
+#[test]
+fn a_recording_that_ran_the_old_reader_out_of_memory_is_refused() {
+    // Also found by fuzz/record_bytes: mcap's record parser allocated 3.8 GB for a channel
+    // string's claimed length (libFuzzer's out-of-memory limit). Refused with a reason now.
+    let bytes = include_bytes!("data/oversized-string-length.mcap");
+    let r = read_bytes(bytes);
+    assert!(
+        matches!(
+            r,
+            Err(sarmap_record::RecordError::BadRecord { .. }
+                | sarmap_record::RecordError::ChunkTooLarge { .. })
+        ),
+        "{r:?}"
+    );
+}
