@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Installs everything the test suite needs on a fresh Debian machine (CI included):
-# system packages (Chromium for the browser tests, ffmpeg for the agent's video input),
+# system packages (Chromium for the browser tests, ffmpeg for the agent's video input, openssl
+# for the Zenoh TLS tests' certificates),
 # a Python virtual environment with the pinned test packages (ONNX Runtime, onnx, eclipse-zenoh,
 # rerun-sdk, ...), the Ultralytics sample photos, and the Node packages of the browser tests.
 # Idempotent: a second run only checks.
@@ -10,6 +11,8 @@ cd "$(dirname "$0")/.."
 need_apt=()
 command -v chromium >/dev/null 2>&1 || need_apt+=(chromium)
 command -v ffmpeg >/dev/null 2>&1 || need_apt+=(ffmpeg)
+# deploy/make-test-certs.sh (the Zenoh TLS/access-control tests make their certificates with it)
+command -v openssl >/dev/null 2>&1 || need_apt+=(openssl)
 if [ ${#need_apt[@]} -gt 0 ]; then
   echo "==> apt-get install ${need_apt[*]}"
   export DEBIAN_FRONTEND=noninteractive

@@ -16,6 +16,16 @@ use zenoh::qos::CongestionControl;
 
 pub use zenoh;
 
+mod access;
+pub use access::{
+    AccessControlConfig, AccessPolicy, AuthConfig, DEFAULT_MAX_MESSAGE_BYTES, MIN_MESSAGE_BYTES,
+    TlsConfig,
+};
+
+/// Log directive both binaries add to their filter: Zenoh logs its whole configuration at debug
+/// level when a session opens, the user/password of `[zenoh.auth]` in clear among it.
+pub const CONFIG_LOG_CAP: &str = "zenoh::api::session=info";
+
 /// Errors of the transport layer.
 #[derive(Debug, Error)]
 pub enum BusError {
@@ -51,6 +61,14 @@ pub enum BusError {
         /// Zenoh's message.
         detail: String,
     },
+    /// A `[zenoh]` setting is missing, inconsistent or names a file that cannot be read.
+    #[error("config key `{key}`: {detail}")]
+    Setting {
+        /// Key, with its table (`zenoh.tls.certificate`).
+        key: String,
+        /// What is wrong (never a key's or password's content).
+        detail: String,
+    },
     /// The message could not be keyed or encoded.
     #[error(transparent)]
     Protocol(#[from] ProtocolError),
@@ -68,6 +86,15 @@ pub struct BusConfig {
     pub connect: Vec<String>,
     /// Multicast scouting; off by default because it is unreliable over field WiFi.
     pub multicast_scouting: bool,
+    /// Largest Zenoh message this node reassembles, bytes (Zenoh's
+    /// `transport/link/rx/max_message_size`); larger ones are dropped by Zenoh while they arrive.
+    pub max_message_bytes: usize,
+    /// Certificates for `tls/…` endpoints.
+    pub tls: TlsConfig,
+    /// User/password authentication.
+    pub auth: AuthConfig,
+    /// Access control (who may publish and read what).
+    pub access_control: AccessControlConfig,
 }
 
 impl Default for BusConfig {
@@ -77,6 +104,10 @@ impl Default for BusConfig {
             listen: vec!["tcp/127.0.0.1:7447".into()],
             connect: vec![],
             multicast_scouting: false,
+            max_message_bytes: DEFAULT_MAX_MESSAGE_BYTES,
+            tls: TlsConfig::default(),
+            auth: AuthConfig::default(),
+            access_control: AccessControlConfig::default(),
         }
     }
 }
@@ -97,11 +128,18 @@ impl BusConfig {
             mode: "peer".into(),
             listen: vec![format!("tcp/127.0.0.1:{port}")],
             connect: peers.iter().map(|p| format!("tcp/127.0.0.1:{p}")).collect(),
-            multicast_scouting: false,
+            ..BusConfig::default()
         }
     }
 
-    fn to_zenoh(&self) -> Result<zenoh::Config, BusError> {
+    /// Checks the settings Zenoh would only refuse when the session opens, or never (a `tls/…`
+    /// endpoint without certificates, an unreadable key file, access control that could match
+    /// no robot), naming the key at fault.
+    pub fn check(&self) -> Result<(), BusError> {
+        access::check(self)
+    }
+
+    fn to_zenoh(&self, policy: Option<&AccessPolicy>) -> Result<zenoh::Config, BusError> {
         let mut c = zenoh::Config::default();
         let set = |c: &mut zenoh::Config, key: &str, value: String| {
             c.insert_json5(key, &value).map_err(|e| BusError::Config {
@@ -119,13 +157,25 @@ impl BusConfig {
         )?;
         set(&mut c, "listen/endpoints", json(&self.listen))?;
         set(&mut c, "connect/endpoints", json(&self.connect))?;
+        access::apply(self, policy, &mut c)?;
         Ok(c)
     }
 }
 
-/// Opens a Zenoh session with `cfg`.
+/// Opens a Zenoh session with `cfg` (a robot, a tool: no generated access control; a
+/// `zenoh.access_control.file` still applies).
 pub async fn open(cfg: &BusConfig) -> Result<zenoh::Session, BusError> {
-    let zc = cfg.to_zenoh()?;
+    open_with_access(cfg, None).await
+}
+
+/// Opens a Zenoh session with `cfg`; with `zenoh.access_control.enabled`, Zenoh enforces the
+/// rules generated from `policy` (the server's robots) on every remote peer.
+pub async fn open_with_access(
+    cfg: &BusConfig,
+    policy: Option<&AccessPolicy>,
+) -> Result<zenoh::Session, BusError> {
+    cfg.check()?;
+    let zc = cfg.to_zenoh(policy)?;
     zenoh::open(zc).await.map_err(|e| BusError::Open {
         mode: cfg.mode.clone(),
         listen: cfg.listen.clone(),

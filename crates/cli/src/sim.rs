@@ -37,6 +37,7 @@ impl BusArgs {
                 self.connect.clone()
             },
             multicast_scouting: self.multicast,
+            ..sarmap_bus::BusConfig::default()
         }
     }
 }
