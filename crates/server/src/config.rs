@@ -45,6 +45,9 @@ pub enum ConfigError {
         /// The key that holds this setting.
         instead: &'static str,
     },
+    /// A `[zenoh]` setting is refused (missing certificate, unreadable key file, …).
+    #[error(transparent)]
+    Zenoh(#[from] sarmap_bus::BusError),
     /// The fusion pipeline refuses a value (checked on load, before anything starts).
     #[error("config key `{key}`: {detail}")]
     Fusion {
@@ -355,6 +358,15 @@ impl ServerConfig {
                     reason: "must be 1-64 characters of [A-Za-z0-9_-]",
                 });
             }
+        }
+        self.zenoh.check()?;
+        if self.zenoh.access_control.enabled && self.ingest.accept_unknown_robots {
+            return Err(ConfigError::Invalid {
+                key: "ingest.accept_unknown_robots",
+                value: "true".into(),
+                reason: "zenoh.access_control.enabled admits only the robots in [[robots]] on \
+                         Zenoh: an unknown robot could never publish; turn one of them off",
+            });
         }
         if self.ingest.queue_capacity == 0 {
             return Err(ConfigError::Invalid {

@@ -757,7 +757,20 @@ impl Server {
             auth,
         });
 
-        let session = sarmap_bus::open(&cfg.zenoh).await?;
+        // The robots' access on Zenoh comes from the same list the fusion admits (`[[robots]]`);
+        // Zenoh enforces it only with `zenoh.access_control.enabled`.
+        let policy = sarmap_bus::AccessPolicy {
+            mission: cfg.mission.clone(),
+            robots: cfg.robots.iter().map(|r| r.id.clone()).collect(),
+        };
+        let session = sarmap_bus::open_with_access(&cfg.zenoh, Some(&policy)).await?;
+        if cfg.zenoh.access_control.enabled {
+            tracing::info!(
+                robots = ?policy.robots,
+                readers = ?cfg.zenoh.access_control.readers,
+                "zenoh access control on: each robot publishes only under its own key space"
+            );
+        }
         let sub = sarmap_bus::subscribe(
             &session,
             &sarmap_protocol::mission_selector(&cfg.mission),

@@ -267,3 +267,88 @@ fn auth_keys_are_checked_on_load() {
     .unwrap();
     assert_eq!(cfg.auth.tokens[0].name, "medic-1");
 }
+
+#[test]
+fn zenoh_access_settings_are_checked_on_load() {
+    let p = Path::new("inline.toml");
+    let e = ServerConfig::from_toml("[zenoh]\nlisten = [\"tls/0.0.0.0:7447\"]", p).unwrap_err();
+    assert!(matches!(e, ConfigError::Zenoh(_)), "{e}");
+    assert!(e.to_string().contains("zenoh.tls.certificate"), "{e}");
+    let e = ServerConfig::from_toml(
+        "[zenoh.tls]\nroot_ca_certificate = \"/nonexistent/ca.pem\"",
+        p,
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("/nonexistent/ca.pem"), "{e}");
+    let e = ServerConfig::from_toml("[zenoh.tls]\nenable_mtsl = true", p).unwrap_err();
+    assert!(matches!(e, ConfigError::Parse { .. }), "{e}");
+    let dir = tempfile::tempdir().unwrap();
+    let users = dir.path().join("users");
+    write_secret(&users, "ugv:pw\n");
+    let text = format!(
+        "[ingest]\naccept_unknown_robots = true\n[zenoh.auth]\ndictionary_file = {:?}\n\
+         [zenoh.access_control]\nenabled = true",
+        users.display().to_string()
+    );
+    let e = ServerConfig::from_toml(&text, p).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            ConfigError::Invalid {
+                key: "ingest.accept_unknown_robots",
+                ..
+            }
+        ),
+        "{e}"
+    );
+}
+
+/// deploy/zenoh's examples load and pass the check once their certificates exist (made here by
+/// deploy/make-test-certs.sh; the examples' paths are pointed at them).
+#[test]
+fn the_deploy_zenoh_examples_are_valid_configs() {
+    let dir = tempfile::tempdir().unwrap();
+    let pki = dir.path().join("pki");
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let out = std::process::Command::new("bash")
+        .arg(root.join("deploy/make-test-certs.sh"))
+        .arg(&pki)
+        .args(["ugv", "drone"])
+        .output()
+        .expect("running deploy/make-test-certs.sh (needs bash and openssl)");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let pki_s = format!("{}/", pki.display());
+    let server = std::fs::read_to_string(root.join("deploy/zenoh/server.toml")).unwrap();
+    let cfg = ServerConfig::from_toml(
+        &server.replace("deploy/pki/", &pki_s),
+        Path::new("server.toml"),
+    )
+    .unwrap();
+    assert!(cfg.zenoh.access_control.enabled && cfg.zenoh.tls.enable_mtls);
+    let robot = std::fs::read_to_string(root.join("deploy/zenoh/robot-ugv.toml")).unwrap();
+    let table: toml::Table = toml::from_str(&robot.replace("/etc/sarmap/pki/", &pki_s)).unwrap();
+    let bus: sarmap_bus::BusConfig = table["zenoh"].clone().try_into().unwrap();
+    bus.check().unwrap();
+    assert_eq!(bus.tls.certificate, Some(pki.join("ugv.pem")));
+    let usrpwd = std::fs::read_to_string(root.join("deploy/zenoh/robot-ugv-usrpwd.toml")).unwrap();
+    let pw = dir.path().join("zenoh-ugv.password");
+    write_secret(&pw, "pw\n");
+    let text = usrpwd
+        .replace("/etc/sarmap/pki/", &pki_s)
+        .replace("/etc/sarmap/zenoh-ugv.password", &pw.display().to_string());
+    let table: toml::Table = toml::from_str(&text).unwrap();
+    let bus: sarmap_bus::BusConfig = table["zenoh"].clone().try_into().unwrap();
+    bus.check().unwrap();
+    assert_eq!(bus.auth.user.as_deref(), Some("ugv"));
+}
+
+/// Writes a secret file as an operator must (mode 0600: the check refuses looser ones).
+fn write_secret(path: &Path, text: &str) {
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::write(path, text).unwrap();
+    std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600)).unwrap();
+}
