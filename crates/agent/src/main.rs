@@ -14,11 +14,12 @@ struct Cli {
 }
 
 fn main() -> anyhow::Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
-        )
-        .init();
+    let mut filter =
+        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    if let Ok(cap) = sarmap_bus::CONFIG_LOG_CAP.parse() {
+        filter = filter.add_directive(cap);
+    }
+    tracing_subscriber::fmt().with_env_filter(filter).init();
     let cli = Cli::parse();
     let cfg = sarmap_agent::AgentConfig::load(&cli.config)?;
     let rt = tokio::runtime::Builder::new_multi_thread()
