@@ -40,8 +40,13 @@ pub struct TrajectoryReport {
 fn stats(err: &[Vector3<f64>]) -> AxisStats {
     let n = err.len() as f64;
     let mean = err.iter().fold(Vector3::zeros(), |a, e| a + e) / n;
-    let var = err.iter().fold(Vector3::zeros(), |a, e| a + (e - mean).component_mul(&(e - mean))) / n;
-    AxisStats { mean: [mean.x, mean.y, mean.z], sd: [var.x.sqrt(), var.y.sqrt(), var.z.sqrt()] }
+    let var = err.iter().fold(Vector3::zeros(), |a, e| {
+        a + (e - mean).component_mul(&(e - mean))
+    }) / n;
+    AxisStats {
+        mean: [mean.x, mean.y, mean.z],
+        sd: [var.x.sqrt(), var.y.sqrt(), var.z.sqrt()],
+    }
 }
 
 fn rmse(err: &[Vector3<f64>]) -> f64 {
@@ -49,7 +54,10 @@ fn rmse(err: &[Vector3<f64>]) -> f64 {
 }
 
 /// Rigid (no scale) Umeyama alignment of `est` onto `gt` positions.
-fn align(est: &[Vector3<f64>], gt: &[Vector3<f64>]) -> Result<(Matrix3<f64>, Vector3<f64>), VoError> {
+fn align(
+    est: &[Vector3<f64>],
+    gt: &[Vector3<f64>],
+) -> Result<(Matrix3<f64>, Vector3<f64>), VoError> {
     let n = est.len() as f64;
     let me = est.iter().fold(Vector3::zeros(), |a, p| a + p) / n;
     let mg = gt.iter().fold(Vector3::zeros(), |a, p| a + p) / n;
@@ -71,7 +79,11 @@ fn align(est: &[Vector3<f64>], gt: &[Vector3<f64>]) -> Result<(Matrix3<f64>, Vec
 }
 
 /// Compares an estimated trajectory with the truth, frame by frame (same length).
-pub fn evaluate_trajectory(gt: &[Isometry3<f64>], est: &[Isometry3<f64>], lost: &[bool]) -> Result<TrajectoryReport, VoError> {
+pub fn evaluate_trajectory(
+    gt: &[Isometry3<f64>],
+    est: &[Isometry3<f64>],
+    lost: &[bool],
+) -> Result<TrajectoryReport, VoError> {
     if gt.len() != est.len() || gt.len() != lost.len() {
         return Err(VoError::Param {
             what: "trajectory lengths",
@@ -80,11 +92,24 @@ pub fn evaluate_trajectory(gt: &[Isometry3<f64>], est: &[Isometry3<f64>], lost: 
         });
     }
     if gt.len() < 3 {
-        return Err(VoError::Degenerate(format!("{} poses: at least 3 are needed", gt.len())));
+        return Err(VoError::Degenerate(format!(
+            "{} poses: at least 3 are needed",
+            gt.len()
+        )));
     }
-    let finite = |p: &Isometry3<f64>| p.translation.vector.iter().chain(p.rotation.coords.iter()).all(|v| v.is_finite());
+    let finite = |p: &Isometry3<f64>| {
+        p.translation
+            .vector
+            .iter()
+            .chain(p.rotation.coords.iter())
+            .all(|v| v.is_finite())
+    };
     if !est.iter().chain(gt).all(finite) {
-        return Err(VoError::Param { what: "trajectory pose", value: f64::NAN, expected: "finite" });
+        return Err(VoError::Param {
+            what: "trajectory pose",
+            value: f64::NAN,
+            expected: "finite",
+        });
     }
     let pe: Vec<Vector3<f64>> = est.iter().map(|p| p.translation.vector).collect();
     let pg: Vec<Vector3<f64>> = gt.iter().map(|p| p.translation.vector).collect();
@@ -117,7 +142,11 @@ pub fn evaluate_trajectory(gt: &[Isometry3<f64>], est: &[Isometry3<f64>], lost: 
         ate_aligned_m: rmse(&al),
         raw: stats(&raw),
         aligned: stats(&al),
-        rpe_per_m: if drift.is_empty() { f64::NAN } else { drift.iter().sum::<f64>() / drift.len() as f64 },
+        rpe_per_m: if drift.is_empty() {
+            f64::NAN
+        } else {
+            drift.iter().sum::<f64>() / drift.len() as f64
+        },
     })
 }
 
@@ -127,11 +156,13 @@ pub fn to_tum(poses: &[(f64, Isometry3<f64>)]) -> String {
     for (t, p) in poses {
         let v = p.translation.vector;
         let q = p.rotation.coords; // (i, j, k, w)
-        s.push_str(&format!("{t:.6} {:.6} {:.6} {:.6} {:.9} {:.9} {:.9} {:.9}\n", v.x, v.y, v.z, q.x, q.y, q.z, q.w));
+        s.push_str(&format!(
+            "{t:.6} {:.6} {:.6} {:.6} {:.9} {:.9} {:.9} {:.9}\n",
+            v.x, v.y, v.z, q.x, q.y, q.z, q.w
+        ));
     }
     s
 }
-
 
 #[cfg(test)]
 mod tests {
@@ -142,7 +173,10 @@ mod tests {
         (0..n)
             .map(|i| {
                 let t = i as f64 * 0.1;
-                Isometry3::from_parts(Translation3::new(t, (t * 0.5).sin(), 0.2 * t), UnitQuaternion::from_euler_angles(0.0, 0.0, 0.1 * t))
+                Isometry3::from_parts(
+                    Translation3::new(t, (t * 0.5).sin(), 0.2 * t),
+                    UnitQuaternion::from_euler_angles(0.0, 0.0, 0.1 * t),
+                )
             })
             .collect()
     }
@@ -150,7 +184,10 @@ mod tests {
     #[test]
     fn a_rigidly_moved_copy_aligns_to_zero_but_not_raw() {
         let gt = path(100);
-        let shift = Isometry3::from_parts(Translation3::new(0.5, -0.2, 0.1), UnitQuaternion::from_euler_angles(0.0, 0.0, 0.2));
+        let shift = Isometry3::from_parts(
+            Translation3::new(0.5, -0.2, 0.1),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, 0.2),
+        );
         let est: Vec<_> = gt.iter().map(|p| shift * p).collect();
         let r = evaluate_trajectory(&gt, &est, &[false; 100]).expect("report");
         assert!(r.ate_aligned_m < 1e-9, "{}", r.ate_aligned_m);
@@ -162,7 +199,10 @@ mod tests {
     #[test]
     fn a_constant_offset_shows_in_the_raw_mean() {
         let gt = path(50);
-        let est: Vec<_> = gt.iter().map(|p| Translation3::new(0.1, 0.0, -0.05) * p).collect();
+        let est: Vec<_> = gt
+            .iter()
+            .map(|p| Translation3::new(0.1, 0.0, -0.05) * p)
+            .collect();
         let mut lost = [false; 50];
         lost[3] = true;
         let r = evaluate_trajectory(&gt, &est, &lost).expect("report");
@@ -183,7 +223,10 @@ mod tests {
     #[test]
     fn tum_lines_have_eight_fields() {
         let text = to_tum(&[(0.05, Isometry3::translation(1.0, 2.0, 3.0))]);
-        let f: Vec<f64> = text.split_whitespace().map(|x| x.parse().expect("number")).collect();
+        let f: Vec<f64> = text
+            .split_whitespace()
+            .map(|x| x.parse().expect("number"))
+            .collect();
         assert_eq!(f, vec![0.05, 1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 1.0]);
     }
 }

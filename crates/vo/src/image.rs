@@ -80,24 +80,31 @@ impl GrayImage {
         (a * (1.0 - fx) + b * fx) * (1.0 - fy) + (c * (1.0 - fx) + d * fx) * fy
     }
 
-    /// Downscaled copy by `scale` (> 1): pixel i maps to (i + 0.5)·scale − 0.5 in the source.
-    ///
-    /// A 2×2 box before the bilinear read limits aliasing at the pyramid's 1.2 steps without the
-    /// cost of a full Gaussian per level.
-    pub(crate) fn downscale(&self, scale: f64) -> GrayImage {
-        let w = ((self.width as f64 / scale).round() as usize).max(1);
-        let h = ((self.height as f64 / scale).round() as usize).max(1);
+    /// Resampled copy of `w`×`h` (smaller): bilinear at the pixel centres' preimages,
+    /// (i + 0.5)·(W/w) − 0.5. The caller steps by small factors (≤ 1.5), so one bilinear read
+    /// per pixel does not alias.
+    pub(crate) fn downscale_to(&self, w: usize, h: usize) -> GrayImage {
+        let sx = self.width as f64 / w as f64;
+        let sy = self.height as f64 / h as f64;
+        // Fixed-point (8-bit) weights, columns precomputed: the pyramid is a large share of
+        // the front end's time.
+        let taps = |i: usize, s: f64, n: usize| {
+            let f = ((i as f64 + 0.5) * s - 0.5).clamp(0.0, (n - 1) as f64);
+            let i0 = f.floor() as usize;
+            let i1 = (i0 + 1).min(n - 1);
+            let wgt = ((f - i0 as f64) * 256.0).round() as u32;
+            (i0, i1, wgt)
+        };
+        let cols: Vec<(usize, usize, u32)> = (0..w).map(|x| taps(x, sx, self.width)).collect();
         let mut data = Vec::with_capacity(w * h);
         for y in 0..h {
-            let sy = (y as f64 + 0.5) * scale - 0.5;
-            for x in 0..w {
-                let sx = (x as f64 + 0.5) * scale - 0.5;
-                let v = 0.25
-                    * (self.bilinear(sx - 0.25, sy - 0.25)
-                        + self.bilinear(sx + 0.25, sy - 0.25)
-                        + self.bilinear(sx - 0.25, sy + 0.25)
-                        + self.bilinear(sx + 0.25, sy + 0.25));
-                data.push(v.round().clamp(0.0, 255.0) as u8);
+            let (y0, y1, wy) = taps(y, sy, self.height);
+            let r0 = &self.data[y0 * self.width..(y0 + 1) * self.width];
+            let r1 = &self.data[y1 * self.width..(y1 + 1) * self.width];
+            for &(x0, x1, wx) in &cols {
+                let top = u32::from(r0[x0]) * (256 - wx) + u32::from(r0[x1]) * wx;
+                let bot = u32::from(r1[x0]) * (256 - wx) + u32::from(r1[x1]) * wx;
+                data.push(((top * (256 - wy) + bot * wy + (1 << 15)) >> 16) as u8);
             }
         }
         GrayImage {
@@ -112,27 +119,36 @@ impl GrayImage {
         const K: [u32; 7] = [4, 12, 22, 26, 22, 12, 4]; // σ ≈ 2, sums to 102
         const S: u32 = 102;
         let (w, h) = (self.width, self.height);
+        let clamp = |i: isize, n: usize| i.clamp(0, n as isize - 1) as usize;
         let mut tmp = vec![0u32; w * h];
         for y in 0..h {
             let row = &self.data[y * w..(y + 1) * w];
-            for x in 0..w {
+            let out = &mut tmp[y * w..(y + 1) * w];
+            for (x, o) in out.iter_mut().enumerate() {
                 let mut acc = 0;
-                for (k, kv) in K.iter().enumerate() {
-                    let xx = (x + k).saturating_sub(3).min(w - 1);
-                    acc += kv * u32::from(row[xx]);
+                if x >= 3 && x + 3 < w {
+                    for (k, kv) in K.iter().enumerate() {
+                        acc += kv * u32::from(row[x + k - 3]);
+                    }
+                } else {
+                    for (k, kv) in K.iter().enumerate() {
+                        acc += kv * u32::from(row[clamp(x as isize + k as isize - 3, w)]);
+                    }
                 }
-                tmp[y * w + x] = acc;
+                *o = acc;
             }
         }
         let mut data = vec![0u8; w * h];
         for y in 0..h {
-            for x in 0..w {
+            let rows: [usize; 7] =
+                std::array::from_fn(|k| clamp(y as isize + k as isize - 3, h) * w);
+            let out = &mut data[y * w..(y + 1) * w];
+            for (x, o) in out.iter_mut().enumerate() {
                 let mut acc = 0;
                 for (k, kv) in K.iter().enumerate() {
-                    let yy = (y + k).saturating_sub(3).min(h - 1);
-                    acc += kv * tmp[yy * w + x];
+                    acc += kv * tmp[rows[k] + x];
                 }
-                data[y * w + x] = ((acc + S * S / 2) / (S * S)) as u8;
+                *o = ((acc + S * S / 2) / (S * S)) as u8;
             }
         }
         GrayImage {
@@ -158,9 +174,9 @@ mod tests {
     fn downscale_keeps_a_ramp_a_ramp() {
         let data = (0..64 * 8).map(|i| ((i % 64) * 4) as u8).collect();
         let img = GrayImage::new(64, 8, data).expect("image");
-        let half = img.downscale(2.0);
+        let half = img.downscale_to(32, 4);
         assert_eq!((half.width(), half.height()), (32, 4));
-        // Pixel 10 of the half image covers source pixels 20..21: value ≈ 4 · 20.5 = 82.
+        // Pixel 10 of the half image sits at source x = 20.5: value 4 · 20.5 = 82.
         assert!((i32::from(half.at(10, 2)) - 82).abs() <= 1);
     }
 }

@@ -2,7 +2,9 @@
 //! Gauss-Newton/Levenberg-Marquardt on SE(3) with a Huber kernel and ORB-SLAM2's four rounds
 //! of outlier classification (χ² 95 % gates: 5.991 for (u, v), 7.815 for (u, v, u_right)).
 
-use nalgebra::{Isometry3, Matrix3, Matrix6, SMatrix, Translation3, UnitQuaternion, Vector3, Vector6};
+use nalgebra::{
+    Isometry3, Matrix3, Matrix6, SMatrix, Translation3, UnitQuaternion, Vector3, Vector6,
+};
 
 use crate::stereo::StereoRig;
 
@@ -37,7 +39,11 @@ pub(crate) struct PoseFit {
     pub information: Matrix6<f64>,
 }
 
-fn residual(t_cw: &Isometry3<f64>, o: &Obs, rig: &StereoRig) -> Option<(SMatrix<f64, 3, 1>, usize, Vector3<f64>)> {
+fn residual(
+    t_cw: &Isometry3<f64>,
+    o: &Obs,
+    rig: &StereoRig,
+) -> Option<(SMatrix<f64, 3, 1>, usize, Vector3<f64>)> {
     let p = t_cw * nalgebra::Point3::from(o.p_w);
     if p.z <= 1e-3 {
         return None;
@@ -46,8 +52,16 @@ fn residual(t_cw: &Isometry3<f64>, o: &Obs, rig: &StereoRig) -> Option<(SMatrix<
     let u = rig.fx * p.x * iz + rig.cx;
     let v = rig.fy * p.y * iz + rig.cy;
     match o.ur {
-        Some(ur) => Some((SMatrix::<f64, 3, 1>::new(o.u - u, o.v - v, ur - (u - rig.bf() * iz)), 3, p.coords)),
-        None => Some((SMatrix::<f64, 3, 1>::new(o.u - u, o.v - v, 0.0), 2, p.coords)),
+        Some(ur) => Some((
+            SMatrix::<f64, 3, 1>::new(o.u - u, o.v - v, ur - (u - rig.bf() * iz)),
+            3,
+            p.coords,
+        )),
+        None => Some((
+            SMatrix::<f64, 3, 1>::new(o.u - u, o.v - v, 0.0),
+            2,
+            p.coords,
+        )),
     }
 }
 
@@ -69,7 +83,8 @@ fn jacobian(p: &Vector3<f64>, rig: &StereoRig, stereo: bool) -> SMatrix<f64, 3, 
     let skew = Matrix3::new(0.0, -z, y, z, 0.0, -x, -y, x, 0.0);
     let mut dp = SMatrix::<f64, 3, 6>::zeros();
     dp.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew));
-    dp.fixed_view_mut::<3, 3>(0, 3).copy_from(&Matrix3::identity());
+    dp.fixed_view_mut::<3, 3>(0, 3)
+        .copy_from(&Matrix3::identity());
     -(dproj * dp)
 }
 
@@ -108,7 +123,9 @@ fn build(
         if !on {
             continue;
         }
-        let Some((e, dof, p)) = residual(t_cw, o, rig) else { continue };
+        let Some((e, dof, p)) = residual(t_cw, o, rig) else {
+            continue;
+        };
         let e2 = e.norm_squared() * o.inv_sigma2;
         let delta2 = if dof == 3 { CHI2_STEREO } else { CHI2_MONO };
         let (w, rho) = if robust && e2 > delta2 {
@@ -141,7 +158,12 @@ fn build(
 }
 
 /// Optimises T_cw in place from `obs` (and an optional height prior).
-pub(crate) fn optimize_pose(t_cw: &mut Isometry3<f64>, obs: &[Obs], rig: &StereoRig, prior: HeightPrior) -> PoseFit {
+pub(crate) fn optimize_pose(
+    t_cw: &mut Isometry3<f64>,
+    obs: &[Obs],
+    rig: &StereoRig,
+    prior: HeightPrior,
+) -> PoseFit {
     let mut inliers = vec![true; obs.len()];
     let mut information = Matrix6::zeros();
     for round in 0..4 {
@@ -153,7 +175,9 @@ pub(crate) fn optimize_pose(t_cw: &mut Isometry3<f64>, obs: &[Obs], rig: &Stereo
             for k in 0..6 {
                 hd[(k, k)] += lambda * h[(k, k)].max(1e-9);
             }
-            let Some(step) = hd.cholesky().map(|c| c.solve(&(-g))) else { break };
+            let Some(step) = hd.cholesky().map(|c| c.solve(&(-g))) else {
+                break;
+            };
             let cand = retract(t_cw, &step);
             let (c2, g2, h2) = build(&cand, obs, &inliers, rig, robust, prior);
             if c2 <= cost {
@@ -173,7 +197,8 @@ pub(crate) fn optimize_pose(t_cw: &mut Isometry3<f64>, obs: &[Obs], rig: &Stereo
         for (o, inl) in obs.iter().zip(inliers.iter_mut()) {
             *inl = match residual(t_cw, o, rig) {
                 Some((e, dof, _)) => {
-                    e.norm_squared() * o.inv_sigma2 <= if dof == 3 { CHI2_STEREO } else { CHI2_MONO }
+                    e.norm_squared() * o.inv_sigma2
+                        <= if dof == 3 { CHI2_STEREO } else { CHI2_MONO }
                 }
                 None => false,
             };
@@ -183,7 +208,11 @@ pub(crate) fn optimize_pose(t_cw: &mut Isometry3<f64>, obs: &[Obs], rig: &Stereo
         }
     }
     let n_inliers = inliers.iter().filter(|&&b| b).count();
-    PoseFit { inliers, n_inliers, information }
+    PoseFit {
+        inliers,
+        n_inliers,
+        information,
+    }
 }
 
 #[cfg(test)]
@@ -191,7 +220,15 @@ mod tests {
     use super::*;
 
     fn rig() -> StereoRig {
-        StereoRig { width: 640, height: 480, fx: 400.0, fy: 400.0, cx: 320.0, cy: 240.0, baseline: 0.1 }
+        StereoRig {
+            width: 640,
+            height: 480,
+            fx: 400.0,
+            fy: 400.0,
+            cx: 320.0,
+            cy: 240.0,
+            baseline: 0.1,
+        }
     }
 
     #[test]
@@ -204,11 +241,21 @@ mod tests {
         let mut obs = Vec::new();
         for i in 0..80 {
             let f = i as f64;
-            let p_w = Vector3::new((f * 0.37).sin() * 2.0, (f * 0.71).cos() * 1.5, 4.0 + (f * 0.13).sin());
+            let p_w = Vector3::new(
+                (f * 0.37).sin() * 2.0,
+                (f * 0.71).cos() * 1.5,
+                4.0 + (f * 0.13).sin(),
+            );
             let p_c = truth * nalgebra::Point3::from(p_w);
             let u = r.fx * p_c.x / p_c.z + r.cx;
             let v = r.fy * p_c.y / p_c.z + r.cy;
-            let mut o = Obs { p_w, u, v, ur: (i % 2 == 0).then(|| u - r.bf() / p_c.z), inv_sigma2: 1.0 };
+            let mut o = Obs {
+                p_w,
+                u,
+                v,
+                ur: (i % 2 == 0).then(|| u - r.bf() / p_c.z),
+                inv_sigma2: 1.0,
+            };
             if i % 10 == 0 {
                 o.u += 40.0; // gross outlier
             }
@@ -229,13 +276,24 @@ mod tests {
         let truth = Isometry3::<f64>::identity();
         let obs: Vec<Obs> = (0..12)
             .map(|i| {
-                let p_w = Vector3::new(-1.0 + 0.2 * i as f64, ((i * 7) % 5) as f64 * 0.3 - 0.6, 5.0);
-                Obs { p_w, u: r.fx * p_w.x / 5.0 + r.cx, v: r.fy * p_w.y / 5.0 + r.cy, ur: None, inv_sigma2: 1.0 }
+                let p_w =
+                    Vector3::new(-1.0 + 0.2 * i as f64, ((i * 7) % 5) as f64 * 0.3 - 0.6, 5.0);
+                Obs {
+                    p_w,
+                    u: r.fx * p_w.x / 5.0 + r.cx,
+                    v: r.fy * p_w.y / 5.0 + r.cy,
+                    ur: None,
+                    inv_sigma2: 1.0,
+                }
             })
             .collect();
         let mut t = Isometry3::translation(0.0, 0.0, 0.5);
         let fit = optimize_pose(&mut t, &obs, &r, Some((0.0, 1e4)));
         assert_eq!(fit.n_inliers, 12);
-        assert!((t.translation.vector - truth.translation.vector).norm() < 1e-3, "{:?}", t.translation);
+        assert!(
+            (t.translation.vector - truth.translation.vector).norm() < 1e-3,
+            "{:?}",
+            t.translation
+        );
     }
 }

@@ -108,8 +108,13 @@ impl Pyramid {
         let mut scales = vec![1.0];
         for l in 1..cfg.n_levels {
             let s = cfg.scale_factor.powi(l as i32);
-            // Each level from level 0 directly: no accumulated resampling blur.
-            let lvl = img.downscale(s);
+            let prev = &levels[l - 1];
+            // From the level above, one 1.2 step at a time: cheap, and the small resampling
+            // blur it accumulates is the anti-aliasing a coarser level wants anyway.
+            let lvl = prev.downscale_to(
+                ((img.width() as f64 / s).round() as usize).max(1),
+                ((img.height() as f64 / s).round() as usize).max(1),
+            );
             if lvl.width() < 2 * BORDER + 8 || lvl.height() < 2 * BORDER + 8 {
                 break;
             }
@@ -173,24 +178,52 @@ const CIRCLE: [(isize, isize); 16] = [
     (-1, -3),
 ];
 
+/// Whether a 16-bit circular mask has 9 consecutive set bits.
+#[inline]
+fn has_arc9(mask: u32) -> bool {
+    let m = mask | (mask << 16);
+    let mut run = m;
+    for k in 1..9 {
+        run &= m >> k;
+    }
+    run != 0
+}
+
 /// FAST-9 score: the largest t for which 9 contiguous circle pixels are all brighter than the
-/// centre + t or all darker than centre − t; 0 when below `th`.
+/// centre + t or all darker than centre − t; 0 when not a corner at `th`.
 #[inline]
 fn fast_score(img: &GrayImage, x: usize, y: usize, th: i32) -> u8 {
-    let c = img.ati(x as isize, y as isize);
-    let (xi, yi) = (x as isize, y as isize);
-    let d = |i: usize| img.ati(xi + CIRCLE[i].0, yi + CIRCLE[i].1) - c;
-    // Any 9-arc covers two of the four compass points: cheap rejection first.
-    let (n, e, s, w) = (d(0), d(4), d(8), d(12));
-    let bright = [n, e, s, w].iter().filter(|&&v| v > th).count();
-    let dark = [n, e, s, w].iter().filter(|&&v| v < -th).count();
+    let w = img.width();
+    let data = img.data();
+    let base = y * w + x;
+    let c = i32::from(data[base]);
+    let at = |i: usize| {
+        let (dx, dy) = CIRCLE[i];
+        i32::from(data[(base as isize + dy * w as isize + dx) as usize]) - c
+    };
+    // Any 9-arc covers point 0 or point 8, and two of the four compass points: cheap
+    // rejections first (most pixels leave after two reads).
+    let (n, s) = (at(0), at(8));
+    if n.abs() <= th && s.abs() <= th {
+        return 0;
+    }
+    let (e, wv) = (at(4), at(12));
+    let bright = (n > th) as u8 + (e > th) as u8 + (s > th) as u8 + (wv > th) as u8;
+    let dark = (n < -th) as u8 + (e < -th) as u8 + (s < -th) as u8 + (wv < -th) as u8;
     if bright < 2 && dark < 2 {
         return 0;
     }
     let mut dv = [0i32; 16];
+    let (mut mb, mut md) = (0u32, 0u32);
     for (i, v) in dv.iter_mut().enumerate() {
-        *v = d(i);
+        *v = at(i);
+        mb |= u32::from(*v > th) << i;
+        md |= u32::from(*v < -th) << i;
     }
+    if !has_arc9(mb) && !has_arc9(md) {
+        return 0;
+    }
+    // Score only for real corners: the best arc's weakest contrast.
     let mut best = 0i32;
     for start in 0..16 {
         let mut mn_b = i32::MAX;
@@ -257,15 +290,45 @@ fn pattern() -> &'static [[f64; 4]; 256] {
     })
 }
 
+/// Orientation bins of the precomputed rotated patterns (12° each, as ORB).
+const ANGLE_BINS: usize = 30;
+
+/// The BRIEF pattern rotated to each orientation bin, as pixel offsets.
+fn rotated_patterns() -> &'static Vec<[[i8; 4]; 256]> {
+    use std::sync::OnceLock;
+    static P: OnceLock<Vec<[[i8; 4]; 256]>> = OnceLock::new();
+    P.get_or_init(|| {
+        (0..ANGLE_BINS)
+            .map(|b| {
+                let a = b as f64 * std::f64::consts::TAU / ANGLE_BINS as f64;
+                let (s, c) = a.sin_cos();
+                let mut out = [[0i8; 4]; 256];
+                for (o, q) in out.iter_mut().zip(pattern().iter()) {
+                    let rot = |u: f64, v: f64| {
+                        ((c * u - s * v).round() as i8, (s * u + c * v).round() as i8)
+                    };
+                    let (u1, v1) = rot(q[0], q[1]);
+                    let (u2, v2) = rot(q[2], q[3]);
+                    *o = [u1, v1, u2, v2];
+                }
+                out
+            })
+            .collect()
+    })
+}
+
 fn describe(blurred: &GrayImage, x: usize, y: usize, angle: f64) -> Descriptor {
-    let (s, c) = angle.sin_cos();
-    let (xi, yi) = (x as isize, y as isize);
+    let bin = ((angle.rem_euclid(std::f64::consts::TAU) / std::f64::consts::TAU * ANGLE_BINS as f64)
+        .round() as usize)
+        % ANGLE_BINS;
+    let pat = &rotated_patterns()[bin];
+    let w = blurred.width() as isize;
+    let data = blurred.data();
+    let base = (y * blurred.width() + x) as isize;
+    let px = |u: i8, v: i8| data[(base + isize::from(v) * w + isize::from(u)) as usize];
     let mut d = [0u64; 4];
-    for (i, q) in pattern().iter().enumerate() {
-        let rot = |u: f64, v: f64| ((c * u - s * v).round() as isize, (s * u + c * v).round() as isize);
-        let (u1, v1) = rot(q[0], q[1]);
-        let (u2, v2) = rot(q[2], q[3]);
-        if blurred.ati(xi + u1, yi + v1) < blurred.ati(xi + u2, yi + v2) {
+    for (i, q) in pat.iter().enumerate() {
+        if px(q[0], q[1]) < px(q[2], q[3]) {
             d[i / 64] |= 1 << (i % 64);
         }
     }
@@ -331,15 +394,31 @@ fn detect_level(img: &GrayImage, cfg: &OrbConfig, want: usize) -> Vec<(usize, us
     if want == 0 || w < 2 * BORDER + 2 || h < 2 * BORDER + 2 {
         return Vec::new();
     }
-    let mut score = vec![0u8; w * h];
-    for y in BORDER..h - BORDER {
-        for x in BORDER..w - BORDER {
-            score[y * w + x] = fast_score(img, x, y, i32::from(cfg.min_th_fast));
-        }
-    }
     let cw = cfg.cell_px;
     let ncx = (w - 2 * BORDER).div_ceil(cw);
     let ncy = (h - 2 * BORDER).div_ceil(cw);
+    // The high threshold everywhere, the low one only in cells left empty: a corner test at
+    // the low threshold passes most textured pixels and is the front end's main cost.
+    let mut score = vec![0u8; w * h];
+    let mut found = vec![false; ncx * ncy];
+    for y in BORDER..h - BORDER {
+        for x in BORDER..w - BORDER {
+            let s = fast_score(img, x, y, i32::from(cfg.ini_th_fast));
+            if s > 0 {
+                score[y * w + x] = s;
+                found[((y - BORDER) / cw) * ncx + (x - BORDER) / cw] = true;
+            }
+        }
+    }
+    for (c, _) in found.iter().enumerate().filter(|(_, f)| !**f) {
+        let (cx, cy) = (c % ncx, c / ncx);
+        let (x0, y0) = (BORDER + cx * cw, BORDER + cy * cw);
+        for y in y0..(y0 + cw).min(h - BORDER) {
+            for x in x0..(x0 + cw).min(w - BORDER) {
+                score[y * w + x] = fast_score(img, x, y, i32::from(cfg.min_th_fast));
+            }
+        }
+    }
     let mut cells: Vec<Vec<(usize, usize, u8)>> = vec![Vec::new(); ncx * ncy];
     for y in BORDER..h - BORDER {
         for x in BORDER..w - BORDER {
@@ -402,7 +481,11 @@ mod tests {
             for x in 0..w {
                 let v = ((x + shift) / cell + y / cell) % 2;
                 let hash = ((x + shift) / cell * 7 + (y / cell) * 13) % 5;
-                data[y * w + x] = if v == 0 { 30 + 20 * hash as u8 } else { 220 - 15 * hash as u8 };
+                data[y * w + x] = if v == 0 {
+                    30 + 20 * hash as u8
+                } else {
+                    220 - 15 * hash as u8
+                };
             }
         }
         GrayImage::new(w, h, data).expect("image")
@@ -431,10 +514,24 @@ mod tests {
 
     #[test]
     fn descriptors_match_a_shifted_copy() {
-        let a = extract(&checker(160, 120, 12, 0), &OrbConfig { n_features: 100, n_levels: 1, ..OrbConfig::default() })
-            .expect("a");
-        let b = extract(&checker(160, 120, 12, 5), &OrbConfig { n_features: 100, n_levels: 1, ..OrbConfig::default() })
-            .expect("b");
+        let a = extract(
+            &checker(160, 120, 12, 0),
+            &OrbConfig {
+                n_features: 100,
+                n_levels: 1,
+                ..OrbConfig::default()
+            },
+        )
+        .expect("a");
+        let b = extract(
+            &checker(160, 120, 12, 5),
+            &OrbConfig {
+                n_features: 100,
+                n_levels: 1,
+                ..OrbConfig::default()
+            },
+        )
+        .expect("b");
         // For each keypoint of a, the one of b at x − 5 has a near-identical descriptor.
         let mut matched = 0;
         for (ka, da) in a.keypoints.iter().zip(&a.descriptors) {
@@ -465,7 +562,9 @@ mod tests {
             .map(|v| ((HALF_PATCH * HALF_PATCH - v * v) as f64).sqrt().round() as isize)
             .collect();
         assert!(orientation(&img, 32, 32, &umax).abs() < 0.05);
-        let flipped: Vec<u8> = (0..64 * 64).map(|i| data[(i / 64) * 64 + 63 - i % 64]).collect();
+        let flipped: Vec<u8> = (0..64 * 64)
+            .map(|i| data[(i / 64) * 64 + 63 - i % 64])
+            .collect();
         let img = GrayImage::new(64, 64, flipped).expect("image");
         assert!((orientation(&img, 31, 32, &umax).abs() - std::f64::consts::PI).abs() < 0.05);
     }

@@ -40,17 +40,46 @@ fn unit(h: u64) -> f64 {
 /// Grey level of a texture at surface coordinates (a, b) metres: random blocks at five scales,
 /// each scale's grid turned by its own angle so that corners are not all aligned.
 fn texture(seed: u64, a: f64, b: f64) -> f64 {
-    const OCTAVES: [(f64, f64, f64); 5] = [(1.6, 0.0, 0.30), (0.55, 0.5, 0.25), (0.19, 1.1, 0.2), (0.07, 0.3, 0.15), (0.025, 0.8, 0.1)];
     let mut v = 0.0;
-    for (o, &(cell, ang, w)) in OCTAVES.iter().enumerate() {
-        let (s, c) = (ang + seed as f64 * 0.37).sin_cos();
+    for (o, &(cell, _, w)) in OCTAVES.iter().enumerate() {
+        let (s, c) = turn(seed, o);
         let x = (c * a - s * b) / cell;
         let y = (s * a + c * b) / cell;
         let (i, j) = (x.floor() as i64, y.floor() as i64);
-        let h = hash(seed.wrapping_mul(0x9E37_79B9) ^ (o as u64) << 56 ^ (i as u64).wrapping_mul(0x1_0000_01B3) ^ (j as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F));
+        let h = hash(
+            seed.wrapping_mul(0x9E37_79B9)
+                ^ ((o as u64) << 56)
+                ^ (i as u64).wrapping_mul(0x1_0000_01B3)
+                ^ (j as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F),
+        );
         v += w * unit(h);
     }
     25.0 + 205.0 * v
+}
+
+/// (cell size m, grid angle rad, weight) of each texture octave.
+const OCTAVES: [(f64, f64, f64); 5] = [
+    (1.6, 0.0, 0.30),
+    (0.55, 0.5, 0.25),
+    (0.19, 1.1, 0.2),
+    (0.07, 0.3, 0.15),
+    (0.025, 0.8, 0.1),
+];
+
+/// sin and cos of an octave's grid angle for a surface seed (cached: sin_cos per pixel and
+/// octave was half the render time).
+fn turn(seed: u64, octave: usize) -> (f64, f64) {
+    use std::sync::OnceLock;
+    static T: OnceLock<Vec<[(f64, f64); 5]>> = OnceLock::new();
+    let t = T.get_or_init(|| {
+        (0..64u64)
+            .map(|sd| std::array::from_fn(|o| (OCTAVES[o].1 + sd as f64 * 0.37).sin_cos()))
+            .collect()
+    });
+    match t.get(seed as usize) {
+        Some(row) => row[octave],
+        None => (OCTAVES[octave].1 + seed as f64 * 0.37).sin_cos(),
+    }
 }
 
 impl Scene {
@@ -71,7 +100,13 @@ impl Scene {
     pub fn room() -> Self {
         let mut quads = Vec::new();
         let (hx, hy, h) = (6.0, 4.5, 3.0);
-        quads.push(Quad { origin: Vector3::new(-hx, -hy, 0.0), u: Vector3::x(), v: Vector3::y(), size: (2.0 * hx, 2.0 * hy), seed: 2 });
+        quads.push(Quad {
+            origin: Vector3::new(-hx, -hy, 0.0),
+            u: Vector3::x(),
+            v: Vector3::y(),
+            size: (2.0 * hx, 2.0 * hy),
+            seed: 2,
+        });
         let walls = [
             (Vector3::new(-hx, -hy, 0.0), Vector3::x(), 2.0 * hx),
             (Vector3::new(hx, -hy, 0.0), Vector3::y(), 2.0 * hy),
@@ -79,9 +114,21 @@ impl Scene {
             (Vector3::new(-hx, hy, 0.0), -Vector3::y(), 2.0 * hy),
         ];
         for (k, (o, u, len)) in walls.into_iter().enumerate() {
-            quads.push(Quad { origin: o, u, v: Vector3::z(), size: (len, h), seed: 3 + k as u64 });
+            quads.push(Quad {
+                origin: o,
+                u,
+                v: Vector3::z(),
+                size: (len, h),
+                seed: 3 + k as u64,
+            });
         }
-        let boxes = [(-2.5, 0.0, 0.6, 0.5, 1.0), (2.0, 0.3, 0.5, 0.7, 0.8), (0.0, -1.0, 0.4, 0.4, 1.4), (-4.0, -3.0, 0.8, 0.6, 1.2), (4.2, 3.0, 0.7, 0.7, 1.6)];
+        let boxes = [
+            (-2.5, 0.0, 0.6, 0.5, 1.0),
+            (2.0, 0.3, 0.5, 0.7, 0.8),
+            (0.0, -1.0, 0.4, 0.4, 1.4),
+            (-4.0, -3.0, 0.8, 0.6, 1.2),
+            (4.2, 3.0, 0.7, 0.7, 1.6),
+        ];
         for (k, &(cx, cy, sx, sy, sz)) in boxes.iter().enumerate() {
             let seed = 10 + 6 * k as u64;
             let (x0, x1, y0, y1) = (cx - sx, cx + sx, cy - sy, cy + sy);
@@ -92,9 +139,21 @@ impl Scene {
                 (Vector3::new(x0, y1, 0.0), -Vector3::y(), 2.0 * sy),
             ];
             for (s, (o, u, len)) in sides.into_iter().enumerate() {
-                quads.push(Quad { origin: o, u, v: Vector3::z(), size: (len, sz), seed: seed + s as u64 });
+                quads.push(Quad {
+                    origin: o,
+                    u,
+                    v: Vector3::z(),
+                    size: (len, sz),
+                    seed: seed + s as u64,
+                });
             }
-            quads.push(Quad { origin: Vector3::new(x0, y0, sz), u: Vector3::x(), v: Vector3::y(), size: (2.0 * sx, 2.0 * sy), seed: seed + 4 });
+            quads.push(Quad {
+                origin: Vector3::new(x0, y0, sz),
+                u: Vector3::x(),
+                v: Vector3::y(),
+                size: (2.0 * sx, 2.0 * sy),
+                seed: seed + 4,
+            });
         }
         Self { quads }
     }
@@ -102,18 +161,31 @@ impl Scene {
 
 /// Renders the view of a camera at `pose` (camera → world); `noise_seed` adds ±2 grey levels
 /// of deterministic pixel noise (0: none).
-pub fn render_frame(scene: &Scene, rig: &StereoRig, pose: &Isometry3<f64>, noise_seed: u64) -> Result<GrayImage, VoError> {
+pub fn render_frame(
+    scene: &Scene,
+    rig: &StereoRig,
+    pose: &Isometry3<f64>,
+    noise_seed: u64,
+) -> Result<GrayImage, VoError> {
     rig.validate()?;
     let r = pose.rotation.to_rotation_matrix();
     let o = pose.translation.vector;
     if !o.iter().all(|v| v.is_finite()) {
-        return Err(VoError::Param { what: "render pose", value: f64::NAN, expected: "finite" });
+        return Err(VoError::Param {
+            what: "render pose",
+            value: f64::NAN,
+            expected: "finite",
+        });
     }
     let normals: Vec<Vector3<f64>> = scene.quads.iter().map(|q| q.u.cross(&q.v)).collect();
     let mut data = Vec::with_capacity(rig.width * rig.height);
     for y in 0..rig.height {
         for x in 0..rig.width {
-            let d = r * Vector3::new((x as f64 - rig.cx) / rig.fx, (y as f64 - rig.cy) / rig.fy, 1.0);
+            let d = r * Vector3::new(
+                (x as f64 - rig.cx) / rig.fx,
+                (y as f64 - rig.cy) / rig.fy,
+                1.0,
+            );
             let mut best = f64::INFINITY;
             let mut val = 128.0;
             for (q, n) in scene.quads.iter().zip(&normals) {
@@ -133,7 +205,9 @@ pub fn render_frame(scene: &Scene, rig: &StereoRig, pose: &Isometry3<f64>, noise
                 }
             }
             if noise_seed != 0 {
-                let h = hash(noise_seed ^ ((y * rig.width + x) as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+                let h = hash(
+                    noise_seed ^ ((y * rig.width + x) as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+                );
                 val += 4.0 * unit(h) - 2.0;
             }
             data.push(val.round().clamp(0.0, 255.0) as u8);
@@ -195,9 +269,14 @@ fn drone_pose(t: f64) -> Isometry3<f64> {
     let yaw = 0.5 * (0.25 * tf).sin();
     let roll = 0.07 * (1.3 * t).sin() * climb;
     let pitch = 0.06 * (0.9 * t + 0.4).sin() * climb;
-    let down = Rotation3::from_matrix_unchecked(Matrix3::new(1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0));
+    let down = Rotation3::from_matrix_unchecked(Matrix3::new(
+        1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0,
+    ));
     let att = Rotation3::from_euler_angles(roll, pitch, yaw) * down;
-    Isometry3::from_parts(Translation3::new(x, y, z), UnitQuaternion::from_rotation_matrix(&att))
+    Isometry3::from_parts(
+        Translation3::new(x, y, z),
+        UnitQuaternion::from_rotation_matrix(&att),
+    )
 }
 
 fn ground_pose(t: f64) -> Isometry3<f64> {
@@ -217,14 +296,27 @@ fn ground_pose(t: f64) -> Isometry3<f64> {
     let xc = xc0 * cr + yc0 * sr;
     let yc = zc.cross(&xc);
     let r = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[xc, yc, zc]));
-    Isometry3::from_parts(Translation3::new(x, y, 0.5 + 0.005 * (9.0 * t).sin()), UnitQuaternion::from_rotation_matrix(&r))
+    Isometry3::from_parts(
+        Translation3::new(x, y, 0.5 + 0.005 * (9.0 * t).sin()),
+        UnitQuaternion::from_rotation_matrix(&r),
+    )
 }
 
 /// Builds a sequence: `frames` at `rate_hz`, images `width` wide (752 = EuRoC size).
-pub fn sequence(kind: SequenceKind, stereo: bool, width: usize, frames: usize, rate_hz: f64) -> Result<Sequence, VoError> {
+pub fn sequence(
+    kind: SequenceKind,
+    stereo: bool,
+    width: usize,
+    frames: usize,
+    rate_hz: f64,
+) -> Result<Sequence, VoError> {
     positive("frame rate", rate_hz)?;
     if frames == 0 {
-        return Err(VoError::Param { what: "frame count", value: 0.0, expected: "≥ 1" });
+        return Err(VoError::Param {
+            what: "frame count",
+            value: 0.0,
+            expected: "≥ 1",
+        });
     }
     let rig = euroc_like(width, stereo);
     rig.validate()?;
@@ -248,7 +340,11 @@ pub fn sequence(kind: SequenceKind, stereo: bool, width: usize, frames: usize, r
 impl Sequence {
     /// Renders frame `i`: left image, and the right one for stereo.
     pub fn render(&self, i: usize) -> Result<(GrayImage, Option<GrayImage>), VoError> {
-        let (_, pose) = self.poses.get(i).ok_or_else(|| VoError::Param { what: "frame index", value: i as f64, expected: "< frame count" })?;
+        let (_, pose) = self.poses.get(i).ok_or_else(|| VoError::Param {
+            what: "frame index",
+            value: i as f64,
+            expected: "< frame count",
+        })?;
         let left = render_frame(&self.scene, &self.rig, pose, 2 * i as u64 + 1)?;
         let right = if self.rig.baseline > 0.0 {
             let rp = pose * Translation3::new(self.rig.baseline, 0.0, 0.0);

@@ -1,7 +1,9 @@
 //! Stereo: the rectified rig, rectification of raw calibrated pairs, and matching of left
 //! keypoints along rectified rows with sub-pixel refinement.
 
-use nalgebra::{Isometry3, Matrix3, Matrix4, Point2, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{
+    Isometry3, Matrix3, Matrix4, Point2, Rotation3, Translation3, UnitQuaternion, Vector3,
+};
 use sarmap_geometry::{Distortion, Intrinsics};
 use serde_yaml_ng::Value;
 
@@ -34,9 +36,16 @@ impl StereoRig {
     pub fn validate(&self) -> Result<(), VoError> {
         positive("focal length fx", self.fx)?;
         positive("focal length fy", self.fy)?;
-        for (what, v) in [("principal point cx", self.cx), ("principal point cy", self.cy)] {
+        for (what, v) in [
+            ("principal point cx", self.cx),
+            ("principal point cy", self.cy),
+        ] {
             if !v.is_finite() {
-                return Err(VoError::Param { what, value: v, expected: "finite" });
+                return Err(VoError::Param {
+                    what,
+                    value: v,
+                    expected: "finite",
+                });
             }
         }
         if !(self.baseline.is_finite() && self.baseline >= 0.0) {
@@ -62,7 +71,8 @@ impl StereoRig {
 
     /// Projects a camera-frame point to the left image; None behind the camera.
     pub fn project(&self, p: &Vector3<f64>) -> Option<Point2<f64>> {
-        (p.z > 1e-6).then(|| Point2::new(self.fx * p.x / p.z + self.cx, self.fy * p.y / p.z + self.cy))
+        (p.z > 1e-6)
+            .then(|| Point2::new(self.fx * p.x / p.z + self.cx, self.fy * p.y / p.z + self.cy))
     }
 
     /// Camera-frame point at pixel (u, v) and depth z.
@@ -106,15 +116,17 @@ impl CalibratedCamera {
                 .ok_or_else(|| VoError::Calibration(format!("{key} is not a list")))?;
             seq.iter()
                 .map(|x| {
-                    x.as_f64()
-                        .filter(|f| f.is_finite())
-                        .ok_or_else(|| VoError::Calibration(format!("{key}: {x:?} is not a finite number")))
+                    x.as_f64().filter(|f| f.is_finite()).ok_or_else(|| {
+                        VoError::Calibration(format!("{key}: {x:?} is not a finite number"))
+                    })
                 })
                 .collect()
         };
         if let Some(model) = v.get("camera_model").and_then(Value::as_str) {
             if model != "pinhole" {
-                return Err(VoError::Calibration(format!("camera_model {model:?}: only pinhole is supported")));
+                return Err(VoError::Calibration(format!(
+                    "camera_model {model:?}: only pinhole is supported"
+                )));
             }
         }
         if let Some(model) = v.get("distortion_model").and_then(Value::as_str) {
@@ -136,20 +148,28 @@ impl CalibratedCamera {
                 t.len()
             )));
         }
-        let distortion =
-            Distortion::from_slice(&d).map_err(|e| VoError::Calibration(format!("distortion: {e}")))?;
+        let distortion = Distortion::from_slice(&d)
+            .map_err(|e| VoError::Calibration(format!("distortion: {e}")))?;
         let m = Matrix4::from_row_slice(&t);
         let r = m.fixed_view::<3, 3>(0, 0).into_owned();
         // Calibration rotations are orthonormal only to ~1e-6: project onto SO(3).
         let rot = Rotation3::from_matrix_eps(&r, 1e-12, 100, Rotation3::identity());
         if (rot.matrix() - r).abs().max() > 1e-3 {
-            return Err(VoError::Calibration("T_BS rotation is not orthonormal".into()));
+            return Err(VoError::Calibration(
+                "T_BS rotation is not orthonormal".into(),
+            ));
         }
         let body_from_camera = Isometry3::from_parts(
             Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]),
             UnitQuaternion::from_rotation_matrix(&rot),
         );
-        let intrinsics = Intrinsics { fx: k[0], fy: k[1], cx: k[2], cy: k[3], skew: 0.0 };
+        let intrinsics = Intrinsics {
+            fx: k[0],
+            fy: k[1],
+            cx: k[2],
+            cy: k[3],
+            skew: 0.0,
+        };
         positive("calibration fx", intrinsics.fx)?;
         positive("calibration fy", intrinsics.fy)?;
         Ok(Self {
@@ -191,7 +211,9 @@ impl Rectifier {
         let t = l_from_r.translation.vector;
         let baseline = t.norm();
         if !(baseline > 1e-4) {
-            return Err(VoError::Calibration(format!("stereo baseline {baseline} m is degenerate")));
+            return Err(VoError::Calibration(format!(
+                "stereo baseline {baseline} m is degenerate"
+            )));
         }
         let e1 = t / baseline;
         if e1.x < 0.5 {
@@ -259,8 +281,15 @@ impl Rectifier {
     }
 
     /// Rectifies a raw pair; refuses images of another size than the calibration's.
-    pub fn rectify(&self, left: &GrayImage, right: &GrayImage) -> Result<(GrayImage, GrayImage), VoError> {
-        Ok((self.remap(left, &self.map_left)?, self.remap(right, &self.map_right)?))
+    pub fn rectify(
+        &self,
+        left: &GrayImage,
+        right: &GrayImage,
+    ) -> Result<(GrayImage, GrayImage), VoError> {
+        Ok((
+            self.remap(left, &self.map_left)?,
+            self.remap(right, &self.map_right)?,
+        ))
     }
 
     fn remap(&self, img: &GrayImage, map: &[(f32, f32)]) -> Result<GrayImage, VoError> {
@@ -304,7 +333,12 @@ pub struct StereoConfig {
 
 impl Default for StereoConfig {
     fn default() -> Self {
-        Self { max_hamming: 75, min_depth: 0.1, sad_half_window: 5, sad_slide: 5 }
+        Self {
+            max_hamming: 75,
+            min_depth: 0.1,
+            sad_half_window: 5,
+            sad_slide: 5,
+        }
     }
 }
 
@@ -314,7 +348,12 @@ impl Default for StereoConfig {
 /// range; the best descriptor wins, then a SAD search on the pyramid level refines it and a
 /// parabola through the three best costs gives the sub-pixel column. Matches whose SAD cost is
 /// far above the median are dropped (occlusions, repeated texture).
-pub fn match_stereo(left: &Features, right: &Features, rig: &StereoRig, cfg: &StereoConfig) -> Vec<Option<f64>> {
+pub fn match_stereo(
+    left: &Features,
+    right: &Features,
+    rig: &StereoRig,
+    cfg: &StereoConfig,
+) -> Vec<Option<f64>> {
     let n = left.keypoints.len();
     let mut out = vec![None; n];
     if rig.baseline <= 0.0 || right.keypoints.is_empty() {
@@ -378,7 +417,15 @@ pub fn match_stereo(left: &Features, right: &Features, rig: &StereoRig, cfg: &St
 }
 
 /// SAD refinement on the left keypoint's level; (right column at level 0, best SAD cost).
-fn refine(left: &Features, right: &Features, level: usize, ul: f64, vl: f64, ur: f64, cfg: &StereoConfig) -> Option<(f64, f64)> {
+fn refine(
+    left: &Features,
+    right: &Features,
+    level: usize,
+    ul: f64,
+    vl: f64,
+    ur: f64,
+    cfg: &StereoConfig,
+) -> Option<(f64, f64)> {
     let s = left.pyramid.scale(level);
     let il = left.pyramid.levels.get(level)?;
     let ir = right.pyramid.levels.get(level)?;

@@ -95,7 +95,11 @@ impl VoConfig {
             ("re-initialisation sigma", self.reinit_sigma_m),
         ] {
             if !(v.is_finite() && v >= 0.0) {
-                return Err(VoError::Param { what, value: v, expected: "finite and ≥ 0" });
+                return Err(VoError::Param {
+                    what,
+                    value: v,
+                    expected: "finite and ≥ 0",
+                });
             }
         }
         if self.min_inliers < 6 || self.local_keyframes == 0 || self.keyframe_every == 0 {
@@ -190,7 +194,15 @@ impl Frame {
 
     /// Best unused keypoint near `p` at levels `lo..=hi` within `radius` and `max_h`.
     #[allow(clippy::too_many_arguments)]
-    fn search(&self, p: Point2<f64>, radius: f64, lo: usize, hi: usize, d: &Descriptor, max_h: u32) -> Option<(usize, u32)> {
+    fn search(
+        &self,
+        p: Point2<f64>,
+        radius: f64,
+        lo: usize,
+        hi: usize,
+        d: &Descriptor,
+        max_h: u32,
+    ) -> Option<(usize, u32)> {
         let rows = self.grid.len() / self.grid_cols;
         let c0 = ((p.x - radius) / GRID_PX).floor().max(0.0) as usize;
         let c1 = (((p.x + radius) / GRID_PX).floor().max(0.0) as usize).min(self.grid_cols - 1);
@@ -252,7 +264,11 @@ pub struct Vo {
 
 impl Vo {
     /// Stereo odometry on a rectified rig, starting at `initial_pose` (left camera → world).
-    pub fn stereo(rig: StereoRig, cfg: VoConfig, initial_pose: Isometry3<f64>) -> Result<Self, VoError> {
+    pub fn stereo(
+        rig: StereoRig,
+        cfg: VoConfig,
+        initial_pose: Isometry3<f64>,
+    ) -> Result<Self, VoError> {
         if rig.baseline <= 0.0 {
             return Err(VoError::Param {
                 what: "stereo baseline",
@@ -266,15 +282,32 @@ impl Vo {
     /// Monocular odometry of a camera over the plane z = `ground_z` (world), e.g. a downward
     /// drone camera over flat ground. The initial pose fixes the metric scale; height readings
     /// (range finder, or the known-size altitude estimator) keep it.
-    pub fn mono_planar(rig: StereoRig, cfg: VoConfig, initial_pose: Isometry3<f64>, ground_z: f64) -> Result<Self, VoError> {
+    pub fn mono_planar(
+        rig: StereoRig,
+        cfg: VoConfig,
+        initial_pose: Isometry3<f64>,
+        ground_z: f64,
+    ) -> Result<Self, VoError> {
         if !ground_z.is_finite() {
-            return Err(VoError::Param { what: "ground height", value: ground_z, expected: "finite" });
+            return Err(VoError::Param {
+                what: "ground height",
+                value: ground_z,
+                expected: "finite",
+            });
         }
-        let rig = StereoRig { baseline: 0.0, ..rig };
+        let rig = StereoRig {
+            baseline: 0.0,
+            ..rig
+        };
         Self::new(rig, cfg, Mode::MonoPlanar { ground_z }, initial_pose)
     }
 
-    fn new(rig: StereoRig, cfg: VoConfig, mode: Mode, initial_pose: Isometry3<f64>) -> Result<Self, VoError> {
+    fn new(
+        rig: StereoRig,
+        cfg: VoConfig,
+        mode: Mode,
+        initial_pose: Isometry3<f64>,
+    ) -> Result<Self, VoError> {
         rig.validate()?;
         cfg.validate()?;
         check_pose(&initial_pose)?;
@@ -316,9 +349,18 @@ impl Vo {
     }
 
     /// Tracks one rectified stereo pair.
-    pub fn track_stereo(&mut self, left: &GrayImage, right: &GrayImage, timestamp: f64) -> Result<VoEstimate, VoError> {
+    pub fn track_stereo(
+        &mut self,
+        left: &GrayImage,
+        right: &GrayImage,
+        timestamp: f64,
+    ) -> Result<VoEstimate, VoError> {
         if self.mode != Mode::Stereo {
-            return Err(VoError::Param { what: "stereo frame", value: 0.0, expected: "a stereo odometry" });
+            return Err(VoError::Param {
+                what: "stereo frame",
+                value: 0.0,
+                expected: "a stereo odometry",
+            });
         }
         self.check_image(left)?;
         self.check_image(right)?;
@@ -331,9 +373,18 @@ impl Vo {
 
     /// Tracks one monocular image; `height_m` is the camera's height above the ground plane
     /// when a reading exists for this frame.
-    pub fn track_mono(&mut self, img: &GrayImage, height_m: Option<f64>, timestamp: f64) -> Result<VoEstimate, VoError> {
+    pub fn track_mono(
+        &mut self,
+        img: &GrayImage,
+        height_m: Option<f64>,
+        timestamp: f64,
+    ) -> Result<VoEstimate, VoError> {
         let Mode::MonoPlanar { ground_z } = self.mode else {
-            return Err(VoError::Param { what: "monocular frame", value: 0.0, expected: "a monocular odometry" });
+            return Err(VoError::Param {
+                what: "monocular frame",
+                value: 0.0,
+                expected: "a monocular odometry",
+            });
         };
         if let Some(h) = height_m {
             positive("height reading", h)?;
@@ -341,7 +392,12 @@ impl Vo {
         self.check_image(img)?;
         let f = extract(img, &self.cfg.orb)?;
         let n = f.keypoints.len();
-        let frame = self.frame(f.keypoints, f.descriptors, vec![None; n], f.pyramid.scales.clone());
+        let frame = self.frame(
+            f.keypoints,
+            f.descriptors,
+            vec![None; n],
+            f.pyramid.scales.clone(),
+        );
         let prior = height_m.map(|h| (ground_z + h, 1.0 / self.cfg.height_sigma_m.powi(2)));
         self.track(frame, timestamp, prior)
     }
@@ -359,7 +415,13 @@ impl Vo {
         Ok(())
     }
 
-    fn frame(&self, kps: Vec<KeyPoint>, desc: Vec<Descriptor>, ur: Vec<Option<f64>>, scales: Vec<f64>) -> Frame {
+    fn frame(
+        &self,
+        kps: Vec<KeyPoint>,
+        desc: Vec<Descriptor>,
+        ur: Vec<Option<f64>>,
+        scales: Vec<f64>,
+    ) -> Frame {
         let cols = (self.rig.width as f64 / GRID_PX).ceil() as usize;
         let rows = (self.rig.height as f64 / GRID_PX).ceil() as usize;
         let mut grid = vec![Vec::new(); cols * rows];
@@ -369,14 +431,24 @@ impl Vo {
             grid[r * cols + c].push(i);
         }
         let n = kps.len();
-        Frame { kps, desc, ur, pts: vec![None; n], map: vec![None; n], scales, grid, grid_cols: cols }
+        Frame {
+            kps,
+            desc,
+            ur,
+            pts: vec![None; n],
+            map: vec![None; n],
+            scales,
+            grid,
+            grid_cols: cols,
+        }
     }
 
     /// Depth of a keypoint's stereo match, when it is usable for map points.
     fn stereo_depth(&self, f: &Frame, i: usize) -> Option<f64> {
         let ur = f.ur[i]?;
         let z = self.rig.bf() / (f.kps[i].x - ur);
-        (z.is_finite() && z > 0.0 && z < self.cfg.max_depth_baselines * self.rig.baseline).then_some(z)
+        (z.is_finite() && z > 0.0 && z < self.cfg.max_depth_baselines * self.rig.baseline)
+            .then_some(z)
     }
 
     /// New world point for keypoint `i` seen from `twc`: stereo depth, or the ground plane.
@@ -401,12 +473,20 @@ impl Vo {
         }
     }
 
-    fn track(&mut self, mut cur: Frame, timestamp: f64, prior: Option<(f64, f64)>) -> Result<VoEstimate, VoError> {
+    fn track(
+        &mut self,
+        mut cur: Frame,
+        timestamp: f64,
+        prior: Option<(f64, f64)>,
+    ) -> Result<VoEstimate, VoError> {
         if !self.initialised {
             let twc = self.start_pose;
             return self.initialise(cur, twc, timestamp, TrackingState::Initialised);
         }
-        let last = self.last.take().ok_or_else(|| VoError::Degenerate("no last frame".into()))?;
+        let last = self
+            .last
+            .take()
+            .ok_or_else(|| VoError::Degenerate("no last frame".into()))?;
         let pred = match self.velocity {
             Some(v) => renormalized(v * self.last_tcw),
             None => self.last_tcw,
@@ -422,13 +502,31 @@ impl Vo {
                         (last.kps[i].level, depth, last.desc[i])
                     }
                 };
-                Some(Candidate { p, desc, level, depth, map_id: last.map[i] })
+                Some(Candidate {
+                    p,
+                    desc,
+                    level,
+                    depth,
+                    map_id: last.map[i],
+                })
             })
             .collect();
         let mut tcw = pred;
-        let mut matches = self.project_search(&cur, &cands, &tcw, self.cfg.search_radius_px, &mut vec![false; cur.kps.len()]);
+        let mut matches = self.project_search(
+            &cur,
+            &cands,
+            &tcw,
+            self.cfg.search_radius_px,
+            &mut vec![false; cur.kps.len()],
+        );
         if matches.len() < 2 * self.cfg.min_inliers {
-            matches = self.project_search(&cur, &cands, &tcw, 2.0 * self.cfg.search_radius_px, &mut vec![false; cur.kps.len()]);
+            matches = self.project_search(
+                &cur,
+                &cands,
+                &tcw,
+                2.0 * self.cfg.search_radius_px,
+                &mut vec![false; cur.kps.len()],
+            );
         }
         let mut ok = matches.len() >= self.cfg.min_inliers;
         let mut fit = None;
@@ -436,7 +534,12 @@ impl Vo {
             let obs = self.observations(&cur, &cands, &matches);
             let f = optimize_pose(&mut tcw, &obs, &self.rig, prior);
             ok = f.n_inliers >= self.cfg.min_inliers;
-            matches = matches.into_iter().zip(&f.inliers).filter(|(_, inl)| **inl).map(|(m, _)| m).collect();
+            matches = matches
+                .into_iter()
+                .zip(&f.inliers)
+                .filter(|(_, inl)| **inl)
+                .map(|(m, _)| m)
+                .collect();
             fit = Some(f);
         }
         // 2. Against the local map, with the pose now known to a few pixels.
@@ -455,10 +558,22 @@ impl Vo {
                 .map
                 .iter()
                 .filter(|(id, _)| !seen.contains(id))
-                .map(|(&id, mp)| Candidate { p: mp.p, desc: mp.desc, level: mp.level, depth: mp.depth, map_id: Some(id) })
+                .map(|(&id, mp)| Candidate {
+                    p: mp.p,
+                    desc: mp.desc,
+                    level: mp.level,
+                    depth: mp.depth,
+                    map_id: Some(id),
+                })
                 .collect();
             let offset = all.len();
-            let lm = self.project_search(&cur, &local, &tcw, self.cfg.local_search_radius_px, &mut taken);
+            let lm = self.project_search(
+                &cur,
+                &local,
+                &tcw,
+                self.cfg.local_search_radius_px,
+                &mut taken,
+            );
             all.extend(local);
             all_matches.extend(lm.into_iter().map(|(k, c)| (k, c + offset)));
             let obs = self.observations(&cur, &all, &all_matches);
@@ -485,7 +600,8 @@ impl Vo {
         let fit = fit.ok_or_else(|| VoError::Degenerate("no pose fit".into()))?;
         let twc = tcw.inverse();
         check_pose(&twc)?;
-        self.distance_m += (twc.translation.vector - self.last_tcw.inverse().translation.vector).norm();
+        self.distance_m +=
+            (twc.translation.vector - self.last_tcw.inverse().translation.vector).norm();
         self.velocity = Some(renormalized(tcw * self.last_tcw.inverse()));
         // Keypoints not tracked get a fresh estimate (stereo depth or plane) for the next frame.
         for i in 0..cur.kps.len() {
@@ -514,7 +630,13 @@ impl Vo {
         })
     }
 
-    fn initialise(&mut self, mut cur: Frame, twc: Isometry3<f64>, timestamp: f64, state: TrackingState) -> Result<VoEstimate, VoError> {
+    fn initialise(
+        &mut self,
+        mut cur: Frame,
+        twc: Isometry3<f64>,
+        timestamp: f64,
+        state: TrackingState,
+    ) -> Result<VoEstimate, VoError> {
         self.map.clear();
         self.keyframes.clear();
         for i in 0..cur.kps.len() {
@@ -558,9 +680,9 @@ impl Vo {
             }
             // Fresh depth where stereo has it; else the tracked estimate.
             let fresh = self.new_point(cur, i, twc);
-            let Some((p, depth)) = fresh.or_else(|| {
-                cur.pts[i].map(|p| (p, last_tcw_point(&twc.inverse(), &p).z))
-            }) else {
+            let Some((p, depth)) =
+                fresh.or_else(|| cur.pts[i].map(|p| (p, last_tcw_point(&twc.inverse(), &p).z)))
+            else {
                 continue;
             };
             if depth <= 0.0 {
@@ -568,7 +690,16 @@ impl Vo {
             }
             let id = self.next_id;
             self.next_id += 1;
-            self.map.insert(id, MapPoint { p, desc: cur.desc[i], level: cur.kps[i].level, depth, refs: 1 });
+            self.map.insert(
+                id,
+                MapPoint {
+                    p,
+                    desc: cur.desc[i],
+                    level: cur.kps[i].level,
+                    depth,
+                    refs: 1,
+                },
+            );
             cur.map[i] = Some(id);
             cur.pts[i] = Some(p);
             ids.push(id);
@@ -591,7 +722,14 @@ impl Vo {
     }
 
     /// Projection search: (current keypoint, candidate) pairs, one per keypoint (best wins).
-    fn project_search(&self, cur: &Frame, cands: &[Candidate], tcw: &Isometry3<f64>, radius: f64, taken: &mut [bool]) -> Vec<(usize, usize)> {
+    fn project_search(
+        &self,
+        cur: &Frame,
+        cands: &[Candidate],
+        tcw: &Isometry3<f64>,
+        radius: f64,
+        taken: &mut [bool],
+    ) -> Vec<(usize, usize)> {
         let ln_s = self.cfg.orb.scale_factor.ln();
         let max_level = cur.scales.len() - 1;
         let mut best: HashMap<usize, (u32, usize)> = HashMap::new();
@@ -600,8 +738,14 @@ impl Vo {
             if pc.z <= 0.05 {
                 continue;
             }
-            let Some(uv) = self.rig.project(&pc.coords) else { continue };
-            if uv.x < 0.0 || uv.y < 0.0 || uv.x > (self.rig.width - 1) as f64 || uv.y > (self.rig.height - 1) as f64 {
+            let Some(uv) = self.rig.project(&pc.coords) else {
+                continue;
+            };
+            if uv.x < 0.0
+                || uv.y < 0.0
+                || uv.x > (self.rig.width - 1) as f64
+                || uv.y > (self.rig.height - 1) as f64
+            {
                 continue;
             }
             // Closer than at creation: seen larger, at a coarser level.
@@ -613,7 +757,14 @@ impl Vo {
             }
             let pred = pred.round().clamp(0.0, max_level as f64) as usize;
             let r = radius * cur.scale(pred);
-            let Some((ki, h)) = cur.search(uv, r, pred.saturating_sub(1), (pred + 1).min(max_level), &c.desc, self.cfg.max_hamming) else {
+            let Some((ki, h)) = cur.search(
+                uv,
+                r,
+                pred.saturating_sub(1),
+                (pred + 1).min(max_level),
+                &c.desc,
+                self.cfg.max_hamming,
+            ) else {
                 continue;
             };
             if taken[ki] {
@@ -631,7 +782,12 @@ impl Vo {
         out
     }
 
-    fn observations(&self, cur: &Frame, cands: &[Candidate], matches: &[(usize, usize)]) -> Vec<Obs> {
+    fn observations(
+        &self,
+        cur: &Frame,
+        cands: &[Candidate],
+        matches: &[(usize, usize)],
+    ) -> Vec<Obs> {
         let close = self.cfg.close_depth_baselines * self.rig.baseline;
         matches
             .iter()
@@ -639,7 +795,13 @@ impl Vo {
                 let kp = &cur.kps[k];
                 let s = cur.scale(kp.level);
                 let ur = cur.ur[k].filter(|ur| self.rig.bf() / (kp.x - ur) < close);
-                Obs { p_w: cands[c].p, u: kp.x, v: kp.y, ur, inv_sigma2: 1.0 / (s * s) }
+                Obs {
+                    p_w: cands[c].p,
+                    u: kp.x,
+                    v: kp.y,
+                    ur,
+                    inv_sigma2: 1.0 / (s * s),
+                }
             })
             .collect()
     }
@@ -647,8 +809,12 @@ impl Vo {
     /// Drift model plus this frame's own estimation uncertainty.
     fn covariance(&self, twc: &Isometry3<f64>, information: Option<&Matrix6<f64>>) -> Matrix6<f64> {
         let c = &self.cfg;
-        let pos = c.initial_sigma_m.powi(2) + (c.drift_per_metre * self.distance_m).powi(2) + self.reinits as f64 * c.reinit_sigma_m.powi(2);
-        let rot = (1e-3f64).powi(2) + (c.rot_drift_per_metre * self.distance_m).powi(2) + self.reinits as f64 * 0.1f64.powi(2);
+        let pos = c.initial_sigma_m.powi(2)
+            + (c.drift_per_metre * self.distance_m).powi(2)
+            + self.reinits as f64 * c.reinit_sigma_m.powi(2);
+        let rot = (1e-3f64).powi(2)
+            + (c.rot_drift_per_metre * self.distance_m).powi(2)
+            + self.reinits as f64 * 0.1f64.powi(2);
         let mut cov = Matrix6::zeros();
         for k in 0..3 {
             cov[(k, k)] = pos;
@@ -677,11 +843,16 @@ fn last_tcw_point(tcw: &Isometry3<f64>, p: &Vector3<f64>) -> Vector3<f64> {
 }
 
 fn check_pose(p: &Isometry3<f64>) -> Result<(), VoError> {
-    let ok = p.translation.vector.iter().all(|v| v.is_finite()) && p.rotation.coords.iter().all(|v| v.is_finite());
+    let ok = p.translation.vector.iter().all(|v| v.is_finite())
+        && p.rotation.coords.iter().all(|v| v.is_finite());
     if ok {
         Ok(())
     } else {
-        Err(VoError::Param { what: "pose", value: f64::NAN, expected: "finite translation and rotation" })
+        Err(VoError::Param {
+            what: "pose",
+            value: f64::NAN,
+            expected: "finite translation and rotation",
+        })
     }
 }
 
