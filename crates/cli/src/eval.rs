@@ -9,6 +9,9 @@ use sarmap_eval::{MeanSd, ScenarioReport, evaluate_scenario};
 #[path = "eval_other.rs"]
 mod eval_other;
 
+#[path = "eval_vo.rs"]
+mod eval_vo;
+
 #[path = "eval_foreign.rs"]
 pub mod eval_foreign;
 
@@ -16,7 +19,7 @@ pub mod eval_foreign;
 #[derive(clap::Args)]
 pub struct Args {
     /// Built-in scenario, TOML file, `cyberzoo` (all five CyberZoo scenarios), a `.mcap`
-    /// recording, `cyberzoo-foreign` (with `--data`), or `keypoints`, `terrain`, `altitude`.
+    /// recording, `cyberzoo-foreign` (with `--data`), or `keypoints`, `terrain`, `altitude`, `vo`.
     pub scenario: String,
     /// Seeds 0..N (default 5); for `cyberzoo-foreign` the seed folders to use, `100,101` or
     /// `100-102` (default: all).
@@ -38,10 +41,14 @@ pub struct Args {
     /// ../shared/data/coco-keypoints/person_keypoints_val2017_slice.json).
     #[arg(long)]
     pub annotations: Option<PathBuf>,
-    /// Trials per cell and condition (`terrain`, default 1000) or frames per height
-    /// (`altitude`, default 200): smaller is faster and noisier.
+    /// Trials per cell and condition (`terrain`, default 1000), frames per height
+    /// (`altitude`, default 200) or frames per sequence (`vo`, default 400): smaller is faster
+    /// and noisier.
     #[arg(long)]
     pub trials: Option<usize>,
+    /// `vo`: folder for the TUM trajectories (estimate and ground truth per sequence).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
     /// Override the scenario duration, seconds.
     #[arg(long)]
     pub duration: Option<f64>,
@@ -107,12 +114,12 @@ fn print_report(r: &ScenarioReport) {
 /// Runs `sarmap eval`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let name = args.scenario.as_str();
-    if matches!(name, "keypoints" | "terrain" | "altitude") {
+    if matches!(name, "keypoints" | "terrain" | "altitude" | "vo") {
         return eval_other::run(&args);
     }
     anyhow::ensure!(
-        args.annotations.is_none() && args.trials.is_none(),
-        "--annotations and --trials apply to `sarmap eval keypoints|terrain|altitude` only"
+        args.annotations.is_none() && args.trials.is_none() && args.out.is_none(),
+        "--annotations, --trials and --out apply to `sarmap eval keypoints|terrain|altitude|vo` only"
     );
     if name.ends_with(".mcap") {
         return eval_recording(&args);

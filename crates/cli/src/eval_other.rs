@@ -1,6 +1,7 @@
-//! `sarmap eval keypoints|terrain|altitude`: the library crates' own evaluations (pose completion
-//! on COCO annotations, terrain elevation from markers, altitude from vehicles), printed as the
-//! tables quoted in docs/body.md, docs/terrain.md and docs/localization.md, or as JSON.
+//! `sarmap eval keypoints|terrain|altitude|vo`: the library crates' own evaluations (pose
+//! completion on COCO annotations, terrain elevation from markers, altitude from vehicles, visual
+//! odometry on rendered sequences), printed as the tables quoted in docs/body.md,
+//! docs/terrain.md and docs/localization.md, or as JSON.
 
 use std::path::{Path, PathBuf};
 
@@ -27,7 +28,11 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     );
     anyhow::ensure!(
         name != "keypoints" || args.trials.is_none(),
-        "--trials applies to `sarmap eval terrain` and `sarmap eval altitude` only"
+        "--trials applies to `sarmap eval terrain`, `altitude` and `vo` only"
+    );
+    anyhow::ensure!(
+        name == "vo" || args.out.is_none(),
+        "--out applies to `sarmap eval vo` only"
     );
     if let Some(t) = args.trials {
         anyhow::ensure!(t > 0, "--trials must be at least 1");
@@ -36,6 +41,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         "keypoints" => keypoints(args),
         "terrain" => terrain(args),
         "altitude" => altitude(args),
+        "vo" => super::eval_vo::run(args),
         other => anyhow::bail!("no library evaluation called {other:?}"),
     }
 }

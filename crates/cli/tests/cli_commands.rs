@@ -307,6 +307,7 @@ fn covered() -> BTreeMap<&'static str, (Vec<&'static str>, Vec<&'static str>)> {
                     "annotations",
                     "trials",
                     "duration",
+                    "out",
                 ],
             ),
         ),
@@ -1086,7 +1087,7 @@ fn eval_scores_scenarios_files_the_cyberzoo_set_and_recordings() {
     for flag in [["--annotations", "x.json"], ["--trials", "3"]] {
         let e = fails(&["eval", "cyberzoo-1.0", flag[0], flag[1]]);
         assert!(
-            e.contains("apply to `sarmap eval keypoints|terrain|altitude`"),
+            e.contains("apply to `sarmap eval keypoints|terrain|altitude|vo`"),
             "{e}"
         );
     }
@@ -1384,6 +1385,70 @@ fn eval_terrain_and_altitude_print_their_tables_and_the_same_figures_as_json() {
     assert!(j["aim_met_up_to_50m"].is_boolean());
     let e = fails(&["eval", "altitude", "--dump-measurements", "x.json"]);
     assert!(e.contains("apply to scenario evaluations"), "{e}");
+}
+
+#[test]
+fn eval_vo_prints_every_sequence_writes_tum_files_and_refuses_misplaced_flags() {
+    // 6 frames per sequence (the docs' run uses the default 400): the table, the JSON and the
+    // TUM files agree, and the rendered start is tracked without loss.
+    let dir = tmp("eval-vo");
+    let out = dir.join("tum");
+    let (t, _) = ok(&[
+        "eval",
+        "vo",
+        "--trials",
+        "6",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    for name in [
+        "drone-takeoff-stereo",
+        "drone-takeoff-mono",
+        "ground-robot-stereo",
+    ] {
+        assert!(
+            t.lines().any(|l| l.trim_start().starts_with(name)),
+            "{name}: {t}"
+        );
+        for suffix in ["est", "gt"] {
+            let text = std::fs::read_to_string(out.join(format!("{name}.{suffix}.tum"))).unwrap();
+            let lines: Vec<&str> = text.lines().collect();
+            assert_eq!(lines.len(), 6, "{name}.{suffix}: {text}");
+            let fields: Vec<f64> = lines[1]
+                .split_whitespace()
+                .map(|x| x.parse().unwrap())
+                .collect();
+            assert_eq!(fields.len(), 8);
+            assert!(
+                (fields[0] - 0.05).abs() < 1e-9,
+                "20 Hz stamps: {}",
+                lines[1]
+            );
+            let q = (fields[4].powi(2) + fields[5].powi(2) + fields[6].powi(2) + fields[7].powi(2))
+                .sqrt();
+            assert!((q - 1.0).abs() < 1e-6, "unit quaternion: {}", lines[1]);
+        }
+    }
+    let (j, _) = ok(&["eval", "vo", "--trials", "6", "--json"]);
+    let j: serde_json::Value = serde_json::from_str(&j).unwrap();
+    let rows = j.as_array().unwrap();
+    assert_eq!(rows.len(), 3);
+    for r in rows {
+        assert_eq!(r["frames"], 6);
+        assert_eq!(r["lost"], 0, "{r}");
+        assert!(r["ate_raw_m"].as_f64().unwrap() < 0.05, "{r}");
+        assert!(r["meets_bar"].as_bool().unwrap(), "{r}");
+    }
+    let e = fails(&["eval", "vo", "--trials", "2"]);
+    assert!(e.contains("at least 3"), "{e}");
+    let e = fails(&["eval", "altitude", "--out", "x"]);
+    assert!(e.contains("--out applies to `sarmap eval vo` only"), "{e}");
+    let e = fails(&["eval", "cyberzoo-1.0", "--out", "x"]);
+    assert!(
+        e.contains("apply to `sarmap eval keypoints|terrain|altitude|vo`"),
+        "{e}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 // ------------------------------------------------------------------------------------------
