@@ -450,7 +450,7 @@ fn detect_level(img: &GrayImage, cfg: &OrbConfig, want: usize) -> Vec<(usize, us
         if cell.iter().any(|c| c.2 > cfg.ini_th_fast) {
             cell.retain(|c| c.2 > cfg.ini_th_fast);
         }
-        cell.sort_by(|a, b| b.2.cmp(&a.2));
+        cell.sort_by_key(|c| std::cmp::Reverse(c.2));
     }
     let mut out = Vec::with_capacity(want);
     let mut rank = 0;
@@ -460,7 +460,7 @@ fn detect_level(img: &GrayImage, cfg: &OrbConfig, want: usize) -> Vec<(usize, us
         if tier.is_empty() {
             break;
         }
-        tier.sort_by(|a, b| b.2.cmp(&a.2));
+        tier.sort_by_key(|c| std::cmp::Reverse(c.2));
         let room = want - out.len();
         out.extend(tier.into_iter().take(room));
         if out.len() >= want {

@@ -255,6 +255,9 @@ fn euroc_like(width: usize, stereo: bool) -> StereoRig {
     }
 }
 
+/// A ground-truth trajectory: time (s) → camera → world.
+type Trajectory = fn(f64) -> Isometry3<f64>;
+
 fn smoothstep(x: f64) -> f64 {
     let x = x.clamp(0.0, 1.0);
     x * x * (3.0 - 2.0 * x)
@@ -320,7 +323,7 @@ pub fn sequence(
     }
     let rig = euroc_like(width, stereo);
     rig.validate()?;
-    let (scene, f, base): (Scene, fn(f64) -> Isometry3<f64>, &str) = match kind {
+    let (scene, f, base): (Scene, Trajectory, &str) = match kind {
         SequenceKind::DroneTakeoff => (Scene::floor(40.0), drone_pose, "drone-takeoff"),
         SequenceKind::GroundRobot => (Scene::room(), ground_pose, "ground-robot"),
     };
@@ -340,7 +343,7 @@ pub fn sequence(
 impl Sequence {
     /// Renders frame `i`: left image, and the right one for stereo.
     pub fn render(&self, i: usize) -> Result<(GrayImage, Option<GrayImage>), VoError> {
-        let (_, pose) = self.poses.get(i).ok_or_else(|| VoError::Param {
+        let (_, pose) = self.poses.get(i).ok_or(VoError::Param {
             what: "frame index",
             value: i as f64,
             expected: "< frame count",

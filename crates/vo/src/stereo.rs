@@ -122,19 +122,20 @@ impl CalibratedCamera {
                 })
                 .collect()
         };
-        if let Some(model) = v.get("camera_model").and_then(Value::as_str) {
-            if model != "pinhole" {
-                return Err(VoError::Calibration(format!(
-                    "camera_model {model:?}: only pinhole is supported"
-                )));
-            }
+        if let Some(model) = v.get("camera_model").and_then(Value::as_str)
+            && model != "pinhole"
+        {
+            return Err(VoError::Calibration(format!(
+                "camera_model {model:?}: only pinhole is supported"
+            )));
         }
-        if let Some(model) = v.get("distortion_model").and_then(Value::as_str) {
-            if model != "radial-tangential" && model != "radtan" {
-                return Err(VoError::Calibration(format!(
-                    "distortion_model {model:?}: only radial-tangential is supported"
-                )));
-            }
+        if let Some(model) = v.get("distortion_model").and_then(Value::as_str)
+            && model != "radial-tangential"
+            && model != "radtan"
+        {
+            return Err(VoError::Calibration(format!(
+                "distortion_model {model:?}: only radial-tangential is supported"
+            )));
         }
         let k = nums("intrinsics")?;
         let res = nums("resolution")?;
@@ -210,7 +211,7 @@ impl Rectifier {
         let l_from_r = left.body_from_camera.inverse() * right.body_from_camera;
         let t = l_from_r.translation.vector;
         let baseline = t.norm();
-        if !(baseline > 1e-4) {
+        if baseline.is_nan() || baseline <= 1e-4 {
             return Err(VoError::Calibration(format!(
                 "stereo baseline {baseline} m is degenerate"
             )));

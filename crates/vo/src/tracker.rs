@@ -663,20 +663,20 @@ impl Vo {
     fn insert_keyframe(&mut self, cur: &mut Frame, twc: &Isometry3<f64>) {
         let mut ids = Vec::new();
         for i in 0..cur.kps.len() {
-            if let Some(id) = cur.map[i] {
-                if let Some(mp) = self.map.get_mut(&id) {
-                    // The newest view is the one the next frames resemble: its descriptor,
-                    // level and depth predict the next matches best.
-                    let depth = last_tcw_point(&twc.inverse(), &mp.p).z;
-                    if depth > 0.0 {
-                        mp.desc = cur.desc[i];
-                        mp.level = cur.kps[i].level;
-                        mp.depth = depth;
-                    }
-                    mp.refs += 1;
-                    ids.push(id);
-                    continue;
+            if let Some(id) = cur.map[i]
+                && let Some(mp) = self.map.get_mut(&id)
+            {
+                // The newest view is the one the next frames resemble: its descriptor,
+                // level and depth predict the next matches best.
+                let depth = last_tcw_point(&twc.inverse(), &mp.p).z;
+                if depth > 0.0 {
+                    mp.desc = cur.desc[i];
+                    mp.level = cur.kps[i].level;
+                    mp.depth = depth;
                 }
+                mp.refs += 1;
+                ids.push(id);
+                continue;
             }
             // Fresh depth where stereo has it; else the tracked estimate.
             let fresh = self.new_point(cur, i, twc);
@@ -820,18 +820,16 @@ impl Vo {
             cov[(k, k)] = pos;
             cov[(k + 3, k + 3)] = rot;
         }
-        if let Some(info) = information {
-            if let Some(inv) = info.try_inverse() {
-                // δC = −Rᵀ δv (camera centre), δθ_world = Rᵀ δω.
-                let r: Matrix3<f64> = twc.rotation.to_rotation_matrix().into_inner();
-                let sv = inv.fixed_view::<3, 3>(3, 3).into_owned();
-                let sw = inv.fixed_view::<3, 3>(0, 0).into_owned();
-                let p = r * sv * r.transpose();
-                let a = r * sw * r.transpose();
-                if p.iter().chain(a.iter()).all(|v| v.is_finite()) {
-                    cov.fixed_view_mut::<3, 3>(0, 0).add_assign(&p);
-                    cov.fixed_view_mut::<3, 3>(3, 3).add_assign(&a);
-                }
+        if let Some(inv) = information.and_then(|info| info.try_inverse()) {
+            // δC = −Rᵀ δv (camera centre), δθ_world = Rᵀ δω.
+            let r: Matrix3<f64> = twc.rotation.to_rotation_matrix().into_inner();
+            let sv = inv.fixed_view::<3, 3>(3, 3).into_owned();
+            let sw = inv.fixed_view::<3, 3>(0, 0).into_owned();
+            let p = r * sv * r.transpose();
+            let a = r * sw * r.transpose();
+            if p.iter().chain(a.iter()).all(|v| v.is_finite()) {
+                cov.fixed_view_mut::<3, 3>(0, 0).add_assign(&p);
+                cov.fixed_view_mut::<3, 3>(3, 3).add_assign(&a);
             }
         }
         cov

@@ -2,7 +2,7 @@
 //! rectification from their YAML calibration aligns rows, disparity depths agree between the
 //! pairs after the estimated motion, and the motion is small and reversible.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use nalgebra::{Point3, Vector3};
 use sarmap_vo::{
@@ -23,13 +23,13 @@ fn data() -> Option<PathBuf> {
     }
 }
 
-fn load(d: &PathBuf, name: &str) -> GrayImage {
+fn load(d: &Path, name: &str) -> GrayImage {
     let img = image::open(d.join(name)).expect("png").to_luma8();
     let (w, h) = img.dimensions();
     GrayImage::new(w as usize, h as usize, img.into_raw()).expect("image")
 }
 
-fn rectifier(d: &PathBuf) -> Rectifier {
+fn rectifier(d: &Path) -> Rectifier {
     let read = |n: &str| std::fs::read_to_string(d.join(n)).expect("yaml");
     let l = CalibratedCamera::from_euroc_yaml(&read("sensorLeft.yaml")).expect("left calibration");
     let r =
