@@ -7,6 +7,7 @@
 //! Pure: no I/O, no async, no clock. Frames: world = ENU (z up); camera = optical (x right,
 //! y down, z forward); poses are camera → world. Pixel centres on integer coordinates.
 
+mod anchor;
 mod error;
 mod eval;
 mod image;
@@ -16,6 +17,7 @@ mod render;
 mod stereo;
 mod tracker;
 
+pub use anchor::{AnchoredPose, GpsAnchor};
 pub use error::VoError;
 pub use eval::{AxisStats, TrajectoryReport, evaluate_trajectory, to_tum};
 pub use image::GrayImage;
