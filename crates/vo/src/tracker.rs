@@ -6,7 +6,7 @@
 //! points keep the position they were created with, so drift grows with distance; the
 //! reported covariance grows with it.
 
-use std::collections::{HashMap, VecDeque};
+use std::collections::{BTreeMap, BTreeSet, HashMap, VecDeque};
 
 use nalgebra::{Isometry3, Matrix3, Matrix6, Point2, Point3, Vector3};
 
@@ -253,7 +253,8 @@ pub struct Vo {
     last_tcw: Isometry3<f64>,
     velocity: Option<Isometry3<f64>>,
     last_good_twc: Isometry3<f64>,
-    map: HashMap<u64, MapPoint>,
+    /// Ordered so that runs are reproducible (ties in the search go to the older point).
+    map: BTreeMap<u64, MapPoint>,
     keyframes: VecDeque<KeyFrame>,
     next_id: u64,
     frames_since_kf: usize,
@@ -321,7 +322,7 @@ impl Vo {
             last_tcw: initial_pose.inverse(),
             velocity: None,
             last_good_twc: initial_pose,
-            map: HashMap::new(),
+            map: BTreeMap::new(),
             keyframes: VecDeque::new(),
             next_id: 0,
             frames_since_kf: 0,
@@ -545,7 +546,7 @@ impl Vo {
         // 2. Against the local map, with the pose now known to a few pixels.
         if ok {
             let mut taken = vec![false; cur.kps.len()];
-            let mut seen: std::collections::HashSet<u64> = std::collections::HashSet::new();
+            let mut seen: BTreeSet<u64> = BTreeSet::new();
             for &(ki, ci) in &matches {
                 taken[ki] = true;
                 if let Some(id) = cands[ci].map_id {
