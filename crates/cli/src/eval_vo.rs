@@ -32,14 +32,13 @@ struct Row {
 /// CPU time of this thread (s): /proc/thread-self/schedstat (ns resolution), else the tick
 /// counters of /proc/thread-self/stat.
 fn thread_cpu_s() -> Option<f64> {
-    if let Ok(s) = std::fs::read_to_string("/proc/thread-self/schedstat") {
-        if let Some(ns) = s
+    if let Ok(s) = std::fs::read_to_string("/proc/thread-self/schedstat")
+        && let Some(ns) = s
             .split_whitespace()
             .next()
             .and_then(|v| v.parse::<f64>().ok())
-        {
-            return Some(ns * 1e-9);
-        }
+    {
+        return Some(ns * 1e-9);
     }
     let s = std::fs::read_to_string("/proc/thread-self/stat").ok()?;
     // Fields after the parenthesised command name; utime and stime are the 14th and 15th.
