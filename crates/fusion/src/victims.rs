@@ -139,15 +139,8 @@ impl Fusion {
                     }
                 }
                 TrackEvent::Merged { id, into, t } => {
-                    if let Some((gone, kept)) = self.merge_victims(key, id, into) {
-                        touched.remove(&gone);
-                        touched.insert(kept);
-                        out.push(FusionEvent::VictimMerged {
-                            id: gone,
-                            into: kept,
-                            stamp_ns: to_ns(t),
-                        });
-                    }
+                    let folded = self.merge_victims(key, id, into);
+                    note_fold(folded, t, &mut touched, out);
                 }
                 TrackEvent::Deleted { id, t, reason, .. } => {
                     lookup.1 = id;
@@ -166,15 +159,8 @@ impl Fusion {
                             stamp_ns: to_ns(t),
                             reason: reason.to_owned(),
                         });
-                        if let Some((gone, kept)) = self.take_over(key, vid) {
-                            touched.remove(&gone);
-                            touched.insert(kept);
-                            out.push(FusionEvent::VictimMerged {
-                                id: gone,
-                                into: kept,
-                                stamp_ns: to_ns(t),
-                            });
-                        }
+                        let folded = self.take_over(key, vid);
+                        note_fold(folded, t, &mut touched, out);
                     }
                 }
             }
@@ -426,18 +412,8 @@ impl Fusion {
             note: None,
         };
         let v = match &entry.earlier {
-            // Reacquired: the victim's record spans all its tracks.
-            Some(old) => {
-                let mut seen_by: BTreeSet<String> = old.seen_by.iter().cloned().collect();
-                seen_by.extend(v.seen_by.iter().cloned());
-                Victim {
-                    first_seen_ns: old.first_seen_ns.min(v.first_seen_ns),
-                    seen_by: seen_by.into_iter().collect(),
-                    observations: old.observations + v.observations,
-                    score: old.score.max(v.score),
-                    ..v
-                }
-            }
+            // Reacquired or merged: the victim's record spans all its tracks.
+            Some(old) => combine(&v, old),
             None => v,
         };
         if let Some(e) = self.victims.get_mut(&vid) {
@@ -602,6 +578,25 @@ fn history_centre(history: &VecDeque<(i64, [f64; 3])>) -> Option<[f64; 2]> {
         v[v.len() / 2]
     };
     Some([median(0), median(1)])
+}
+
+/// Reports a fold of victim `gone` into `kept` (a tracker merge or a take-over): only the kept
+/// one's snapshot is refreshed.
+fn note_fold(
+    folded: Option<(u64, u64)>,
+    t: f64,
+    touched: &mut BTreeSet<u64>,
+    out: &mut Vec<FusionEvent>,
+) {
+    if let Some((gone, kept)) = folded {
+        touched.remove(&gone);
+        touched.insert(kept);
+        out.push(FusionEvent::VictimMerged {
+            id: gone,
+            into: kept,
+            stamp_ns: to_ns(t),
+        });
+    }
 }
 
 /// Two records of one person: earliest first sighting, observations summed, robots united,
