@@ -14,9 +14,20 @@ use nalgebra::{UnitQuaternion, Vector3};
 use sarmap_geometry::PinholeCamera;
 use sarmap_navigation::AltitudeFilterConfig;
 use sarmap_navigation::{
-    AltitudeConfig, AltitudeError, AltitudeEstimate, CameraAttitude, ObbBox, VehicleClass,
-    estimate_altitude,
+    AltitudeConfig, AltitudeError, AltitudeEstimate, CameraAttitude, Tilt, VehicleBox,
+    VehicleClass, estimate_altitude, estimate_altitude_tilt,
 };
+
+/// Where the agent takes the camera's tilt from for the known-size altitude.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TiltSource {
+    /// The mount and the body attitude (gimbal, autopilot).
+    #[default]
+    Pose,
+    /// Not known: searched from the boxes, and refused when they cannot tell it.
+    Unknown,
+}
 use sarmap_protocol::{DetectionFrame, Transform};
 
 use crate::config::ConfigError;
@@ -44,6 +55,25 @@ pub struct VehicleClassConfig {
     /// Largest accepted ground length/width ratio.
     #[serde(default = "d_aspect_max")]
     pub aspect_max: f64,
+    /// Nominal outline length, metres (axis-aligned boxes mix length and width by the yaw).
+    #[serde(default = "d_length")]
+    pub length_m: f64,
+    /// Spread of real lengths, 1 sigma, metres.
+    #[serde(default = "d_length_sigma")]
+    pub length_sigma_m: f64,
+    /// Roof height above the road, metres (an axis-aligned box bounds the whole body).
+    #[serde(default = "d_body_height")]
+    pub body_height_m: f64,
+}
+
+fn d_length() -> f64 {
+    VehicleClass::car().length_m
+}
+fn d_length_sigma() -> f64 {
+    VehicleClass::car().length_sigma_m
+}
+fn d_body_height() -> f64 {
+    VehicleClass::car().body_height_m
 }
 
 fn d_width_sigma() -> f64 {
@@ -72,6 +102,9 @@ impl From<&VehicleClass> for VehicleClassConfig {
             plane_height_sigma_m: c.plane_height_sigma_m,
             aspect_min: c.aspect_range.0,
             aspect_max: c.aspect_range.1,
+            length_m: c.length_m,
+            length_sigma_m: c.length_sigma_m,
+            body_height_m: c.body_height_m,
         }
     }
 }
@@ -81,9 +114,14 @@ impl From<&VehicleClass> for VehicleClassConfig {
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct AltitudeSection {
-    /// `true`: run it (the model must be an OBB model); `false`: never; absent: run it when the
-    /// model is an OBB model that has at least one of the configured vehicle classes.
+    /// `true`: run it (an OBB model gives oriented boxes, a detect model axis-aligned ones);
+    /// `false`: never; absent: run it when the model is an OBB model that has at least one of
+    /// the configured vehicle classes.
     pub enabled: Option<bool>,
+    /// Where the camera's tilt comes from: `pose` (the mount `camera_model.camera_to_body` and
+    /// the body attitude: a gimbal or autopilot attitude) or `unknown` (searched from the boxes;
+    /// frames whose boxes cannot tell it are refused).
+    pub tilt: TiltSource,
     /// Vehicle classes of known width.
     pub classes: Vec<VehicleClassConfig>,
     /// Boxes below this detector score are skipped (on top of `detect.conf`).
@@ -101,6 +139,15 @@ pub struct AltitudeSection {
     pub mad_gate: f64,
     /// Huber M-estimator tuning constant, standardised residuals.
     pub huber_c: f64,
+    /// Boxes reaching within this many pixels of the image border are cut and skipped.
+    pub border_margin_px: f64,
+    /// Box side noise in proportion to the side, 1-sigma fraction (both box kinds).
+    pub box_sigma_rel: f64,
+    /// Refuse a frame whose boxes scatter more than this many times the variance their sizes
+    /// predict.
+    pub max_scatter_ratio: f64,
+    /// Refuse a frame's estimate whose 1-sigma exceeds this fraction of the height.
+    pub max_sigma_rel: f64,
     /// Filter: white vertical-acceleration spectral density, m²/s³.
     pub accel_psd: f64,
     /// Filter: innovation gate, sigmas.
@@ -121,6 +168,7 @@ impl Default for AltitudeSection {
         let f = AltitudeFilterConfig::default();
         AltitudeSection {
             enabled: None,
+            tilt: TiltSource::Pose,
             classes: a.classes.iter().map(VehicleClassConfig::from).collect(),
             min_score: a.min_score,
             min_boxes: a.min_used,
@@ -129,6 +177,10 @@ impl Default for AltitudeSection {
             fleet_width_sigma_rel: a.fleet_width_sigma_rel,
             mad_gate: a.mad_gate,
             huber_c: a.huber_c,
+            border_margin_px: a.border_margin_px,
+            box_sigma_rel: a.box_sigma_rel,
+            max_scatter_ratio: a.max_scatter_ratio,
+            max_sigma_rel: a.max_sigma_rel,
             accel_psd: f.accel_psd,
             gate_sigma: f.gate_sigma,
             reset_after_rejects: f.reset_after_rejects,
@@ -195,7 +247,7 @@ impl AltitudeSection {
             return bad("ground_alt_m", g, "within ±10 000 m");
         }
         // The estimator checks the rest (sigmas, gates) with its own messages.
-        estimate_altitude(
+        estimate_altitude::<VehicleBox>(
             &[],
             &PinholeCamera::ideal(2, 2, 1.0, 1.0, 1.0, 1.0)
                 .map_err(|e| ConfigError::Invalid(e.to_string()))?,
@@ -224,6 +276,9 @@ impl AltitudeSection {
                     plane_height_m: c.plane_height_m,
                     plane_height_sigma_m: c.plane_height_sigma_m,
                     aspect_range: (c.aspect_min, c.aspect_max),
+                    length_m: c.length_m,
+                    length_sigma_m: c.length_sigma_m,
+                    body_height_m: c.body_height_m,
                 })
                 .collect(),
             min_score: self.min_score,
@@ -233,6 +288,11 @@ impl AltitudeSection {
             mad_gate: self.mad_gate,
             huber_c: self.huber_c,
             min_used: self.min_boxes,
+            border_margin_px: self.border_margin_px,
+            box_sigma_rel: self.box_sigma_rel,
+            max_scatter_ratio: self.max_scatter_ratio,
+            max_sigma_rel: self.max_sigma_rel,
+            ..AltitudeConfig::default()
         }
     }
 
@@ -252,10 +312,6 @@ impl AltitudeSection {
         let has_class = self.classes.iter().any(|c| names.contains(&c.name));
         match self.enabled {
             Some(false) => Ok(false),
-            Some(true) if !is_obb => Err(ConfigError::Invalid(
-                "altitude.enabled = true needs an OBB model (task obb); this model is not one"
-                    .into(),
-            )),
             Some(true) if !has_class => Err(ConfigError::Invalid(format!(
                 "altitude.enabled = true but the model has none of the classes {:?} (it has {names:?})",
                 self.classes.iter().map(|c| &c.name).collect::<Vec<_>>()
@@ -293,6 +349,10 @@ pub struct AltitudeStats {
     pub no_vehicles: u64,
     /// Frames refused for a bad attitude (camera at or above the horizon) or camera model.
     pub errors: u64,
+    /// Frames whose estimate was refused as untrustworthy: boxes that disagree, a sigma over
+    /// `max_sigma_rel`, or an unknown tilt the boxes cannot tell. What the CLI refuses never
+    /// reaches the pose.
+    pub refused: u64,
 }
 
 /// Runs the estimator on processed frames.
@@ -301,6 +361,7 @@ pub struct KnownSizeAltitude {
     cfg: AltitudeConfig,
     camera_to_body: Transform,
     stats: AltitudeStats,
+    tilt: TiltSource,
     last_error: Option<String>,
 }
 
@@ -309,6 +370,7 @@ impl KnownSizeAltitude {
     pub fn new(section: &AltitudeSection, camera_to_body: Transform) -> Self {
         KnownSizeAltitude {
             cfg: section.estimator_config(),
+            tilt: section.tilt,
             camera_to_body,
             stats: AltitudeStats::default(),
             last_error: None,
@@ -332,8 +394,12 @@ impl KnownSizeAltitude {
             ));
             return None;
         };
-        let boxes = ObbBox::all_in(df);
-        match estimate_altitude(&boxes, cam, &att, &self.cfg) {
+        let boxes = VehicleBox::all_in(df);
+        let tilt = match self.tilt {
+            TiltSource::Pose => Tilt::Known(att),
+            TiltSource::Unknown => Tilt::UNKNOWN,
+        };
+        match estimate_altitude_tilt(&boxes, cam, &tilt, &self.cfg) {
             Ok(e) => {
                 self.stats.estimates += 1;
                 self.last_error = None;
@@ -341,6 +407,15 @@ impl KnownSizeAltitude {
             }
             Err(AltitudeError::NoUsableBoxes { .. } | AltitudeError::TooFewBoxes { .. }) => {
                 self.stats.no_vehicles += 1;
+                None
+            }
+            Err(
+                e @ (AltitudeError::Inconsistent { .. }
+                | AltitudeError::TooUncertain { .. }
+                | AltitudeError::TiltUnidentified { .. }),
+            ) => {
+                self.stats.refused += 1;
+                self.note_error(e.to_string());
                 None
             }
             Err(e) => {
@@ -351,10 +426,13 @@ impl KnownSizeAltitude {
         }
     }
 
+    /// Logs a refusal when its kind differs from the last one's (the text carries numbers that
+    /// change every frame; the kind does not).
     fn note_error(&mut self, e: String) {
-        if self.last_error.as_ref() != Some(&e) {
+        let kind: String = e.chars().take_while(|c| !c.is_ascii_digit()).collect();
+        if self.last_error.as_ref() != Some(&kind) {
             tracing::warn!(error = %e, "known-size altitude refused a frame");
-            self.last_error = Some(e);
+            self.last_error = Some(kind);
         }
     }
 
@@ -457,6 +535,67 @@ mod tests {
     }
 
     #[test]
+    fn axis_aligned_cars_and_the_same_refusals_as_the_cli() {
+        let section = AltitudeSection::default();
+        let mut k = KnownSizeAltitude::new(&section, nadir());
+        let cam = PinholeCamera::ideal(640, 640, 500.0, 500.0, 320.0, 320.0).unwrap();
+        let att = CameraAttitude::NADIR;
+        let h = 25.0;
+        let axis = |forward: f64, left: f64, yaw: f64| {
+            let v = sarmap_navigation::GroundVehicle {
+                forward_m: forward,
+                left_m: left,
+                length_m: 4.5,
+                width_m: 1.85,
+                plane_height_m: 0.8,
+                yaw_rad: yaw,
+            };
+            let b =
+                sarmap_navigation::axis_box_of_vehicle(&cam, &att, h, &v, 1.5, "car", 0.9).unwrap();
+            let mut d = car(0.0, 0.0, 1.0, 1.0);
+            d.obb = None;
+            d.bbox = BBox {
+                x_min: b.x_min,
+                y_min: b.y_min,
+                x_max: b.x_max,
+                y_max: b.y_max,
+            };
+            d
+        };
+        let df = frame(vec![
+            axis(3.0, 2.0, 0.8),
+            axis(-4.0, -3.0, 0.1),
+            axis(0.0, 5.0, 1.4),
+        ]);
+        let e = k.estimate(&df, &cam, [0.0, 0.0, 0.0, 1.0]).unwrap();
+        assert!((e.height_m - h).abs() < 0.06 * h, "{e:?}");
+        // Two cars whose sizes disagree by a factor two: refused, counted, never published.
+        let mut big = axis(3.0, -5.0, 0.8);
+        let (cx, cy) = (
+            0.5 * (big.bbox.x_min + big.bbox.x_max),
+            0.5 * (big.bbox.y_min + big.bbox.y_max),
+        );
+        big.bbox = BBox {
+            x_min: cx - (cx - big.bbox.x_min) * 2.0,
+            y_min: cy - (cy - big.bbox.y_min) * 2.0,
+            x_max: cx + (big.bbox.x_max - cx) * 2.0,
+            y_max: cy + (big.bbox.y_max - cy) * 2.0,
+        };
+        let df = frame(vec![axis(-4.0, 3.0, 0.1), big]);
+        assert!(k.estimate(&df, &cam, [0.0, 0.0, 0.0, 1.0]).is_none());
+        assert_eq!(k.stats().refused, 1, "{:?}", k.stats());
+        // Tilt unknown: one car cannot tell it.
+        let unknown = AltitudeSection {
+            tilt: TiltSource::Unknown,
+            ..AltitudeSection::default()
+        };
+        let mut k = KnownSizeAltitude::new(&unknown, nadir());
+        let df = frame(vec![axis(1.0, 1.0, 0.3)]);
+        let r = k.estimate(&df, &cam, [0.0, 0.0, 0.0, 1.0]);
+        assert!(r.is_none() || (r.unwrap().height_m - h).abs() < 0.1 * h);
+    }
+
+    #[test]
     fn activation_and_validation() {
         let mut s = AltitudeSection::default();
         let names = vec!["car".to_string(), "truck".to_string()];
@@ -464,7 +603,9 @@ mod tests {
         assert!(!s.active_for(false, &names).unwrap());
         assert!(!s.active_for(true, &["plane".to_string()]).unwrap());
         s.enabled = Some(true);
-        assert!(s.active_for(false, &names).is_err());
+        // A detect model's axis-aligned boxes serve too, when asked for.
+        assert!(s.active_for(false, &names).unwrap());
+        assert!(s.active_for(false, &["plane".to_string()]).is_err());
         assert!(s.validate().is_ok());
         s.classes[0].width_m = -1.0;
         let e = s.validate().unwrap_err().to_string();

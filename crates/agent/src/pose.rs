@@ -836,6 +836,7 @@ mod tests {
             used: 3,
             rejected: 0,
             filtered: 0,
+            ..AltitudeEstimate::default()
         }
     }
 

@@ -99,15 +99,27 @@ fn terrain(args: &Args) -> anyhow::Result<()> {
 }
 
 fn altitude(args: &Args) -> anyhow::Result<()> {
+    // First the rendered scenes real footage looks like (axis-aligned boxes, truncation,
+    // unknown tilt), then the oriented-box height sweep; --trials sets the frames of both.
+    let mut scene_opts = sarmap_navigation::SceneEvalOptions::default();
     let mut opts = sarmap_navigation::AltitudeEvalOptions::default();
     if let Some(t) = args.trials {
         opts.frames_per_height = t;
+        scene_opts.frames_per_condition = t;
     }
+    let scenes =
+        sarmap_navigation::evaluate_scenes(&scene_opts).context("altitude scene evaluation")?;
     let report = sarmap_navigation::evaluate_altitude(&opts).context("altitude evaluation")?;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::json!({
+                "scenes": scenes,
+                "heights": report,
+            }))?
+        );
     } else {
-        println!("{report}");
+        println!("{scenes}\n\n{report}");
     }
     Ok(())
 }

@@ -4,6 +4,7 @@
 //! dispatcher over the library crates.
 
 mod altitude;
+mod altitude_formats;
 mod eval;
 mod export;
 mod record;

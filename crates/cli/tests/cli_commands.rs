@@ -336,6 +336,7 @@ fn covered() -> BTreeMap<&'static str, (Vec<&'static str>, Vec<&'static str>)> {
                 vec![
                     "camera",
                     "pitch-from-nadir-deg",
+                    "max-tilt-deg",
                     "width",
                     "fit-focal",
                     "json",
@@ -1351,15 +1352,36 @@ fn eval_terrain_and_altitude_print_their_tables_and_the_same_figures_as_json() {
         assert!(e.contains("--"), "{e}");
     }
 
-    // Altitude, 5 frames per height (the docs' run uses the default 200).
+    // Altitude, 5 frames per height and per scene condition (the docs' run uses the defaults).
     let (t, _) = ok(&["eval", "altitude", "--trials", "5"]);
     assert!(
-        t.starts_with("Altitude from vehicles: 5 frames/height, seed 7"),
+        t.starts_with("Altitude on rendered scenes: 5 frames/condition, seed 11"),
+        "{t}"
+    );
+    assert!(
+        t.contains("Altitude from vehicles: 5 frames/height, seed 7"),
         "{t}"
     );
     assert!(t.contains("aim max(0.5 m, 2 %) up to 50 m: MAE "), "{t}");
+    assert!(
+        t.contains("2σ coverage >= 90 % in every condition: "),
+        "{t}"
+    );
     let (j, _) = ok(&["eval", "altitude", "--trials", "5", "--json"]);
     let j: serde_json::Value = serde_json::from_str(&j).unwrap();
+    let scenes = j["scenes"]["rows"].as_array().unwrap();
+    for r in scenes {
+        let name = r["condition"]["name"].as_str().unwrap();
+        let line = t
+            .lines()
+            .find(|l| l.split_whitespace().next() == Some(name))
+            .unwrap_or_else(|| panic!("no {name} row:\n{t}"));
+        assert_eq!(r["all"]["frames"], 5);
+        let est: f64 = line.split_whitespace().nth(1).unwrap().parse().unwrap();
+        let want = 100.0 * r["all"]["estimates"].as_f64().unwrap() / 5.0;
+        assert!((est - want).abs() < 0.06, "{line} vs {r}");
+    }
+    let j = &j["heights"];
     let rows = j["rows"].as_array().unwrap();
     let heights: Vec<f64> = rows
         .iter()
@@ -1586,13 +1608,40 @@ fn altitude_reads_stdin_and_yaml_and_applies_pitch_and_widths() {
     for (est, h) in tilted.iter().zip(heights) {
         assert!((est - h).abs() < 0.02 * h, "pitch told: {est} m for {h} m");
     }
-    let nadir = table_heights(&run_stdin(&[]));
+    let nadir = table_heights(&run_stdin(&["--pitch-from-nadir-deg", "0"]));
     for ((n, t), h) in nadir.iter().zip(&tilted).zip(heights) {
         assert!(
             (n - h).abs() > 2.0 * (t - h).abs(),
-            "untold pitch is worse: {n} vs {t} at {h}"
+            "a wrong pitch is worse: {n} vs {t} at {h}"
         );
     }
+    // No pitch at all: the tilt is searched from the boxes; each frame is either refused with
+    // its reason or estimated with a sigma that covers the truth.
+    let untold = run_stdin(&[]);
+    for (line, h) in untold.lines().skip(1).zip(heights) {
+        let cols: Vec<&str> = line.split_whitespace().collect();
+        if cols[2] == "-" {
+            assert!(line.contains("camera tilt unknown"), "{line}");
+        } else {
+            let (est, sigma): (f64, f64) = (cols[2].parse().unwrap(), cols[3].parse().unwrap());
+            assert!((est - h).abs() <= 2.0 * sigma, "{line} for {h} m");
+            assert!(line.contains("tilt "), "the inferred tilt is shown: {line}");
+        }
+    }
+    // A search capped below the true 12° cannot reach it: those frames come out worse or not
+    // at all; an impossible cap is refused.
+    let capped = run_stdin(&["--max-tilt-deg", "4"]);
+    assert_eq!(capped.lines().count(), 1 + heights.len(), "{capped}");
+    assert!(!capped.contains("tilt 12"), "{capped}");
+    let e = fails(&[
+        "altitude",
+        "-",
+        "--camera",
+        cam.to_str().unwrap(),
+        "--max-tilt-deg",
+        "95",
+    ]);
+    assert!(e.contains("--max-tilt-deg 95"), "{e}");
     // Vehicles 2.0 m wide instead of 1.85: heights scale with the width above the roof plane.
     let wide = table_heights(&run_stdin(&[
         "--pitch-from-nadir-deg",

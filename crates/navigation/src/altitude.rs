@@ -13,6 +13,8 @@
 //! weights. See `docs/localization.md`.
 
 use nalgebra::{Point2, Rotation3, Unit, Vector3};
+
+pub use crate::axis::AxisBox;
 use sarmap_geometry::PinholeCamera;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -29,6 +31,50 @@ pub enum AltitudeError {
         filtered: usize,
         /// Count per filter reason, e.g. `aspect=2 class=1`.
         reasons: String,
+    },
+    /// The surviving boxes disagree by more than their sizes explain: no number rather than a
+    /// wrong one (a false or truncated box, a mislabelled class, or a tilt the caller got wrong).
+    #[error(
+        "the {used} vehicle boxes disagree: they scatter {ratio:.1}x the variance their sizes predict (limit {limit:.1}); a false or truncated box, a mislabelled vehicle or a wrong camera tilt"
+    )]
+    Inconsistent {
+        /// Boxes that survived the gate.
+        used: usize,
+        /// Observed over predicted scatter (reduced chi-square).
+        ratio: f64,
+        /// [`AltitudeConfig::max_scatter_ratio`].
+        limit: f64,
+    },
+    /// The estimate's 1-sigma exceeds [`AltitudeConfig::max_sigma_rel`] of the height.
+    #[error(
+        "estimate {height_m:.1} m ± {sigma_m:.1} m is too uncertain to use (1σ {rel_pct:.0} % of the height, limit {limit_pct:.0} %)"
+    )]
+    TooUncertain {
+        /// The estimate.
+        height_m: f64,
+        /// Its 1-sigma.
+        sigma_m: f64,
+        /// Sigma over height, per cent.
+        rel_pct: f64,
+        /// The limit, per cent.
+        limit_pct: f64,
+    },
+    /// The tilt was not given and these boxes cannot tell it: the candidate tilts give heights
+    /// too far apart for the estimate to be trusted.
+    #[error(
+        "camera tilt unknown and not identifiable from these boxes: tilt {tilt_deg:.0}° ± {tilt_sigma_deg:.0}° from nadir gives {height_m:.1} m ± {sigma_m:.1} m (limit {limit_pct:.0} %); give the tilt (pose, gimbal, --pitch-from-nadir-deg) or frames with more cars spread over the image"
+    )]
+    TiltUnidentified {
+        /// Posterior mean height.
+        height_m: f64,
+        /// Its 1-sigma, tilt spread included.
+        sigma_m: f64,
+        /// Posterior mean tilt from nadir (degrees).
+        tilt_deg: f64,
+        /// Its 1-sigma (degrees).
+        tilt_sigma_deg: f64,
+        /// [`AltitudeConfig::max_sigma_rel`], per cent.
+        limit_pct: f64,
     },
     /// Fewer boxes survived than [`AltitudeConfig::min_used`] requires.
     #[error("only {used} vehicle boxes survived filtering and outlier rejection, {need} required")]
@@ -63,6 +109,22 @@ pub enum AltitudeError {
     /// The camera model is invalid or a corner could not be undistorted.
     #[error("camera: {0}")]
     Camera(#[from] sarmap_geometry::GeometryError),
+}
+
+impl AltitudeError {
+    /// Short, stable name of the reason (counters, evaluation tables, JSON).
+    pub fn reason(&self) -> &'static str {
+        match self {
+            AltitudeError::NoUsableBoxes { .. } => "no_usable_boxes",
+            AltitudeError::Inconsistent { .. } => "inconsistent",
+            AltitudeError::TooUncertain { .. } => "too_uncertain",
+            AltitudeError::TiltUnidentified { .. } => "tilt_unidentified",
+            AltitudeError::TooFewBoxes { .. } => "too_few_boxes",
+            AltitudeError::InvalidAttitude { .. } => "invalid_attitude",
+            AltitudeError::InvalidConfig { .. } => "invalid_config",
+            AltitudeError::Camera(_) => "camera",
+        }
+    }
 }
 
 /// An oriented box as YOLO-OBB emits it (`xywhr`), in pixels of the raw (distorted) image.
@@ -216,6 +278,26 @@ pub struct VehicleClass {
     pub plane_height_sigma_m: f64,
     /// Accepted length/width ratio on the ground, inclusive range.
     pub aspect_range: (f64, f64),
+    /// Nominal outline length (m): an axis-aligned box mixes length and width by the unknown yaw.
+    #[serde(default = "car_length")]
+    pub length_m: f64,
+    /// Spread of real lengths (1 sigma, m).
+    #[serde(default = "car_length_sigma")]
+    pub length_sigma_m: f64,
+    /// Roof height above the road (m): an axis-aligned box bounds the whole body, whose sides
+    /// show off-axis and under tilt.
+    #[serde(default = "car_body_height")]
+    pub body_height_m: f64,
+}
+
+fn car_length() -> f64 {
+    VehicleClass::car().length_m
+}
+fn car_length_sigma() -> f64 {
+    VehicleClass::car().length_sigma_m
+}
+fn car_body_height() -> f64 {
+    VehicleClass::car().body_height_m
 }
 
 impl VehicleClass {
@@ -228,12 +310,31 @@ impl VehicleClass {
             plane_height_m: 0.8,
             plane_height_sigma_m: 0.1,
             aspect_range: (1.7, 3.4),
+            length_m: 4.5,
+            length_sigma_m: 0.35,
+            body_height_m: 1.5,
+        }
+    }
+
+    /// A van / SUV: 2.0 m wide, 5.1 m long, outline ~1.0 m up, roof ~1.95 m.
+    pub fn van() -> Self {
+        Self {
+            name: "van".into(),
+            width_m: 2.0,
+            width_sigma_m: 0.08,
+            plane_height_m: 1.0,
+            plane_height_sigma_m: 0.15,
+            aspect_range: (1.7, 3.4),
+            length_m: 5.1,
+            length_sigma_m: 0.4,
+            body_height_m: 1.95,
         }
     }
 }
 
 /// Estimator settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct AltitudeConfig {
     /// Known vehicle classes; boxes of other classes are skipped.
     pub classes: Vec<VehicleClass>,
@@ -250,28 +351,28 @@ pub struct AltitudeConfig {
     /// Huber tuning constant in standardised residuals (1.345 = 95 % Gaussian efficiency).
     pub huber_c: f64,
     /// Fewest boxes that must survive for an estimate (1 accepts a single, unverifiable box).
-    #[serde(default = "one")]
     pub min_used: usize,
-}
-
-fn one() -> usize {
-    1
+    /// A box reaching within this many pixels of the image border is cut by it: its size is
+    /// not the car's, so it is skipped (`truncated`).
+    pub border_margin_px: f64,
+    /// Axis-aligned boxes: 1-sigma noise of each edge, pixels (oriented boxes: `width_sigma_px`).
+    pub axis_edge_sigma_px: f64,
+    /// Either kind: added noise in proportion to the side (detectors err in proportion to the
+    /// object, not by a fixed pixel count), 1-sigma fraction.
+    pub box_sigma_rel: f64,
+    /// Axis-aligned boxes: how far real bodies depart from the body model, relative 1-sigma.
+    pub shape_sigma_rel: f64,
+    /// Refuse a frame whose surviving boxes scatter more than this many times the variance
+    /// their sizes predict (reduced chi-square; 9 = a 3-sigma disagreement).
+    pub max_scatter_ratio: f64,
+    /// Refuse an estimate whose 1-sigma exceeds this fraction of the height.
+    pub max_sigma_rel: f64,
 }
 
 impl Default for AltitudeConfig {
     fn default() -> Self {
         Self {
-            classes: vec![
-                VehicleClass::car(),
-                VehicleClass {
-                    name: "van".into(),
-                    width_m: 2.0,
-                    width_sigma_m: 0.08,
-                    plane_height_m: 1.0,
-                    plane_height_sigma_m: 0.15,
-                    aspect_range: (1.7, 3.4),
-                },
-            ],
+            classes: vec![VehicleClass::car(), VehicleClass::van()],
             min_score: 0.25,
             min_short_side_px: 4.0,
             width_sigma_px: 1.0,
@@ -279,12 +380,18 @@ impl Default for AltitudeConfig {
             mad_gate: 3.5,
             huber_c: 1.345,
             min_used: 1,
+            border_margin_px: 2.0,
+            axis_edge_sigma_px: 1.5,
+            box_sigma_rel: 0.02,
+            shape_sigma_rel: 0.03,
+            max_scatter_ratio: 9.0,
+            max_sigma_rel: 0.25,
         }
     }
 }
 
 impl AltitudeConfig {
-    fn validate(&self) -> Result<(), AltitudeError> {
+    pub(crate) fn validate(&self) -> Result<(), AltitudeError> {
         let check = |what, value: f64, ok: bool, expected| {
             if ok && value.is_finite() {
                 Ok(())
@@ -317,6 +424,36 @@ impl AltitudeConfig {
         )?;
         check("mad_gate", self.mad_gate, self.mad_gate > 0.0, "> 0")?;
         check("huber_c", self.huber_c, self.huber_c > 0.0, "> 0")?;
+        check(
+            "border_margin_px",
+            self.border_margin_px,
+            self.border_margin_px >= 0.0,
+            ">= 0",
+        )?;
+        check(
+            "axis_edge_sigma_px",
+            self.axis_edge_sigma_px,
+            self.axis_edge_sigma_px > 0.0,
+            "> 0",
+        )?;
+        for (what, v) in [
+            ("box_sigma_rel", self.box_sigma_rel),
+            ("shape_sigma_rel", self.shape_sigma_rel),
+        ] {
+            check(what, v, v >= 0.0, ">= 0")?;
+        }
+        check(
+            "max_scatter_ratio",
+            self.max_scatter_ratio,
+            self.max_scatter_ratio >= 1.0,
+            ">= 1",
+        )?;
+        check(
+            "max_sigma_rel",
+            self.max_sigma_rel,
+            self.max_sigma_rel > 0.0,
+            "> 0",
+        )?;
         for c in &self.classes {
             check("class width_m", c.width_m, c.width_m > 0.0, "> 0")?;
             check(
@@ -333,6 +470,24 @@ impl AltitudeConfig {
                 ">= 0",
             )?;
             check(
+                "class length_m",
+                c.length_m,
+                c.length_m >= c.width_m,
+                ">= width_m",
+            )?;
+            check(
+                "class length_sigma_m",
+                c.length_sigma_m,
+                c.length_sigma_m >= 0.0,
+                ">= 0",
+            )?;
+            check(
+                "class body_height_m",
+                c.body_height_m,
+                c.body_height_m >= c.plane_height_m && c.body_height_m < 10.0,
+                ">= plane_height_m and < 10",
+            )?;
+            check(
                 "class aspect_range.0",
                 c.aspect_range.0,
                 c.aspect_range.0 >= 1.0 && c.aspect_range.0 <= c.aspect_range.1,
@@ -344,7 +499,7 @@ impl AltitudeConfig {
 }
 
 /// Height estimate for one frame.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct AltitudeEstimate {
     /// Camera height above the (flat) ground (m).
     pub height_m: f64,
@@ -354,8 +509,14 @@ pub struct AltitudeEstimate {
     pub used: usize,
     /// Boxes rejected as outliers by the robust stage.
     pub rejected: usize,
-    /// Boxes skipped before estimation (class, score, size, shape).
+    /// Boxes skipped before estimation (class, score, size, shape, truncation).
     pub filtered: usize,
+    /// Tilt from nadir the boxes imply (degrees), when the tilt was not given.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tilt_from_nadir_deg: Option<f64>,
+    /// Its 1-sigma (degrees).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tilt_sigma_deg: Option<f64>,
 }
 
 /// Why a box did not contribute.
@@ -376,8 +537,11 @@ pub enum BoxStatus {
     TooSmall,
     /// A corner ray does not reach the ground (at or above the horizon).
     AboveHorizon,
-    /// Ground-plane length/width ratio outside the class range.
+    /// Ground-plane length/width ratio outside the class range (oriented boxes), or no yaw of
+    /// the class's body explains the box's shape (axis-aligned boxes).
     Aspect,
+    /// The box touches the image border: the car is cut and its size is not the car's.
+    Truncated,
 }
 
 /// Per-box diagnostics.
@@ -395,33 +559,129 @@ pub struct BoxOutcome {
     pub huber_weight: Option<f64>,
 }
 
-struct Candidate {
-    index: usize,
-    height: f64,
-    sigma: f64,
+/// A vehicle detection the estimator takes: oriented or axis-aligned.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum VehicleBox {
+    /// From an OBB model: the better input, the car's yaw is measured.
+    Oriented(ObbBox),
+    /// From a plain detector or a COCO/VOC annotation: the yaw is unknown.
+    Axis(AxisBox),
+}
+
+impl VehicleBox {
+    /// The vehicle boxes of a detection frame: its oriented box where the model gave one, else
+    /// the axis-aligned one.
+    pub fn all_in(df: &sarmap_protocol::DetectionFrame) -> Vec<Self> {
+        df.detections
+            .iter()
+            .map(|d| match ObbBox::from_detection(d) {
+                Some(o) => VehicleBox::Oriented(o),
+                None => VehicleBox::Axis(AxisBox::from_detection(d)),
+            })
+            .collect()
+    }
+}
+
+impl From<ObbBox> for VehicleBox {
+    fn from(b: ObbBox) -> Self {
+        VehicleBox::Oriented(b)
+    }
+}
+
+impl From<AxisBox> for VehicleBox {
+    fn from(b: AxisBox) -> Self {
+        VehicleBox::Axis(b)
+    }
+}
+
+/// A borrowed vehicle box, whichever kind.
+#[derive(Debug, Clone, Copy)]
+pub enum BoxRef<'a> {
+    /// Oriented.
+    Oriented(&'a ObbBox),
+    /// Axis-aligned.
+    Axis(&'a AxisBox),
+}
+
+/// Anything the estimator can read as a vehicle box.
+pub trait VehicleDetection {
+    /// This box, borrowed.
+    fn as_box(&self) -> BoxRef<'_>;
+}
+
+impl VehicleDetection for ObbBox {
+    fn as_box(&self) -> BoxRef<'_> {
+        BoxRef::Oriented(self)
+    }
+}
+
+impl VehicleDetection for AxisBox {
+    fn as_box(&self) -> BoxRef<'_> {
+        BoxRef::Axis(self)
+    }
+}
+
+impl VehicleDetection for VehicleBox {
+    fn as_box(&self) -> BoxRef<'_> {
+        match self {
+            VehicleBox::Oriented(b) => BoxRef::Oriented(b),
+            VehicleBox::Axis(b) => BoxRef::Axis(b),
+        }
+    }
+}
+
+/// What is known of the camera's tilt for a frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "tilt", rename_all = "snake_case")]
+pub enum Tilt {
+    /// From the pose, the gimbal or the mount.
+    Known(CameraAttitude),
+    /// Not known: searched over forward pitch 0..=max (roll taken as 0) and the spread of the
+    /// heights the plausible tilts give is carried into the sigma, or the frame is refused.
+    Unknown {
+        /// Largest pitch from nadir searched (radians).
+        max_pitch_from_nadir_rad: f64,
+    },
+}
+
+impl Tilt {
+    /// Unknown tilt, searched up to 60° from nadir.
+    pub const UNKNOWN: Self = Self::Unknown {
+        max_pitch_from_nadir_rad: std::f64::consts::FRAC_PI_3,
+    };
+}
+
+pub(crate) struct Candidate {
+    pub(crate) index: usize,
+    pub(crate) height: f64,
+    pub(crate) sigma: f64,
     prior_weight: f64,
-    m: BoxMeasure,
+    pub(crate) m: BoxMeasure,
 }
 
 /// What one box measured, enough to recompute its sigma at another height.
 #[derive(Clone, Copy)]
-struct BoxMeasure {
-    h_plane: f64,
-    short_px: f64,
-    plane_height: f64,
-    plane_height_sigma: f64,
-    rel_w: f64,
-    width_sigma_px: f64,
+pub(crate) struct BoxMeasure {
+    pub(crate) h_plane: f64,
+    pub(crate) short_px: f64,
+    pub(crate) plane_height: f64,
+    pub(crate) plane_height_sigma: f64,
+    pub(crate) rel_w: f64,
+    pub(crate) width_sigma_px: f64,
+    /// Log of how well this box's shape fits the vehicle model under the attitude it was
+    /// measured with.
+    pub(crate) log_lik: f64,
 }
 
 impl BoxMeasure {
-    fn height(&self) -> f64 {
+    pub(crate) fn height(&self) -> f64 {
         self.h_plane + self.plane_height
     }
 
     /// Sigma of this box's height if the true height were `h`: the pixel width it would show
     /// scales with its own measured range, so its own noise does not set its weight.
-    fn sigma_at(&self, h: f64) -> f64 {
+    pub(crate) fn sigma_at(&self, h: f64) -> f64 {
         let hp = (h - self.plane_height).max(1e-3);
         let expected_px = self.short_px * self.h_plane / hp;
         ((hp * self.width_sigma_px / expected_px).powi(2)
@@ -431,9 +691,9 @@ impl BoxMeasure {
     }
 }
 
-/// Estimate the height from one frame's boxes.
-pub fn estimate_altitude(
-    boxes: &[ObbBox],
+/// Estimate the height from one frame's boxes, the camera attitude known.
+pub fn estimate_altitude<B: VehicleDetection>(
+    boxes: &[B],
     cam: &PinholeCamera,
     attitude: &CameraAttitude,
     cfg: &AltitudeConfig,
@@ -441,9 +701,25 @@ pub fn estimate_altitude(
     estimate_altitude_detailed(boxes, cam, attitude, cfg).map(|(e, _)| e)
 }
 
+/// Estimate the height from one frame's boxes, the tilt known or not.
+pub fn estimate_altitude_tilt<B: VehicleDetection>(
+    boxes: &[B],
+    cam: &PinholeCamera,
+    tilt: &Tilt,
+    cfg: &AltitudeConfig,
+) -> Result<AltitudeEstimate, AltitudeError> {
+    match tilt {
+        Tilt::Known(att) => estimate_altitude(boxes, cam, att, cfg),
+        Tilt::Unknown {
+            max_pitch_from_nadir_rad,
+        } => crate::tilt::estimate_unknown_tilt(boxes, cam, *max_pitch_from_nadir_rad, cfg)
+            .map(|(e, _)| e),
+    }
+}
+
 /// Like [`estimate_altitude`], also returning what happened to every box.
-pub fn estimate_altitude_detailed(
-    boxes: &[ObbBox],
+pub fn estimate_altitude_detailed<B: VehicleDetection>(
+    boxes: &[B],
     cam: &PinholeCamera,
     attitude: &CameraAttitude,
     cfg: &AltitudeConfig,
@@ -451,17 +727,37 @@ pub fn estimate_altitude_detailed(
     cfg.validate()?;
     cam.validate()?;
     let down = attitude.validate()?;
+    let (cands, outcomes) = measure_boxes(boxes, cam, &down, cfg);
+    let fit = combine(cands, outcomes, boxes.len(), cfg)?;
+    fit.refuse(cfg)?;
+    Ok((fit.estimate, fit.outcomes))
+}
+
+/// Every box measured under one attitude.
+pub(crate) fn measure_boxes<B: VehicleDetection>(
+    boxes: &[B],
+    cam: &PinholeCamera,
+    down: &Unit<Vector3<f64>>,
+    cfg: &AltitudeConfig,
+) -> (Vec<Candidate>, Vec<BoxOutcome>) {
     let mut outcomes: Vec<BoxOutcome> = Vec::with_capacity(boxes.len());
     let mut cands: Vec<Candidate> = Vec::with_capacity(boxes.len());
     for (index, b) in boxes.iter().enumerate() {
-        match box_height(b, cam, &down, cfg) {
+        let measured = match b.as_box() {
+            BoxRef::Oriented(o) => box_height(o, cam, down, cfg),
+            BoxRef::Axis(a) => crate::axis::axis_box_height(a, cam, down, cfg),
+        };
+        match measured {
             Ok(m) => {
                 let (height, sigma) = (m.height(), m.sigma_at(m.height()));
                 cands.push(Candidate {
                     index,
                     height,
                     sigma,
-                    prior_weight: b.score,
+                    prior_weight: match b.as_box() {
+                        BoxRef::Oriented(o) => o.score,
+                        BoxRef::Axis(a) => a.score,
+                    },
                     m,
                 });
                 outcomes.push(BoxOutcome {
@@ -481,10 +777,58 @@ pub fn estimate_altitude_detailed(
             }),
         }
     }
-    let filtered = boxes.len() - cands.len();
+    (cands, outcomes)
+}
+
+/// The robust combination of one attitude's candidates, before the refusal rules.
+pub(crate) struct Combined {
+    pub(crate) estimate: AltitudeEstimate,
+    pub(crate) outcomes: Vec<BoxOutcome>,
+    /// Reduced chi-square of the kept boxes about the estimate (0 for one box).
+    pub(crate) scatter_ratio: f64,
+    /// Sum over kept boxes of the Huber loss of their standardised residuals.
+    pub(crate) robust_loss: f64,
+    /// Sum over kept boxes of ln(relative sigma) (the likelihood's normaliser).
+    pub(crate) log_rel_sigma: f64,
+    /// Sum over kept boxes of their shape log-likelihood.
+    pub(crate) shape_log_lik: f64,
+    /// Boxes that were measurable (kept or gated).
+    pub(crate) measured: usize,
+}
+
+impl Combined {
+    /// The refusal rules: boxes that disagree, or an estimate too uncertain to use.
+    pub(crate) fn refuse(&self, cfg: &AltitudeConfig) -> Result<(), AltitudeError> {
+        let e = &self.estimate;
+        if e.used >= 2 && self.scatter_ratio > cfg.max_scatter_ratio {
+            return Err(AltitudeError::Inconsistent {
+                used: e.used,
+                ratio: self.scatter_ratio,
+                limit: cfg.max_scatter_ratio,
+            });
+        }
+        if e.sigma_m > cfg.max_sigma_rel * e.height_m {
+            return Err(AltitudeError::TooUncertain {
+                height_m: e.height_m,
+                sigma_m: e.sigma_m,
+                rel_pct: 100.0 * e.sigma_m / e.height_m,
+                limit_pct: 100.0 * cfg.max_sigma_rel,
+            });
+        }
+        Ok(())
+    }
+}
+
+pub(crate) fn combine(
+    mut cands: Vec<Candidate>,
+    mut outcomes: Vec<BoxOutcome>,
+    total: usize,
+    cfg: &AltitudeConfig,
+) -> Result<Combined, AltitudeError> {
+    let filtered = total - cands.len();
     if cands.is_empty() {
         return Err(AltitudeError::NoUsableBoxes {
-            total: boxes.len(),
+            total,
             filtered,
             reasons: reason_counts(&outcomes),
         });
@@ -559,31 +903,63 @@ pub fn estimate_altitude_detailed(
         .sum::<f64>()
         / (sum_a * sum_a);
     let n = kept.len();
-    let birge = if n >= 2 {
+    let scatter_ratio = if n >= 2 {
         let chi2: f64 = kept
             .iter()
             .zip(&hw)
             .map(|(c, w)| w * ((c.height - mu) / c.sigma).powi(2))
             .sum();
-        (chi2 / (n - 1) as f64).max(1.0)
+        chi2 / (n - 1) as f64
     } else {
-        1.0
+        0.0
     };
+    let birge = scatter_ratio.max(1.0);
     let common = mu * cfg.fleet_width_sigma_rel;
     let sigma = (var_mean * birge + common * common).sqrt();
+    // Every measured box scores the fit, a gated one at the gate's loss: comparing attitudes
+    // (unknown tilt) by their kept boxes alone would favour the one that gates the most.
+    let (mut robust_loss, mut log_rel_sigma, mut shape_log_lik) = (0.0, 0.0, 0.0);
+    let huber = |z: f64| {
+        if z <= cfg.huber_c {
+            0.5 * z * z
+        } else {
+            cfg.huber_c * (z - 0.5 * cfg.huber_c)
+        }
+    };
+    for c in &cands {
+        let z = ((c.height - mu) / c.sigma).abs();
+        robust_loss += huber(z.min(cfg.mad_gate * scale / c.sigma));
+        log_rel_sigma += (c.sigma / mu.max(1e-3)).ln();
+        shape_log_lik += c.m.log_lik;
+    }
     for (c, w) in kept.iter().zip(&hw) {
         outcomes[c.index].huber_weight = Some(*w);
     }
-    Ok((
-        AltitudeEstimate {
+    Ok(Combined {
+        estimate: AltitudeEstimate {
             height_m: mu,
             sigma_m: sigma,
             used: n,
             rejected: cands.len() - n,
             filtered,
+            tilt_from_nadir_deg: None,
+            tilt_sigma_deg: None,
         },
         outcomes,
-    ))
+        scatter_ratio,
+        robust_loss,
+        log_rel_sigma,
+        shape_log_lik,
+        measured: cands.len(),
+    })
+}
+
+/// Whether a pixel lies within `margin` of the image border (or outside it).
+pub(crate) fn near_border(cam: &PinholeCamera, x: f64, y: f64, margin: f64) -> bool {
+    x <= margin
+        || y <= margin
+        || x >= f64::from(cam.width) - margin
+        || y >= f64::from(cam.height) - margin
 }
 
 /// One box's height above ground and sigma, or why it is unusable.
@@ -609,6 +985,13 @@ fn box_height(
     if short_px < cfg.min_short_side_px {
         return Err(BoxStatus::TooSmall);
     }
+    let corners = b.corners();
+    if corners
+        .iter()
+        .any(|c| near_border(cam, c.x, c.y, cfg.border_margin_px))
+    {
+        return Err(BoxStatus::Truncated);
+    }
     // Corners on the plane one metre below the camera, along their true rays.
     let backproject = |px: &Point2<f64>| -> Result<Vector3<f64>, BoxStatus> {
         let n = cam
@@ -622,7 +1005,6 @@ fn box_height(
         }
         Ok(ray / along)
     };
-    let corners = b.corners();
     let mut g = [Vector3::zeros(); 4];
     for (gi, px) in g.iter_mut().zip(&corners) {
         *gi = backproject(px)?;
@@ -671,13 +1053,25 @@ fn box_height(
     if aspect < class.aspect_range.0 || aspect > class.aspect_range.1 {
         return Err(BoxStatus::Aspect);
     }
+    // How car-like the ground-plane shape is: it depends on the attitude (foreshortening), so
+    // it helps tell an unknown tilt.
+    let width_sigma_px =
+        (cfg.width_sigma_px.powi(2) + (cfg.box_sigma_rel * short_px).powi(2)).sqrt();
+    let nominal = class.length_m / class.width_m;
+    let sigma_ln_aspect = ((class.length_sigma_m / class.length_m).powi(2)
+        + (class.width_sigma_m / class.width_m).powi(2)
+        + 2.0 * (width_sigma_px / short_px).powi(2))
+    .sqrt()
+    .max(1e-3);
+    let log_lik = -0.5 * ((aspect / nominal).ln() / sigma_ln_aspect).powi(2);
     Ok(BoxMeasure {
         h_plane: class.width_m / short1,
         short_px,
         plane_height: class.plane_height_m,
         plane_height_sigma: class.plane_height_sigma_m,
         rel_w: class.width_sigma_m / class.width_m,
-        width_sigma_px: cfg.width_sigma_px,
+        width_sigma_px,
+        log_lik,
     })
 }
 
@@ -807,6 +1201,7 @@ fn serde_json_name(s: BoxStatus) -> String {
         BoxStatus::TooSmall => "too_small",
         BoxStatus::AboveHorizon => "above_horizon",
         BoxStatus::Aspect => "aspect",
+        BoxStatus::Truncated => "truncated",
     }
     .to_string()
 }
@@ -833,8 +1228,8 @@ pub struct AltitudeFrame {
     pub frame: u64,
     /// Capture time, ns since the Unix epoch.
     pub stamp_ns: i64,
-    /// Oriented boxes.
-    pub boxes: Vec<ObbBox>,
+    /// Vehicle boxes, oriented or axis-aligned.
+    pub boxes: Vec<VehicleBox>,
     /// Camera attitude at capture, when known (else the caller's default).
     #[serde(default)]
     pub attitude: Option<CameraAttitude>,
@@ -854,26 +1249,30 @@ pub struct FrameAltitude {
     pub estimate: Option<AltitudeEstimate>,
     /// Why not, otherwise.
     pub error: Option<String>,
+    /// The refusal's short name ([`AltitudeError::reason`]).
+    #[serde(default)]
+    pub reason: Option<String>,
     /// Known height, echoed when the input carried one.
     pub known_height_m: Option<f64>,
     /// Estimate minus known height (m), when both exist.
     pub error_m: Option<f64>,
 }
 
-/// Run the estimator over frames; each frame uses its own attitude or `default_attitude`.
+/// Run the estimator over frames; each frame uses its own attitude (known) or `default_tilt`.
 pub fn estimate_frames(
     frames: &[AltitudeFrame],
     cam: &PinholeCamera,
-    default_attitude: &CameraAttitude,
+    default_tilt: &Tilt,
     cfg: &AltitudeConfig,
 ) -> Vec<FrameAltitude> {
     frames
         .iter()
         .map(|f| {
-            let att = f.attitude.as_ref().unwrap_or(default_attitude);
-            let (estimate, error) = match estimate_altitude(&f.boxes, cam, att, cfg) {
-                Ok(e) => (Some(e), None),
-                Err(e) => (None, Some(e.to_string())),
+            let tilt = f.attitude.map(Tilt::Known).unwrap_or(*default_tilt);
+            let (estimate, error, reason) = match estimate_altitude_tilt(&f.boxes, cam, &tilt, cfg)
+            {
+                Ok(e) => (Some(e), None, None),
+                Err(e) => (None, Some(e.to_string()), Some(e.reason().to_string())),
             };
             let error_m = estimate
                 .as_ref()
@@ -884,6 +1283,7 @@ pub fn estimate_frames(
                 stamp_ns: f.stamp_ns,
                 estimate,
                 error,
+                reason,
                 known_height_m: f.known_height_m,
                 error_m,
             }
@@ -1025,6 +1425,7 @@ pub(crate) mod tests {
         let mut shed = boxes[0].clone();
         shed.w *= 3.0;
         shed.h *= 3.0;
+        shed.cy = 540.0;
         boxes.push(shed);
         // A square box (not car-shaped), a person, a low score.
         let mut square = boxes[1].clone();
@@ -1105,7 +1506,8 @@ pub(crate) mod tests {
     #[test]
     fn no_usable_boxes_is_an_error() {
         let cfg = AltitudeConfig::default();
-        let err = estimate_altitude(&[], &cam(), &CameraAttitude::NADIR, &cfg).unwrap_err();
+        let err =
+            estimate_altitude::<ObbBox>(&[], &cam(), &CameraAttitude::NADIR, &cfg).unwrap_err();
         assert!(matches!(err, AltitudeError::NoUsableBoxes { total: 0, .. }));
         let b = ObbBox {
             class: "car".into(),
@@ -1123,7 +1525,7 @@ pub(crate) mod tests {
             roll_rad: 0.0,
         };
         assert!(matches!(
-            estimate_altitude(&[], &cam(), &att, &cfg),
+            estimate_altitude::<ObbBox>(&[], &cam(), &att, &cfg),
             Err(AltitudeError::InvalidAttitude { .. })
         ));
     }
@@ -1145,7 +1547,7 @@ pub(crate) mod tests {
             AltitudeFrame {
                 frame: 1,
                 stamp_ns: 5,
-                boxes: vec![obb_of_quad(&q, "car", 0.9)],
+                boxes: vec![obb_of_quad(&q, "car", 0.9).into()],
                 attitude: None,
                 known_height_m: Some(30.0),
             },
@@ -1160,7 +1562,7 @@ pub(crate) mod tests {
         let out = estimate_frames(
             &frames,
             &cam(),
-            &CameraAttitude::NADIR,
+            &Tilt::Known(CameraAttitude::NADIR),
             &AltitudeConfig::default(),
         );
         assert!(out[0].error_m.unwrap().abs() < 1e-6);

@@ -192,6 +192,7 @@ mod tests {
             used: 5,
             rejected: 0,
             filtered: 0,
+            ..AltitudeEstimate::default()
         }
     }
 

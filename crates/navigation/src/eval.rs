@@ -191,7 +191,7 @@ pub fn evaluate_altitude(opts: &AltitudeEvalOptions) -> Result<AltitudeReport, A
     })
 }
 
-fn gauss(rng: &mut ChaCha8Rng, mean: f64, sd: f64) -> f64 {
+pub(crate) fn gauss(rng: &mut ChaCha8Rng, mean: f64, sd: f64) -> f64 {
     let z: f64 = rng.sample(StandardNormal);
     mean + sd * z
 }
@@ -376,7 +376,7 @@ fn eval_height(
 }
 
 /// Least-squares rectangle through four noisy corners in [`ObbBox::corners`] order.
-fn rectangle_fit(c: &[Point2<f64>; 4], class: String, score: f64) -> ObbBox {
+pub(crate) fn rectangle_fit(c: &[Point2<f64>; 4], class: String, score: f64) -> ObbBox {
     let du = (c[1] - c[0]) + (c[2] - c[3]);
     let dv = (c[3] - c[0]) + (c[2] - c[1]);
     let a = du.y.atan2(du.x);
@@ -395,7 +395,7 @@ fn rectangle_fit(c: &[Point2<f64>; 4], class: String, score: f64) -> ObbBox {
 }
 
 /// Nearest-rank percentile; NaN for an empty slice.
-fn percentile(v: &[f64], q: f64) -> f64 {
+pub(crate) fn percentile(v: &[f64], q: f64) -> f64 {
     if v.is_empty() {
         return f64::NAN;
     }

@@ -10,9 +10,13 @@ use sarmap_geometry::PinholeCamera;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::altitude::{
-    AltitudeConfig, AltitudeError, AltitudeFrame, CameraAttitude, estimate_altitude,
-};
+use crate::altitude::{AltitudeConfig, AltitudeError, AltitudeFrame, Tilt, estimate_altitude_tilt};
+
+/// A frame whose tilt was not given is trusted to separate focal length from tilt only when
+/// its boxes pin the tilt to this 1-sigma (degrees).
+const MAX_TILT_SIGMA_DEG: f64 = 3.0;
+/// A fit whose focal 1-sigma exceeds this fraction of the focal is refused.
+const MAX_FOCAL_SIGMA_REL: f64 = 0.1;
 
 /// Why the focal length could not be fitted.
 #[derive(Debug, Clone, PartialEq, Error)]
@@ -48,6 +52,29 @@ pub enum FocalError {
         lo: f64,
         /// Range high end.
         hi: f64,
+    },
+    /// Frames without a given tilt whose boxes cannot tell it: a tilt makes cars look farther
+    /// away, exactly as a shorter focal length does, so such frames would bend the fit.
+    #[error(
+        "frames {frames:?} give no camera tilt and their boxes cannot tell it (tilt 1σ above {limit_deg}° or refused): focal length and tilt cannot be separated; give each frame's tilt (`pitch_from_nadir_deg`, --pitch-from-nadir-deg) or frames with cars spread across the image"
+    )]
+    TiltConfounded {
+        /// The frames.
+        frames: Vec<u64>,
+        /// The tilt 1-sigma limit (degrees).
+        limit_deg: f64,
+    },
+    /// The data leave the focal length this uncertain.
+    #[error(
+        "the frames leave the focal length at {focal_px:.0} ± {sigma_px:.0} px (over {limit_pct:.0} %): more frames at known heights, or heights further apart"
+    )]
+    Unconstrained {
+        /// Best focal (px).
+        focal_px: f64,
+        /// Its 1-sigma (px).
+        sigma_px: f64,
+        /// The limit, per cent.
+        limit_pct: f64,
     },
     /// The camera or configuration is invalid.
     #[error(transparent)]
@@ -163,7 +190,10 @@ fn scaled(cam: &PinholeCamera, s: f64) -> PinholeCamera {
 
 /// Fit the focal scale of `cam` (fx and fy together, principal point and distortion kept) so
 /// the altitude estimator reproduces the known heights of `frames`, searching 0.5–2× the
-/// initial focal. Frames without a known height or without an estimate are skipped.
+/// initial focal. Frames without a known height or without an estimate are skipped. A frame
+/// uses its own attitude, else `default_tilt`; frames of unknown tilt are refused
+/// ([`FocalError::TiltConfounded`]) unless their boxes pin the tilt at the initial and at the
+/// fitted focal.
 ///
 /// Weighted least squares with weights 1/σ² from the estimator at the initial focal (so high
 /// frames, whose estimates are noisier, count less); the focal sigma comes from the curvature
@@ -171,35 +201,54 @@ fn scaled(cam: &PinholeCamera, s: f64) -> PinholeCamera {
 pub fn fit_focal(
     frames: &[AltitudeFrame],
     cam: &PinholeCamera,
-    default_attitude: &CameraAttitude,
+    default_tilt: &Tilt,
     cfg: &AltitudeConfig,
 ) -> Result<FocalFit, FocalError> {
     cam.validate().map_err(AltitudeError::from)?;
     let f0 = cam.focal_px();
+    let tilt_of = |f: &AltitudeFrame| f.attitude.map(Tilt::Known).unwrap_or(*default_tilt);
     let mut used: Vec<(&AltitudeFrame, f64, f64)> = Vec::new();
+    let mut confounded = Vec::new();
     for f in frames {
         let Some(h) = f.known_height_m.filter(|h| h.is_finite() && *h > 0.0) else {
             continue;
         };
-        let att = f.attitude.as_ref().unwrap_or(default_attitude);
-        match estimate_altitude(&f.boxes, cam, att, cfg) {
-            Ok(e) => used.push((f, h, 1.0 / (e.sigma_m * e.sigma_m))),
-            Err(AltitudeError::NoUsableBoxes { .. } | AltitudeError::TooFewBoxes { .. }) => {}
+        match estimate_altitude_tilt(&f.boxes, cam, &tilt_of(f), cfg) {
+            Ok(e) => {
+                if e.tilt_sigma_deg.is_some_and(|s| s > MAX_TILT_SIGMA_DEG) {
+                    confounded.push(f.frame);
+                }
+                used.push((f, h, 1.0 / (e.sigma_m * e.sigma_m)));
+            }
+            Err(AltitudeError::TiltUnidentified { .. }) => confounded.push(f.frame),
+            Err(
+                AltitudeError::NoUsableBoxes { .. }
+                | AltitudeError::TooFewBoxes { .. }
+                | AltitudeError::Inconsistent { .. }
+                | AltitudeError::TooUncertain { .. },
+            ) => {}
             Err(e) => return Err(e.into()),
         }
+    }
+    if !confounded.is_empty() {
+        return Err(FocalError::TiltConfounded {
+            frames: confounded,
+            limit_deg: MAX_TILT_SIGMA_DEG,
+        });
     }
     if used.is_empty() {
         return Err(FocalError::TooFewSamples { got: 0, need: 1 });
     }
-    let estimates = |s: f64| -> Vec<Option<f64>> {
+    let fits = |s: f64| -> Vec<Option<crate::altitude::AltitudeEstimate>> {
         let c = scaled(cam, s);
         used.iter()
-            .map(|(f, _, _)| {
-                let att = f.attitude.as_ref().unwrap_or(default_attitude);
-                estimate_altitude(&f.boxes, &c, att, cfg)
-                    .ok()
-                    .map(|e| e.height_m)
-            })
+            .map(|(f, _, _)| estimate_altitude_tilt(&f.boxes, &c, &tilt_of(f), cfg).ok())
+            .collect()
+    };
+    let estimates = |s: f64| -> Vec<Option<f64>> {
+        fits(s)
+            .iter()
+            .map(|e| e.as_ref().map(|e| e.height_m))
             .collect()
     };
     let objective = |s: f64| -> f64 {
@@ -234,7 +283,8 @@ pub fn fit_focal(
             x2 = a + g * (b - a);
             j2 = objective(x2.exp());
         }
-        if (b - a).abs() < 1e-12 {
+        // 1e-6 in log focal is 0.0001 %: far below any focal's real uncertainty.
+        if (b - a).abs() < 1e-6 {
             break;
         }
     }
@@ -257,7 +307,35 @@ pub fn fit_focal(
     } else {
         f64::NAN
     };
-    let residuals = estimates(s)
+    let at_fit = fits(s);
+    // The fitted focal moves the tilts the boxes imply: they must still be pinned there.
+    let confounded: Vec<u64> = at_fit
+        .iter()
+        .zip(&used)
+        .filter(|(e, (f, _, _))| {
+            matches!(tilt_of(f), Tilt::Unknown { .. })
+                && e.as_ref()
+                    .is_none_or(|e| e.tilt_sigma_deg.is_none_or(|t| t > MAX_TILT_SIGMA_DEG))
+        })
+        .map(|(_, (f, _, _))| f.frame)
+        .collect();
+    if !confounded.is_empty() {
+        return Err(FocalError::TiltConfounded {
+            frames: confounded,
+            limit_deg: MAX_TILT_SIGMA_DEG,
+        });
+    }
+    if !(sigma_s.is_finite() && sigma_s <= MAX_FOCAL_SIGMA_REL * s) && n > 1 {
+        return Err(FocalError::Unconstrained {
+            focal_px: s * f0,
+            sigma_px: sigma_s * f0,
+            limit_pct: 100.0 * MAX_FOCAL_SIGMA_REL,
+        });
+    }
+    let residuals = at_fit
+        .iter()
+        .map(|e| e.as_ref().map(|e| e.height_m))
+        .collect::<Vec<_>>()
         .iter()
         .zip(&used)
         .filter_map(|(e, (f, h, _))| {
@@ -275,7 +353,7 @@ pub fn fit_focal(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::altitude::{GroundVehicle, obb_of_quad, project_vehicle};
+    use crate::altitude::{CameraAttitude, GroundVehicle, obb_of_quad, project_vehicle};
 
     #[test]
     fn research_style_fit_recovers_focal() {
@@ -334,6 +412,7 @@ mod tests {
                             yaw_rad: 0.4 * k as f64,
                         };
                         obb_of_quad(&project_vehicle(&truth, &att, h, &v).unwrap(), "car", 0.9)
+                            .into()
                     })
                     .collect();
                 AltitudeFrame {
@@ -348,7 +427,7 @@ mod tests {
         let fit = fit_focal(
             &frames,
             &guess,
-            &CameraAttitude::NADIR,
+            &Tilt::Known(CameraAttitude::NADIR),
             &AltitudeConfig::default(),
         )
         .unwrap();
