@@ -37,12 +37,12 @@ pub fn kml(m: &MapView) -> Result<String, ExportError> {
     for st in STATUSES {
         let _ = writeln!(
             s,
-            "<Style id=\"status-{}\"><IconStyle><color>{}</color><scale>1.2</scale><Icon><href>http://maps.google.com/mapfiles/kml/shapes/placemark_circle.png</href></Icon></IconStyle><LabelStyle><scale>1.0</scale></LabelStyle></Style>",
+            "<Style id=\"status-{}\"><IconStyle><color>{}</color><scale>1.2</scale></IconStyle><LabelStyle><scale>1.0</scale></LabelStyle></Style>",
             status_label(st),
             kml_color(status_color(st))
         );
     }
-    s.push_str("<Style id=\"robot\"><IconStyle><color>ffd67e1c</color><Icon><href>http://maps.google.com/mapfiles/kml/shapes/triangle.png</href></Icon></IconStyle></Style>\n");
+    s.push_str("<Style id=\"robot\"><IconStyle><color>ffd67e1c</color></IconStyle></Style>\n");
     s.push_str("<Folder><name>Victims</name>\n");
     for v in &m.victims.victims {
         check_finite(|| format!("victim {} position", v.id), &v.position_enu)?;
@@ -72,10 +72,10 @@ pub fn kml(m: &MapView) -> Result<String, ExportError> {
         }
         let _ = writeln!(
             s,
-            "<Placemark id=\"victim-{id}\"><name>V{id}</name><description>{}</description><styleUrl>#status-{}</styleUrl><TimeStamp><when>{}</when></TimeStamp><ExtendedData><Data name=\"status\"><value>{}</value></Data><Data name=\"sigma_major_m\"><value>{major:.3}</value></Data></ExtendedData><Point><altitudeMode>clampToGround</altitudeMode><coordinates>{:.8},{:.8},{:.3}</coordinates></Point></Placemark>",
+            "<Placemark id=\"victim-{id}\"><name>V{id}</name><description>{}</description><TimeStamp><when>{}</when></TimeStamp><styleUrl>#status-{}</styleUrl><ExtendedData><Data name=\"status\"><value>{}</value></Data><Data name=\"sigma_major_m\"><value>{major:.3}</value></Data></ExtendedData><Point><altitudeMode>clampToGround</altitudeMode><coordinates>{:.8},{:.8},{:.3}</coordinates></Point></Placemark>",
             xml_escape(&desc),
-            status_label(v.status),
             rfc3339(v.last_seen_ns),
+            status_label(v.status),
             status_label(v.status),
             g.lon_deg,
             g.lat_deg,

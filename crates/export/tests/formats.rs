@@ -259,6 +259,15 @@ fn kml_parses_with_one_styled_placemark_per_victim() {
         texts["kml/Document/Folder/Placemark/description"][0]
             .contains("<needs> \"stretcher\", A&E")
     );
+    // OGC KML 2.2 orders a Feature's children: TimePrimitive before styleUrl.
+    for pm in doc.split("<Placemark").skip(1) {
+        if let (Some(t), Some(st)) = (pm.find("<TimeStamp>"), pm.find("<styleUrl>")) {
+            assert!(t < st, "TimeStamp after styleUrl: {pm}");
+        }
+    }
+    assert_eq!(doc.matches("<TimeStamp>").count(), v.victims.len());
+    // Nothing loads from the internet: the viewer's default icon takes the style's colour.
+    assert!(!doc.contains("<Icon>") && !doc.contains("http://maps"), "{doc}");
 }
 
 #[test]
@@ -305,6 +314,18 @@ fn csv_has_a_header_and_one_row_per_victim() {
     }
     assert_eq!(&rows[0][col("note")], v.victims[0].note.as_deref().unwrap());
     assert_eq!(&rows[1][col("priority")], "urgent");
+    // A crew note that a spreadsheet would run as a formula is written as text.
+    let mut evil = v.clone();
+    evil.victims[1].note = Some("=HYPERLINK(\"http://evil.example\",\"x\")".into());
+    let text = csv(&MapView::new(&evil).with_origin(&f)).unwrap();
+    let mut rd = csv::Reader::from_reader(text.as_bytes());
+    let rows: Vec<csv::StringRecord> = rd.records().map(|r| r.unwrap()).collect();
+    assert_eq!(
+        &rows[1][col("note")],
+        "'=HYPERLINK(\"http://evil.example\",\"x\")"
+    );
+    // Negative coordinates stay numbers.
+    assert!(rows.iter().any(|r| r[col("x_east_m")].starts_with('-')));
     // Without an origin the WGS84 columns are present but empty.
     let local = csv(&MapView::new(&v)).unwrap();
     let mut rd = csv::Reader::from_reader(local.as_bytes());
