@@ -92,7 +92,14 @@ mod tests {
 
     #[test]
     fn formula_like_text_is_neutralised_and_other_text_kept() {
-        for bad in ["=HYPERLINK(\"http://x\")", "+1", "-2+3", "@SUM(A1)", "\tx", "\rx"] {
+        for bad in [
+            "=HYPERLINK(\"http://x\")",
+            "+1",
+            "-2+3",
+            "@SUM(A1)",
+            "\tx",
+            "\rx",
+        ] {
             assert_eq!(text_cell(bad), format!("'{bad}"));
         }
         for ok in ["person", "ugv;uav1", "needs a stretcher", "", "2 people"] {

@@ -267,7 +267,10 @@ fn kml_parses_with_one_styled_placemark_per_victim() {
     }
     assert_eq!(doc.matches("<TimeStamp>").count(), v.victims.len());
     // Nothing loads from the internet: the viewer's default icon takes the style's colour.
-    assert!(!doc.contains("<Icon>") && !doc.contains("http://maps"), "{doc}");
+    assert!(
+        !doc.contains("<Icon>") && !doc.contains("http://maps"),
+        "{doc}"
+    );
 }
 
 #[test]

@@ -201,11 +201,12 @@ pub struct VictimDetail {
     pub history: Vec<TrackPoint>,
 }
 
-#[utoipa::path(get, path = "/api/v1/victims/{id}", tag = "map", params(("id" = u64, Path, description = "Victim id")), responses((status = 200, description = "The victim with its track history", body = VictimDetail), (status = 404, description = "No such victim", body = ApiError)))]
+#[utoipa::path(get, path = "/api/v1/victims/{id}", tag = "map", params(("id" = u64, Path, description = "Victim id")), responses((status = 200, description = "The victim with its track history", body = VictimDetail), (status = 400, description = "The id is not a number", body = ApiError), (status = 404, description = "No such victim", body = ApiError)))]
 pub(crate) async fn victim(
     State(s): State<AppState>,
-    Path(id): Path<u64>,
+    id: Result<Path<u64>, axum::extract::rejection::PathRejection>,
 ) -> Result<Json<VictimDetail>, ApiError> {
+    let id = victim_id(id)?;
     let f = s.fusion();
     let v = f
         .victim(id)
@@ -299,18 +300,35 @@ impl ActionRequest {
     }
 }
 
-#[utoipa::path(post, path = "/api/v1/victims/{id}/actions", tag = "crew", params(("id" = u64, Path, description = "Victim id")), request_body = ActionRequest, responses((status = 200, description = "Recorded in the mission record and applied; the updated victim", body = crate::openapi::VictimDoc), (status = 400, description = "Body is not JSON of this shape", body = ApiError), (status = 404, description = "No such victim", body = ApiError), (status = 413, description = "Body larger than `http.max_body_bytes`", body = ApiError), (status = 422, description = "Invalid action, or a field beyond its bound (author 64 bytes, text 2000 bytes)", body = ApiError)))]
+#[utoipa::path(post, path = "/api/v1/victims/{id}/actions", tag = "crew", params(("id" = u64, Path, description = "Victim id")), request_body = ActionRequest, responses((status = 200, description = "Recorded in the mission record and applied; the updated victim", body = crate::openapi::VictimDoc), (status = 400, description = "Body is not JSON of this shape, or the id is not a number", body = ApiError), (status = 404, description = "No such victim", body = ApiError), (status = 413, description = "Body larger than `http.max_body_bytes`", body = ApiError), (status = 422, description = "Invalid action, or a field beyond its bound (author 64 bytes, text 2000 bytes)", body = ApiError)))]
 pub(crate) async fn action(
     State(s): State<AppState>,
-    Path(id): Path<u64>,
+    id: Result<Path<u64>, axum::extract::rejection::PathRejection>,
     body: Result<Json<ActionRequest>, axum::extract::rejection::JsonRejection>,
 ) -> Result<Json<Victim>, ApiError> {
+    let id = victim_id(id)?;
     let Json(req) = body.map_err(json_rejection)?;
     let a = req.into_action(id)?;
     Ok(Json(s.crew_action(a).await?))
 }
 
 /// A JSON body refused by the extractor: 413 beyond the body limit, else 400.
+/// A victim id from the path, or the documented JSON error (axum's own rejection is plain text).
+fn victim_id(
+    p: Result<Path<u64>, axum::extract::rejection::PathRejection>,
+) -> Result<u64, ApiError> {
+    p.map(|Path(id)| id).map_err(|e| {
+        ApiError::refused(
+            StatusCode::BAD_REQUEST,
+            "bad_id",
+            format!(
+                "victim id must be a non-negative integer: {}",
+                e.body_text()
+            ),
+        )
+    })
+}
+
 fn json_rejection(e: axum::extract::rejection::JsonRejection) -> ApiError {
     if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
         ApiError::refused(
@@ -334,11 +352,20 @@ pub(crate) async fn terrain(State(s): State<AppState>) -> Result<impl IntoRespon
 }
 
 #[utoipa::path(get, path = "/api/v1/map.geojson", tag = "export", responses((status = 200, description = "GeoJSON FeatureCollection of victims and robots (WGS84 with a mission origin, else ENU metres: see `sarmap:frame`)", content_type = "application/geo+json", body = crate::openapi::GeoJsonDoc)))]
-pub(crate) async fn map_geojson(State(s): State<AppState>) -> impl IntoResponse {
+pub(crate) async fn map_geojson(State(s): State<AppState>) -> Response {
     let v = s.victims_snapshot();
     let r = s.robots_snapshot();
-    let body = crate::geojson::map(s.cfg.origin, &v, &r);
-    ([(header::CONTENT_TYPE, "application/geo+json")], Json(body))
+    // The export crate's document, so the live map and `sarmap export --format geojson` name
+    // every property the same way.
+    let frame = s.cfg.origin.map(crate::geojson::enu_frame);
+    let mut view = sarmap_export::MapView::new(&v).with_robots(&r);
+    if let Some(f) = &frame {
+        view = view.with_origin(f);
+    }
+    match sarmap_export::geojson(&view) {
+        Ok(body) => ([(header::CONTENT_TYPE, "application/geo+json")], Json(body)).into_response(),
+        Err(e) => ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()).into_response(),
+    }
 }
 
 #[utoipa::path(get, path = "/api/v1/terrain.geojson", tag = "map", responses((status = 200, description = "Terrain cells with data as GeoJSON polygons with elevation and sigma (WGS84 with a mission origin, else ENU metres: see `sarmap:frame`)", content_type = "application/geo+json", body = crate::openapi::GeoJsonDoc), (status = 404, description = "No terrain mapped yet", body = ApiError)))]
@@ -511,12 +538,25 @@ impl Drop for ClientGuard {
     }
 }
 
-#[utoipa::path(get, path = "/healthz", tag = "operations", responses((status = 200, description = "Alive")))]
-pub(crate) async fn healthz(State(s): State<AppState>) -> impl IntoResponse {
+/// Body of `GET /healthz`.
+#[derive(Debug, Serialize, utoipa::ToSchema)]
+pub(crate) struct Health {
+    /// Always `ok` when the server answers.
+    status: &'static str,
+    /// The mission name.
+    mission: String,
+    /// Sequence number of the newest entry in the mission record (0 when empty).
+    record_last_seq: i64,
+}
+
+#[utoipa::path(get, path = "/healthz", tag = "operations", responses((status = 200, description = "Alive", body = Health)))]
+pub(crate) async fn healthz(State(s): State<AppState>) -> Json<Health> {
     let st = s.record_stats();
-    Json(
-        serde_json::json!({"status": "ok", "mission": s.cfg.mission, "record_last_seq": st.last_seq}),
-    )
+    Json(Health {
+        status: "ok",
+        mission: s.cfg.mission.clone(),
+        record_last_seq: st.last_seq,
+    })
 }
 
 #[utoipa::path(get, path = "/metrics", tag = "operations", responses((status = 200, description = "Prometheus text exposition", content_type = "text/plain")))]

@@ -29,7 +29,7 @@ pub use config::{
     ServerConfig, StoreConfig,
 };
 pub use demo::{generate, robots, spawn};
-pub use geojson::{map, terrain_cells};
+pub use geojson::terrain_cells;
 pub use http::{
     ActionRequest, ApiError, LoginRequest, MissionInfo, SessionInfo, TrackPoint, VictimDetail,
     router,

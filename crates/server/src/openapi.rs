@@ -72,6 +72,7 @@ protocol_schema!(GeoJsonDoc, "FeatureCollection");
         crate::http::TrackPoint,
         crate::http::LoginRequest,
         crate::http::SessionInfo,
+        crate::http::Health,
         crate::auth::Role
     ))
 )]

@@ -79,15 +79,39 @@ async fn two_robots_one_ball_over_zenoh_and_http() {
         mi["record"]["observations"].as_u64().unwrap(),
         accepted + rejected_by_fusion(&m)
     );
-    // GeoJSON has the victim.
+    // GeoJSON has the victim, named as `sarmap export --format geojson` names it.
     let g = get_json(server.http_addr, "/api/v1/map.geojson").await;
-    assert!(
-        g["features"]
-            .as_array()
+    let f = g["features"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|f| f["properties"]["id"] == id)
+        .unwrap_or_else(|| panic!("victim {id} not in {g}"))
+        .clone();
+    let victims: sarmap_protocol::VictimsSnapshot =
+        serde_json::from_value(get_json(server.http_addr, "/api/v1/victims").await).unwrap();
+    let robots: sarmap_protocol::RobotsSnapshot =
+        serde_json::from_value(get_json(server.http_addr, "/api/v1/robots").await).unwrap();
+    let export =
+        sarmap_export::geojson(&sarmap_export::MapView::new(&victims).with_robots(&robots))
+            .unwrap();
+    let keys = |v: &serde_json::Value| -> Vec<String> {
+        v["properties"]
+            .as_object()
             .unwrap()
-            .iter()
-            .any(|f| f["properties"]["victim_id"] == id)
-    );
+            .keys()
+            .cloned()
+            .collect()
+    };
+    let exported = export["features"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|e| e["properties"]["id"] == id)
+        .unwrap();
+    assert_eq!(keys(&f), keys(exported), "live and exported GeoJSON differ");
+    assert_eq!(g["sarmap:frame"], export["sarmap:frame"]);
+    assert!(f["properties"]["name"].is_string() && f["properties"]["last_seen"].is_string());
     server.shutdown().await;
 }
 
@@ -544,6 +568,16 @@ async fn openapi_health_and_static_files() {
     assert_eq!((st, body.as_str()), (200, "hi crew"));
     let (st, _) = http(addr, "GET", "/api/v1/victims/12345", None).await;
     assert_eq!(st, 404);
+    // A malformed id gets the documented JSON error, not axum's plain text.
+    let (st, body) = http(addr, "GET", "/api/v1/victims/abc", None).await;
+    assert_eq!(st, 400, "{body}");
+    let e: serde_json::Value = serde_json::from_str(&body).unwrap();
+    assert!(e["error"].as_str().unwrap().contains("victim id"), "{body}");
+    // /healthz's body is documented.
+    let health = &doc["paths"]["/healthz"]["get"]["responses"]["200"]["content"]["application/json"]
+        ["schema"];
+    assert!(health.is_object(), "{}", doc["paths"]["/healthz"]);
+    assert!(doc["components"]["schemas"]["Health"]["properties"]["record_last_seq"].is_object());
     let (st, _) = http(addr, "GET", "/api/v1/terrain", None).await;
     assert_eq!(st, 404, "no markers, no terrain");
     server.shutdown().await;
