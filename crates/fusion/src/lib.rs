@@ -16,6 +16,7 @@ mod config;
 mod ingest;
 mod localize;
 mod locate;
+mod state;
 mod terrain_stage;
 mod victims;
 
@@ -40,6 +41,7 @@ pub use localize::{
     Estimate2, Method, Refusal, by_homography, by_homography_raised, by_pinhole, by_ray_cast,
     camera_from_homography, fuse, isometry, sphere_range,
 };
+pub use state::FusionState;
 
 /// Robots outside the configuration that get entries of their own: accepted as new robots
 /// (with `accept_unknown_robots`; more are refused as `too_many_robots`) or counted when
@@ -329,7 +331,7 @@ pub enum CrewActionKind {
 /// Longest crew note accepted, bytes.
 pub const MAX_NOTE_BYTES: usize = 2000;
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 struct CameraEntry {
     model: PinholeCamera,
     homography: Option<Homography>,
@@ -342,23 +344,24 @@ struct CameraEntry {
     height: u32,
 }
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 struct PoseSample {
     stamp_ns: i64,
     pose: Isometry3<f64>,
+    #[serde(with = "state::cov36")]
     cov: Option<[f64; 36]>,
     /// Ground height below the robot (pose z − measured height above ground), when measured.
     ground_below: Option<f64>,
 }
 
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
 struct FrameWindow {
     newest_stamp: i64,
     max_frame: u64,
     seen: BTreeSet<u64>,
 }
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 struct RobotEntry {
     kind: RobotKind,
     /// Detector noise (the robot's own, else the fleet default).
@@ -372,14 +375,14 @@ struct RobotEntry {
     frames: BTreeMap<(String, String), FrameWindow>,
 }
 
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
 struct Crew {
     status: VictimStatus,
     priority: Option<Priority>,
     note: Option<String>,
 }
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 struct VictimEntry {
     class_key: String,
     track: TrackId,

@@ -683,3 +683,89 @@ fn a_victim_lost_and_seen_again_keeps_its_id_and_crew_record() {
     );
     assert_eq!(f.victims().len(), 2);
 }
+
+/// CBOR bytes of a pipeline's state (what the server's snapshots hold).
+fn state_bytes(f: &Fusion) -> Vec<u8> {
+    let mut out = Vec::new();
+    ciborium::into_writer(&f.state(), &mut out).unwrap();
+    out
+}
+
+#[test]
+fn a_state_saved_and_restored_continues_exactly_as_the_uninterrupted_run() {
+    let s = Scenario {
+        balls: vec![([0.0, 0.0], 0.0), ([1.5, 1.5], 1.0)],
+        duration_s: 8.0,
+        drone_blind: Some((3.0, 4.5)),
+        ..Scenario::default()
+    };
+    let msgs = stream(&s);
+    let mut whole = Fusion::new(config()).unwrap();
+    let mut whole_events = Vec::new();
+    // Split points: early (tracks tentative, reordering buffers full), mid-blind spell, late.
+    let cuts = [msgs.len() / 10, msgs.len() / 2, msgs.len() * 9 / 10];
+    let mut restored: Vec<(usize, Fusion, Vec<Vec<FusionEvent>>)> = Vec::new();
+    for (i, (m, recv)) in msgs.iter().enumerate() {
+        if cuts.contains(&i) {
+            let bytes = state_bytes(&whole);
+            let state: sarmap_fusion::FusionState = ciborium::from_reader(&bytes[..]).unwrap();
+            let f = Fusion::restore(config(), state).unwrap();
+            // Decoding loses nothing: the restored state encodes to the very same bytes.
+            assert_eq!(
+                state_bytes(&f),
+                bytes,
+                "state at message {i} changed on restore"
+            );
+            restored.push((i, f, Vec::new()));
+        }
+        if i == msgs.len() / 2 + 5 {
+            let id = whole.victims()[0].id;
+            let a = CrewAction {
+                victim: id,
+                stamp_ns: m.stamp_ns(),
+                author: "medic".into(),
+                kind: CrewActionKind::SetPriority(Priority::Urgent),
+            };
+            whole.apply_crew_action(&a).unwrap();
+            for (_, f, _) in &mut restored {
+                f.apply_crew_action(&a).unwrap();
+            }
+        }
+        let _ = whole.ingest(m, *recv);
+        whole_events.push(whole.advance(m.stamp_ns()));
+        for (_, f, ev) in &mut restored {
+            let _ = f.ingest(m, *recv);
+            ev.push(f.advance(m.stamp_ns()));
+        }
+    }
+    let tail = whole.flush();
+    assert!(whole.victims().len() >= 2, "{:?}", whole.victims());
+    assert_eq!(restored.len(), 3);
+    for (cut, mut f, ev) in restored {
+        assert_eq!(ev, whole_events[cut..], "events after a restore at {cut}");
+        assert_eq!(f.flush(), tail);
+        assert_eq!(f.victims(), whole.victims(), "restore at {cut}");
+        for v in whole.victims() {
+            assert_eq!(f.victim_history(v.id), whole.victim_history(v.id));
+        }
+        assert_eq!(f.robots(), whole.robots());
+        assert_eq!(f.counters(), whole.counters());
+        assert_eq!(f.tracker_counters(), whole.tracker_counters());
+        assert_eq!(state_bytes(&f), state_bytes(&whole), "restore at {cut}");
+    }
+}
+
+#[test]
+fn a_state_is_refused_under_another_tracker_configuration() {
+    let s = Scenario {
+        duration_s: 2.0,
+        ..Scenario::default()
+    };
+    let mut f = Fusion::new(config()).unwrap();
+    run(&mut f, &stream(&s));
+    let mut other = config();
+    other.tracker.reorder_window_s *= 2.0;
+    let e = Fusion::restore(other, f.state()).err().expect("refused");
+    assert!(e.to_string().contains("tracker"), "{e}");
+    assert!(Fusion::restore(config(), f.state()).is_ok());
+}

@@ -134,8 +134,8 @@ pub struct CellIndex {
     pub col: usize,
 }
 
-/// The fused elevation map.
-#[derive(Clone, Debug)]
+/// The fused elevation map (serialisable whole, for the base station's snapshots).
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ElevationGrid {
     config: GridConfig,
     sum_w: Vec<f64>,

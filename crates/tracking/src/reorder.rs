@@ -3,11 +3,13 @@
 use std::cmp::Ordering;
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 
+use serde::{Deserialize, Serialize};
+
 use crate::error::TrackingError;
 use crate::types::{Measurement, SourceId};
 
 /// f64 with a total order (times are validated finite before they get here).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 struct TimeKey(f64);
 
 impl Eq for TimeKey {}
@@ -37,7 +39,7 @@ pub struct Scan {
 
 /// What a source has delivered: its newest capture time and the most it has ever arrived out of
 /// order, so its watermark (`newest - disorder`) is a time it will not deliver anything before.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 struct SourceClock {
     newest: f64,
     disorder: f64,
@@ -119,7 +121,7 @@ fn near(a: &[f64; 4], b: &[f64; 4], margin: f64) -> bool {
 /// for it, or disorder it has not shown before) is still accepted and released with the next
 /// call: the tracker applies it to tracks that may already be a little ahead of it (out of
 /// sequence, counted) rather than lose it.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ReorderBuffer {
     window: f64,
     source_timeout: f64,

@@ -5,6 +5,7 @@ use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use nalgebra::Vector2;
 use pathfinding::kuhn_munkres::kuhn_munkres_min;
 use pathfinding::matrix::Matrix;
+use serde::{Deserialize, Serialize};
 
 use crate::error::TrackingError;
 use crate::kalman::{CvKalman, Ema, check_time, chi2_gate_2dof};
@@ -15,7 +16,7 @@ use crate::types::{
 };
 
 /// Hit/miss record of the last scans of one source for one track; newest in bit 0.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
 struct Window {
     bits: u128,
     len: u32,
@@ -37,7 +38,7 @@ impl Window {
     }
 }
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 struct TrackState {
     kf: CvKalman,
     ema: Ema,
@@ -107,7 +108,7 @@ impl TrackState {
 
 /// What ruling a track in or out for a scan needs, packed densely: with thousands of tracks,
 /// walking the map of full track states for every scan was dominated by cache misses.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
 struct Bound {
     id: TrackId,
     /// Filter time (s).
@@ -164,8 +165,9 @@ const FORBIDDEN: i64 = 1_000_000_000_000;
 const COAST_REFRESH_S: f64 = 0.05;
 
 /// Multi-target tracker on the ground plane. Feed it with [`Tracker::push`], drive it with
-/// [`Tracker::advance_to`], read it with [`Tracker::tracks`].
-#[derive(Debug, Clone)]
+/// [`Tracker::advance_to`], read it with [`Tracker::tracks`]. Serialisable whole (the base
+/// station's snapshots): a restored tracker continues exactly as the original would.
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Tracker {
     cfg: TrackerConfig,
     gate: f64,
