@@ -173,6 +173,66 @@ pub struct RecordStats {
     pub last_seq: i64,
 }
 
+/// A saved state of whatever the record's reader builds from it (the server: its fused map),
+/// as it stood after entry `seq`. The store keeps the bytes and never reads them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Snapshot {
+    /// Last record entry the state reflects: a restart replays only the entries after it.
+    pub seq: i64,
+    /// Latest instant of any entry up to `seq` (receive time, tick time, crew-action stamp):
+    /// the state is the map "as it stood at t" for every `t >= until_ns` up to the next entry.
+    pub until_ns: i64,
+    /// Format version of `bytes`, decided by the writer (a reader skips versions it does not
+    /// know).
+    pub format: i64,
+    /// When it was written, ns since the Unix epoch.
+    pub created_ns: i64,
+    /// The encoded state.
+    pub bytes: Vec<u8>,
+}
+
+/// A snapshot's place and size, without its bytes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SnapshotInfo {
+    /// See [`Snapshot::seq`].
+    pub seq: i64,
+    /// See [`Snapshot::until_ns`].
+    pub until_ns: i64,
+    /// See [`Snapshot::format`].
+    pub format: i64,
+    /// See [`Snapshot::created_ns`].
+    pub created_ns: i64,
+    /// Bytes of the encoded state.
+    pub len: usize,
+}
+
+/// Which snapshots (by `seq`, ascending) to delete so at most `keep` remain: never the newest
+/// (a restart starts from it), and each time the one whose removal leaves the smallest gap
+/// between its neighbours (the first gap from 0), so the survivors stay spread over the whole
+/// record and a timeline query anywhere replays at most about `record / keep` entries.
+pub fn thin(seqs: &[i64], keep: usize) -> Vec<i64> {
+    let mut left: Vec<i64> = seqs.to_vec();
+    left.sort_unstable();
+    left.dedup();
+    let mut gone = Vec::new();
+    let keep = keep.max(1);
+    while left.len() > keep {
+        // Candidates exclude the newest; ties go to the older one.
+        let mut best = 0;
+        let mut best_gap = i64::MAX;
+        for i in 0..left.len() - 1 {
+            let before = if i == 0 { 0 } else { left[i - 1] };
+            let gap = left[i + 1] - before;
+            if gap < best_gap {
+                best_gap = gap;
+                best = i;
+            }
+        }
+        gone.push(left.remove(best));
+    }
+    gone
+}
+
 /// The mission record: one SQLite database file.
 pub struct Store {
     conn: Connection,
@@ -304,6 +364,18 @@ impl Store {
                 });
             }
         }
+        // Added beside the record without a schema bump: a build without snapshots ignores the
+        // table, and this one reads a file that has none (it replays the whole record).
+        conn.execute_batch(
+            "CREATE TABLE IF NOT EXISTS snapshot (
+                 seq        INTEGER PRIMARY KEY,
+                 until_ns   INTEGER NOT NULL,
+                 format     INTEGER NOT NULL,
+                 created_ns INTEGER NOT NULL,
+                 bytes      BLOB    NOT NULL
+             );",
+        )
+        .map_err(sql("create snapshot table", &path))?;
         Ok(Store {
             conn,
             path,
@@ -585,8 +657,17 @@ impl Store {
     ///
     /// Stops at the first unreadable row with [`StoreError::Corrupt`] (what came before it has
     /// been handed to `f`).
-    pub fn replay(&self, mut f: impl FnMut(Record)) -> Result<u64, StoreError> {
-        let mut after = 0;
+    pub fn replay(&self, f: impl FnMut(Record)) -> Result<u64, StoreError> {
+        self.replay_after(0, f)
+    }
+
+    /// Calls `f` on every record with `seq > after_seq`, in order (see [`Store::replay`]).
+    pub fn replay_after(
+        &self,
+        after_seq: i64,
+        mut f: impl FnMut(Record),
+    ) -> Result<u64, StoreError> {
+        let mut after = after_seq;
         let mut n = 0;
         loop {
             let (chunk, err) = self.read_chunk(after, REPLAY_CHUNK)?;
@@ -605,6 +686,86 @@ impl Store {
                 return Ok(n);
             }
         }
+    }
+
+    /// Stores a snapshot (replacing one at the same `seq`) and thins the table to at most
+    /// `keep` snapshots (see [`thin`]), in one transaction.
+    pub fn put_snapshot(&mut self, snap: &Snapshot, keep: usize) -> Result<(), StoreError> {
+        let path = self.path.clone();
+        let e = move |op: &'static str| {
+            let path = path.clone();
+            move |source| StoreError::Sqlite { op, path, source }
+        };
+        let tx = self.conn.transaction().map_err(e("begin snapshot"))?;
+        tx.execute(
+            "INSERT OR REPLACE INTO snapshot(seq, until_ns, format, created_ns, bytes)
+             VALUES (?1, ?2, ?3, ?4, ?5)",
+            params![
+                snap.seq,
+                snap.until_ns,
+                snap.format,
+                snap.created_ns,
+                snap.bytes
+            ],
+        )
+        .map_err(e("insert snapshot"))?;
+        let seqs: Vec<i64> = {
+            let mut stmt = tx
+                .prepare("SELECT seq FROM snapshot ORDER BY seq")
+                .map_err(e("prepare snapshot list"))?;
+            stmt.query_map([], |r| r.get(0))
+                .map_err(e("list snapshots"))?
+                .collect::<Result<_, _>>()
+                .map_err(e("list snapshots"))?
+        };
+        for gone in thin(&seqs, keep) {
+            tx.execute("DELETE FROM snapshot WHERE seq = ?1", [gone])
+                .map_err(e("delete snapshot"))?;
+        }
+        tx.commit().map_err(e("commit snapshot"))
+    }
+
+    /// The snapshots held, newest first (without their bytes).
+    pub fn snapshots(&self) -> Result<Vec<SnapshotInfo>, StoreError> {
+        let mut stmt = self
+            .conn
+            .prepare_cached(
+                "SELECT seq, until_ns, format, created_ns, length(bytes) FROM snapshot
+                 ORDER BY seq DESC",
+            )
+            .map_err(self.err("prepare snapshot list"))?;
+        stmt.query_map([], |r| {
+            Ok(SnapshotInfo {
+                seq: r.get(0)?,
+                until_ns: r.get(1)?,
+                format: r.get(2)?,
+                created_ns: r.get(3)?,
+                len: r.get::<_, i64>(4)?.try_into().unwrap_or(0),
+            })
+        })
+        .map_err(self.err("list snapshots"))?
+        .collect::<Result<_, _>>()
+        .map_err(self.err("list snapshots"))
+    }
+
+    /// The snapshot taken at `seq`, if held.
+    pub fn snapshot(&self, seq: i64) -> Result<Option<Snapshot>, StoreError> {
+        self.conn
+            .query_row(
+                "SELECT seq, until_ns, format, created_ns, bytes FROM snapshot WHERE seq = ?1",
+                [seq],
+                |r| {
+                    Ok(Snapshot {
+                        seq: r.get(0)?,
+                        until_ns: r.get(1)?,
+                        format: r.get(2)?,
+                        created_ns: r.get(3)?,
+                        bytes: r.get(4)?,
+                    })
+                },
+            )
+            .optional()
+            .map_err(self.err("read snapshot"))
     }
 
     /// Counts of the record's entries.
