@@ -139,6 +139,15 @@ pub struct StoreConfig {
     pub durability: sarmap_store::Durability,
     /// Most entries committed in one transaction.
     pub batch_max: usize,
+    /// A snapshot of the fused map is written once this many record entries were committed
+    /// since the last one (0: not by count).
+    pub snapshot_every_entries: u64,
+    /// A snapshot is also written when this many seconds passed since the last one and
+    /// anything was committed since (0: not by time).
+    pub snapshot_every_s: u64,
+    /// Snapshots kept in the database (at least 1): older ones are thinned so the kept ones
+    /// stay spread over the whole record.
+    pub snapshots_kept: usize,
 }
 
 impl Default for StoreConfig {
@@ -147,6 +156,9 @@ impl Default for StoreConfig {
             path: PathBuf::from("var/sarmap.db"),
             durability: sarmap_store::Durability::Normal,
             batch_max: 2048,
+            snapshot_every_entries: 50_000,
+            snapshot_every_s: 600,
+            snapshots_kept: 32,
         }
     }
 }
@@ -380,6 +392,13 @@ impl ServerConfig {
                 key: "store.batch_max",
                 value: "0".into(),
                 reason: "must be at least 1",
+            });
+        }
+        if self.store.snapshots_kept == 0 {
+            return Err(ConfigError::Invalid {
+                key: "store.snapshots_kept",
+                value: "0".into(),
+                reason: "must be at least 1 (set snapshot_every_entries and snapshot_every_s to 0 to write none)",
             });
         }
         if self.ingest.tick_ms == 0 {

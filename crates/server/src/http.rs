@@ -362,12 +362,13 @@ pub(crate) struct TimelineQuery {
     at: Option<i64>,
 }
 
-#[utoipa::path(get, path = "/api/v1/timeline", tag = "map", params(TimelineQuery), responses((status = 200, description = "Without `at`: `{start_ns, end_ns}` of the mission record. With `at`: `{at_ns, victims: VictimsSnapshot, robots: RobotsSnapshot}`, the map rebuilt from the record as it stood then (cost grows with the record)", body = Object)))]
+#[utoipa::path(get, path = "/api/v1/timeline", tag = "map", params(TimelineQuery), responses((status = 200, description = "Without `at`: `{start_ns, end_ns}` of the mission record. With `at`: `{at_ns, victims: VictimsSnapshot, robots: RobotsSnapshot}`, the map rebuilt from the record as it stood then (from the nearest snapshot at or before `at`: cost is the replay of the entries after it)", body = Object)))]
 pub(crate) async fn timeline(
     State(s): State<AppState>,
     Query(q): Query<TimelineQuery>,
 ) -> Result<Json<serde_json::Value>, ApiError> {
     let cfg = s.cfg.clone();
+    let shared = s.clone();
     // Replaying the record is CPU and disk work: keep it off the async workers.
     let result = tokio::task::spawn_blocking(move || -> Result<serde_json::Value, String> {
         match q.at {
@@ -384,7 +385,9 @@ pub(crate) async fn timeline(
                 Ok(serde_json::json!({ "start_ns": start_ns.unwrap_or(end_ns), "end_ns": end_ns }))
             }
             Some(at) => {
-                let f = crate::rebuild_from_record(&cfg, Some(at)).map_err(|e| e.to_string())?;
+                // From the nearest snapshot at or before `at`: the cost is the replay after it.
+                let (f, _) = crate::rebuild_with(&cfg, Some(at), &shared.metrics)
+                    .map_err(|e| e.to_string())?;
                 let metrics = crate::metrics::Metrics::default();
                 Ok(serde_json::json!({
                     "at_ns": at,

@@ -18,6 +18,7 @@ mod geojson;
 mod http;
 mod metrics;
 mod openapi;
+mod snapshot;
 
 pub use auth::{
     AUTHOR_MAX_BYTES, Auth, AuthConfig, AuthConfigError, AuthError, COOKIE, NOTE_MAX_BYTES,
@@ -36,6 +37,7 @@ pub use http::{
 };
 pub use metrics::{Histogram, MAX_UNCONFIGURED_LABELS, Metrics, OTHER_ROBOTS, render_fusion};
 pub use openapi::document;
+pub use snapshot::SNAPSHOT_FORMAT;
 
 use sarmap_bus::{QueueStats, RawSample};
 use sarmap_fusion::{CrewAction, Fusion, FusionError};
@@ -85,6 +87,10 @@ pub enum ServerError {
     /// Crew access could not be set up (the operator token file).
     #[error(transparent)]
     Auth(#[from] auth::AuthError),
+    /// Snapshots of the map could not be set up (never a reason to serve a wrong map: a
+    /// snapshot that cannot be used is passed over, see [`SNAPSHOT_FORMAT`]).
+    #[error("snapshots: {0}")]
+    Snapshot(String),
 }
 
 /// Why a crew action was refused (mapped to HTTP status codes by [`http`]).
@@ -292,6 +298,7 @@ struct Core {
     store: Store,
     shared: Arc<Shared>,
     rejects: RejectLog,
+    snap: snapshot::Policy,
 }
 
 /// Robot id claimed by a key that may not parse (for counting hostile traffic).
@@ -474,6 +481,7 @@ impl Core {
             .observe_ns(t0.elapsed().as_nanos() as i64);
         match result {
             Ok(seqs) => {
+                self.snap.committed(entries);
                 let mut st = self.shared.record.lock().unwrap_or_else(|p| p.into_inner());
                 for e in entries {
                     match e {
@@ -499,6 +507,22 @@ impl Core {
                 false
             }
         }
+    }
+
+    /// Hands a copy of the map to the snapshot writer when one is due. Call after a commit and
+    /// its apply: the copy is then the map after the record's last entry.
+    fn maybe_snapshot(&mut self) {
+        if !self.snap.due() {
+            return;
+        }
+        let t0 = Instant::now();
+        let seq = self.shared.record_stats().last_seq;
+        let state = self.shared.fusion().state();
+        self.shared
+            .metrics
+            .snapshot_capture
+            .observe_ns(t0.elapsed().as_nanos() as i64);
+        self.snap.hand_over(seq, state);
     }
 
     fn process_tick(&mut self, now_ns: i64) {
@@ -569,62 +593,108 @@ pub fn replay_record(
     store: &Store,
     fusion: &mut Fusion,
     until_ns: Option<i64>,
-    mut on_accept: impl FnMut(&str, &'static str),
+    on_accept: impl FnMut(&str, &'static str),
 ) -> Result<u64, ServerError> {
+    Ok(replay_from(store, fusion, 0, until_ns, on_accept, |_, _, _| {})?.0)
+}
+
+/// [`replay_record`] of the entries after `after_seq` only (`fusion` holds the map up to it);
+/// `after_entry(fusion, seq, until)` runs after each entry is applied, with the latest entry
+/// time so far. Returns the entries read and that latest time (`i64::MIN` for none).
+fn replay_from(
+    store: &Store,
+    fusion: &mut Fusion,
+    after_seq: i64,
+    until_ns: Option<i64>,
+    mut on_accept: impl FnMut(&str, &'static str),
+    mut after_entry: impl FnMut(&Fusion, i64, i64),
+) -> Result<(u64, i64), ServerError> {
     let mut problems = 0u64;
+    let mut latest = i64::MIN;
     let after = |t: i64| until_ns.is_some_and(|u| t > u);
     let mission = fusion.config().mission.clone();
-    let n = store.replay(|rec| match rec.entry {
-        Entry::Observation(o) if after(o.recv_ns) => {}
-        Entry::Observation(o) => match decode_for_mission(&mission, &o.key, &o.payload, o.encoding)
-        {
-            Ok(msg) => {
-                if let Ok(outcome) = fusion.ingest(&msg, o.recv_ns) {
-                    on_accept(msg.robot(), outcome.kind);
-                }
-            }
-            Err((_, _, detail)) => {
-                problems += 1;
-                tracing::warn!(
-                    seq = rec.seq,
-                    "recorded observation refused on replay: {detail}"
-                );
-            }
-        },
-        Entry::CrewAction { json, .. } => {
-            match serde_json::from_str::<CrewAction>(&json).map_err(|e| e.to_string()) {
-                Ok(a) if after(a.stamp_ns) => {}
-                Ok(a) => {
-                    if let Err(e) = fusion.apply_crew_action(&a) {
-                        tracing::debug!(seq = rec.seq, "recorded crew action refused again: {e}");
+    let n = store.replay_after(after_seq, |rec| {
+        if let Some(t) = snapshot::entry_time(&rec.entry) {
+            latest = latest.max(t);
+        }
+        match rec.entry {
+            Entry::Observation(o) if after(o.recv_ns) => {}
+            Entry::Observation(o) => {
+                match decode_for_mission(&mission, &o.key, &o.payload, o.encoding) {
+                    Ok(msg) => {
+                        if let Ok(outcome) = fusion.ingest(&msg, o.recv_ns) {
+                            on_accept(msg.robot(), outcome.kind);
+                        }
+                    }
+                    Err((_, _, detail)) => {
+                        problems += 1;
+                        tracing::warn!(
+                            seq = rec.seq,
+                            "recorded observation refused on replay: {detail}"
+                        );
                     }
                 }
-                Err(e) => {
-                    problems += 1;
-                    tracing::warn!(seq = rec.seq, "recorded crew action unreadable: {e}");
+            }
+            Entry::CrewAction { json, .. } => {
+                match serde_json::from_str::<CrewAction>(&json).map_err(|e| e.to_string()) {
+                    Ok(a) if after(a.stamp_ns) => {}
+                    Ok(a) => {
+                        if let Err(e) = fusion.apply_crew_action(&a) {
+                            tracing::debug!(
+                                seq = rec.seq,
+                                "recorded crew action refused again: {e}"
+                            );
+                        }
+                    }
+                    Err(e) => {
+                        problems += 1;
+                        tracing::warn!(seq = rec.seq, "recorded crew action unreadable: {e}");
+                    }
                 }
             }
+            Entry::Tick { now_ns } if after(now_ns) => {}
+            Entry::Tick { now_ns } => {
+                fusion.advance(now_ns);
+            }
         }
-        Entry::Tick { now_ns } if after(now_ns) => {}
-        Entry::Tick { now_ns } => {
-            fusion.advance(now_ns);
-        }
+        after_entry(fusion, rec.seq, latest);
     })?;
     if problems > 0 {
         tracing::warn!(problems, "replay skipped unreadable entries");
     }
-    Ok(n)
+    Ok((n, latest))
 }
 
 /// A fresh pipeline with the map rebuilt from the record at `cfg.store.path` up to `until_ns`
 /// (all of it with `None`), accepting exactly what the live server accepted (see [`pipeline`]):
 /// the timeline and `sarmap export` show no robot the live map refused. `cfg` must be the
-/// configuration the server ran with; a record of another mission is refused.
+/// configuration the server ran with; a record of another mission is refused. Starts from the
+/// newest usable snapshot taken at or before `until_ns` (see [`SNAPSHOT_FORMAT`]), so the cost
+/// is the replay of the entries after it, not of the whole record.
 pub fn rebuild_from_record(
     cfg: &ServerConfig,
     until_ns: Option<i64>,
 ) -> Result<Fusion, ServerError> {
-    let mut fusion = pipeline(cfg)?;
+    Ok(rebuild_with(cfg, until_ns, &Metrics::default())?.0)
+}
+
+/// What [`rebuild_from_record`] replayed: entries after the snapshot, and that snapshot's
+/// position (`None`: the whole record).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Rebuilt {
+    /// Entries read from the record.
+    pub replayed: u64,
+    /// Position of the snapshot it started from.
+    pub from_snapshot: Option<i64>,
+}
+
+/// [`rebuild_from_record`], counting passed-over snapshots in `metrics` and saying where it
+/// started from.
+pub fn rebuild_with(
+    cfg: &ServerConfig,
+    until_ns: Option<i64>,
+    metrics: &Metrics,
+) -> Result<(Fusion, Rebuilt), ServerError> {
     let store = Store::open(&cfg.store.path, cfg.store.durability)?;
     // Read-only here (no `ensure_mission`): exporting must not bind an empty file to a mission.
     if let Some(found) = store.meta("mission")?
@@ -637,8 +707,25 @@ pub fn rebuild_from_record(
         }
         .into());
     }
-    replay_record(&store, &mut fusion, until_ns, |_, _| {})?;
-    Ok(fusion)
+    let (mut fusion, from) = match snapshot::restore_newest(&store, cfg, until_ns, metrics)? {
+        Some(r) => (r.fusion, Some(r.seq)),
+        None => (pipeline(cfg)?, None),
+    };
+    let (n, _) = replay_from(
+        &store,
+        &mut fusion,
+        from.unwrap_or(0),
+        until_ns,
+        |_, _| {},
+        |_, _, _| {},
+    )?;
+    Ok((
+        fusion,
+        Rebuilt {
+            replayed: n,
+            from_snapshot: from,
+        },
+    ))
 }
 
 /// The configuration the server runs with: `cfg` plus the robots the built-in demo publishes
@@ -717,17 +804,67 @@ impl Server {
             store.ensure_mission(&mission)?;
             // The server is the one long-lived writer: keep WAL checkpoints out of its commits.
             store.checkpoint_in_background(Duration::from_millis(250))?;
-            let mut fusion = pipeline(&pcfg)?;
             let metrics = Metrics::default();
             let eff = effective_config(&pcfg)?;
             metrics.set_configured(eff.robots.iter().map(|r| r.id.as_str()));
             let t0 = Instant::now();
-            let n = replay_record(&store, &mut fusion, None, |robot, kind| {
-                metrics.accept(robot, kind)
-            })?;
+            let (mut fusion, from, until) =
+                match snapshot::restore_newest(&store, &pcfg, None, &metrics)? {
+                    Some(r) => {
+                        // The counts of what the snapshot covers, as the replay of those entries
+                        // would have made them (fusion counts accepted messages the same way).
+                        for (robot, c) in &r.fusion.counters().robots {
+                            for (kind, n) in &c.accepted {
+                                metrics.accept_n(robot, kind, *n);
+                            }
+                        }
+                        (r.fusion, r.seq, r.until_ns)
+                    }
+                    None => (pipeline(&pcfg)?, 0, i64::MIN),
+                };
+            let restore_ms = t0.elapsed().as_millis() as u64;
+            // A long replay (a record from before snapshots, or written with them off) leaves
+            // snapshots on its way, so the next start and the timeline need not repeat it.
+            let every = if snapshot::Policy::enabled(&pcfg) {
+                pcfg.store.snapshot_every_entries
+            } else {
+                0
+            };
+            let mut writer = match every {
+                0 => None,
+                _ => Some(Store::open(&store_cfg.path, store_cfg.durability)?),
+            };
+            let mut since = 0u64;
+            let (n, latest) = replay_from(
+                &store,
+                &mut fusion,
+                from,
+                None,
+                |robot, kind| metrics.accept(robot, kind),
+                |f, seq, latest| {
+                    since += 1;
+                    if let Some(w) = writer.as_mut()
+                        && since >= every
+                    {
+                        since = 0;
+                        match snapshot::write_now(w, &pcfg, seq, until.max(latest), f) {
+                            Ok(_) => {
+                                metrics.snapshots_written.fetch_add(1, Ordering::Relaxed);
+                            }
+                            Err(e) => {
+                                metrics.snapshot_errors.fetch_add(1, Ordering::Relaxed);
+                                tracing::warn!("snapshot during the start's replay: {e}");
+                            }
+                        }
+                    }
+                },
+            )?;
+            let until = until.max(latest);
             let stats = store.stats()?;
             tracing::info!(
                 entries = n,
+                from_snapshot = from,
+                restore_ms,
                 observations = stats.observations,
                 crew_actions = stats.crew_actions,
                 ms = t0.elapsed().as_millis() as u64,
@@ -735,12 +872,15 @@ impl Server {
                 "mission record replayed from {}",
                 store_cfg.path.display()
             );
-            Ok((store, fusion, metrics, n, stats))
+            Ok((store, fusion, metrics, n, stats, (from, until, since)))
         })
         .await
         .map_err(|e| ServerError::Demo(format!("replay task: {e}")))??;
-        let (store, fusion, metrics, replayed, stats) = opened;
+        let (store, fusion, metrics, replayed, stats, (from, until, since)) = opened;
         metrics.replayed.store(replayed, Ordering::Relaxed);
+        metrics
+            .restored_seq
+            .store(u64::try_from(from).unwrap_or(0), Ordering::Relaxed);
 
         let (cmd_tx, cmd_rx) = mpsc::channel(64);
         let (live_tx, _) = broadcast::channel(256);
@@ -792,6 +932,11 @@ impl Server {
 
         let (shutdown, shutdown_rx) = watch::channel(false);
         let (dirty_tx, dirty_rx) = watch::channel(0u64);
+        let writer = if snapshot::Policy::enabled(&cfg) {
+            Some(snapshot::Writer::start(&cfg, shared.clone())?)
+        } else {
+            None
+        };
         let core = Core {
             store,
             shared: shared.clone(),
@@ -799,6 +944,7 @@ impl Server {
                 interval: Duration::from_secs(cfg.ingest.reject_log_interval_s),
                 last: HashMap::new(),
             },
+            snap: snapshot::Policy::new(&cfg, until, since, writer),
         };
         let mut tasks = Vec::new();
         // One decoded batch waits at most: a longer hand-over queue only adds latency.
@@ -971,7 +1117,12 @@ async fn sequencer(
             _ = stopped(&mut shutdown) => return,
             Some(cmd) = cmds.recv() => {
                 let Command::Crew { action, reply } = cmd;
-                let Some((c, r)) = blocking(core, move |c| c.process_crew(action)).await else { return };
+                let Some((c, r)) = blocking(core, move |c| {
+                    let r = c.process_crew(action);
+                    c.maybe_snapshot();
+                    r
+                })
+                .await else { return };
                 core = c;
                 let _ = reply.send(r);
                 generation += 1;
@@ -983,7 +1134,11 @@ async fn sequencer(
                     batch.append(more);
                 }
                 let now = sarmap_bus::now_ns();
-                let Some((c, ())) = blocking(core, move |c| c.process_decoded(batch, now)).await else { return };
+                let Some((c, ())) = blocking(core, move |c| {
+                    c.process_decoded(batch, now);
+                    c.maybe_snapshot();
+                })
+                .await else { return };
                 core = c;
                 last_advance = Instant::now();
                 generation += 1;
@@ -995,7 +1150,11 @@ async fn sequencer(
                 // (reordering window, track deletion).
                 if last_advance.elapsed() >= tick_every {
                     let now = sarmap_bus::now_ns();
-                    let Some((c, ())) = blocking(core, move |c| c.process_tick(now)).await else { return };
+                    let Some((c, ())) = blocking(core, move |c| {
+                        c.process_tick(now);
+                        c.maybe_snapshot();
+                    })
+                    .await else { return };
                     core = c;
                     last_advance = Instant::now();
                     generation += 1;

@@ -157,7 +157,30 @@ pub struct Metrics {
     pub fusion: Histogram,
     /// Batch sizes are not latencies, so they are a plain sum/count.
     pub batches: AtomicU64,
+    /// Snapshots of the map written.
+    pub snapshots_written: AtomicU64,
+    /// Snapshots that could not be written (the record is unaffected).
+    pub snapshot_errors: AtomicU64,
+    /// Size of the last snapshot written, bytes.
+    pub snapshot_bytes: AtomicU64,
+    /// Record position of the snapshot the start continued from (0: full replay).
+    pub restored_seq: AtomicU64,
+    /// Time the sequencer spends copying the map for a snapshot (ingest waits for this only).
+    pub snapshot_capture: Histogram,
+    /// Time to encode and store one snapshot (on the writer's own thread).
+    pub snapshot_write: Histogram,
+    snapshots_skipped: Mutex<BTreeMap<&'static str, u64>>,
 }
+
+/// Message kinds, for counts restored from a snapshot (the live counts use `Message::kind`).
+const KINDS: [&str; 6] = [
+    "camera",
+    "pose",
+    "detections",
+    "marker_drop",
+    "marker_sighting",
+    "marker_range",
+];
 
 fn esc(s: &str) -> String {
     s.replace('\\', "\\\\")
@@ -187,6 +210,34 @@ impl Metrics {
             return robot.to_owned();
         }
         OTHER_ROBOTS.to_owned()
+    }
+
+    /// Counts `n` accepted messages of a kind given by name (from a snapshot's counters);
+    /// a kind this build does not know is left out.
+    pub fn accept_n(&self, robot: &str, kind: &str, n: u64) {
+        let Some(kind) = KINDS.iter().find(|k| **k == kind) else {
+            return;
+        };
+        let robot = self.robot_label(robot);
+        if let Ok(mut m) = self.accepted.lock() {
+            *m.entry((robot, kind)).or_default() += n;
+        }
+    }
+
+    /// Counts a snapshot passed over at start or by the timeline, by reason.
+    pub fn snapshot_skipped(&self, reason: &'static str) {
+        if let Ok(mut m) = self.snapshots_skipped.lock() {
+            *m.entry(reason).or_default() += 1;
+        }
+    }
+
+    /// Snapshots passed over for one reason.
+    pub fn snapshots_skipped(&self, reason: &str) -> u64 {
+        self.snapshots_skipped
+            .lock()
+            .ok()
+            .and_then(|m| m.get(reason).copied())
+            .unwrap_or(0)
     }
 
     /// Counts an accepted message.
@@ -285,7 +336,36 @@ impl Metrics {
                 );
             }
         }
-        let counters: [(&str, &str, &AtomicU64); 8] = [
+        let _ = writeln!(
+            out,
+            "# HELP sarmap_snapshots_skipped_total Snapshots of the map passed over (at start or by the timeline), by reason.\n# TYPE sarmap_snapshots_skipped_total counter"
+        );
+        if let Ok(m) = self.snapshots_skipped.lock() {
+            for (reason, c) in m.iter() {
+                let _ = writeln!(out, "sarmap_snapshots_skipped_total{{reason=\"{reason}\"}} {c}");
+            }
+        }
+        let counters: [(&str, &str, &AtomicU64); 12] = [
+            (
+                "sarmap_snapshots_written_total",
+                "Snapshots of the map written.",
+                &self.snapshots_written,
+            ),
+            (
+                "sarmap_snapshot_errors_total",
+                "Snapshots that could not be written (the record is unaffected).",
+                &self.snapshot_errors,
+            ),
+            (
+                "sarmap_snapshot_bytes",
+                "Size of the last snapshot written, bytes.",
+                &self.snapshot_bytes,
+            ),
+            (
+                "sarmap_restored_snapshot_seq",
+                "Record position of the snapshot the start continued from (0: full replay).",
+                &self.restored_seq,
+            ),
             (
                 "sarmap_queue_received_total",
                 "Samples handed to the ingest queue by Zenoh.",
@@ -339,6 +419,16 @@ impl Metrics {
                 v.load(Ordering::Relaxed)
             );
         }
+        self.snapshot_capture.expose(
+            &mut out,
+            "sarmap_snapshot_capture_seconds",
+            "Time ingest waited while the map was copied for a snapshot.",
+        );
+        self.snapshot_write.expose(
+            &mut out,
+            "sarmap_snapshot_write_seconds",
+            "Time to encode and store one snapshot (off the ingest path).",
+        );
         self.store_commit.expose(
             &mut out,
             "sarmap_store_commit_seconds",
