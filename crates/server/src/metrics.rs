@@ -342,7 +342,10 @@ impl Metrics {
         );
         if let Ok(m) = self.snapshots_skipped.lock() {
             for (reason, c) in m.iter() {
-                let _ = writeln!(out, "sarmap_snapshots_skipped_total{{reason=\"{reason}\"}} {c}");
+                let _ = writeln!(
+                    out,
+                    "sarmap_snapshots_skipped_total{{reason=\"{reason}\"}} {c}"
+                );
             }
         }
         let counters: [(&str, &str, &AtomicU64); 12] = [

@@ -85,7 +85,11 @@ pub(crate) fn restore_newest(
 ) -> Result<Option<Restored>, ServerError> {
     let skip = |seq: i64, reason: &'static str, detail: &dyn std::fmt::Display| {
         metrics.snapshot_skipped(reason);
-        tracing::warn!(seq, reason, "snapshot not used, trying an older one: {detail}");
+        tracing::warn!(
+            seq,
+            reason,
+            "snapshot not used, trying an older one: {detail}"
+        );
     };
     let list = match store.snapshots() {
         Ok(l) => l,
