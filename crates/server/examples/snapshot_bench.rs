@@ -40,7 +40,11 @@ fn build_record(cfg: &ServerConfig, sc: &sarmap_sim::Scenario, want: u64) -> u64
     if have >= want {
         return have;
     }
-    assert_eq!(have, 0, "a shorter record is in the way: remove {:?}", cfg.store.path);
+    assert_eq!(
+        have, 0,
+        "a shorter record is in the way: remove {:?}",
+        cfg.store.path
+    );
     let run = sc.generate(5).unwrap();
     let span = run.end_ns - run.start_ns + 1_000_000_000;
     let t0 = Instant::now();
@@ -90,14 +94,20 @@ fn build_record(cfg: &ServerConfig, sc: &sarmap_sim::Scenario, want: u64) -> u64
 async fn restart(cfg: &ServerConfig) -> (f64, u64) {
     let t0 = Instant::now();
     let server = Server::start(cfg.clone()).await.unwrap();
-    let mut s = tokio::net::TcpStream::connect(server.http_addr).await.unwrap();
+    let mut s = tokio::net::TcpStream::connect(server.http_addr)
+        .await
+        .unwrap();
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
     s.write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n")
         .await
         .unwrap();
     let mut buf = Vec::new();
     s.read_to_end(&mut buf).await.unwrap();
-    assert!(buf.starts_with(b"HTTP/1.1 200"), "{}", String::from_utf8_lossy(&buf));
+    assert!(
+        buf.starts_with(b"HTTP/1.1 200"),
+        "{}",
+        String::from_utf8_lossy(&buf)
+    );
     let ready = t0.elapsed().as_secs_f64();
     let replayed = server.shared.replayed;
     server.shutdown().await;
@@ -107,7 +117,10 @@ async fn restart(cfg: &ServerConfig) -> (f64, u64) {
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]
 async fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let want: u64 = args.get(1).and_then(|a| a.parse().ok()).unwrap_or(1_000_000);
+    let want: u64 = args
+        .get(1)
+        .and_then(|a| a.parse().ok())
+        .unwrap_or(1_000_000);
     let tmp = tempfile::tempdir().unwrap();
     let dir = args
         .get(2)
@@ -157,7 +170,9 @@ async fn main() {
         .len();
     if had == 0 {
         let (s, r) = restart(&off).await;
-        println!("restart without snapshots (full replay): {s:.2} s to HTTP-ready, {r} entries replayed");
+        println!(
+            "restart without snapshots (full replay): {s:.2} s to HTTP-ready, {r} entries replayed"
+        );
         let (s, r) = restart(&cfg).await;
         println!(
             "first start with snapshots on (full replay, writing one per {} entries): {s:.2} s, {r} entries replayed",
@@ -165,8 +180,7 @@ async fn main() {
         );
     }
     for _ in 0..2 {
-        cfg.zenoh =
-            sarmap_bus::BusConfig::loopback(sarmap_bus::free_loopback_port().unwrap(), &[]);
+        cfg.zenoh = sarmap_bus::BusConfig::loopback(sarmap_bus::free_loopback_port().unwrap(), &[]);
         let (s, r) = restart(&cfg).await;
         println!("restart from the newest snapshot: {s:.2} s to HTTP-ready, {r} entries replayed");
     }
@@ -206,13 +220,14 @@ async fn main() {
     );
 
     // (b) Timeline queries.
-    let first = store.read_after(0, 1).unwrap();
-    let start = match &first[0].entry {
+    let time = |r: &sarmap_store::Record| match &r.entry {
         Entry::Observation(o) => o.recv_ns,
         Entry::Tick { now_ns } => *now_ns,
         Entry::CrewAction { recv_ns, .. } => *recv_ns,
     };
-    let end = snaps.iter().map(|s| s.until_ns).max().unwrap_or(start);
+    let start = time(&store.read_after(0, 1).unwrap()[0]);
+    // The benchmark's own restarts appended ticks stamped now: the mission ends before them.
+    let end = time(&store.read_after(n as i64 - 1, 1).unwrap()[0]);
     for frac in [0.1, 0.5, 0.9, 1.0] {
         let at = start + ((end - start) as f64 * frac) as i64;
         let t0 = Instant::now();
@@ -220,7 +235,8 @@ async fn main() {
         let with = t0.elapsed();
         let t0 = Instant::now();
         let mut full = pipeline(&cfg).unwrap();
-        let replayed = sarmap_server::replay_record(&store, &mut full, Some(at), |_, _| {}).unwrap();
+        let replayed =
+            sarmap_server::replay_record(&store, &mut full, Some(at), |_, _| {}).unwrap();
         let without = t0.elapsed();
         assert_eq!(fs.victims(), full.victims(), "timeline at {frac}");
         println!(
