@@ -17,10 +17,12 @@ use zenoh::qos::CongestionControl;
 pub use zenoh;
 
 mod access;
+mod fair;
 pub use access::{
     AccessControlConfig, AccessPolicy, AuthConfig, DEFAULT_MAX_MESSAGE_BYTES, MIN_MESSAGE_BYTES,
     TlsConfig,
 };
+pub use fair::{FairLimits, FairQueue, ShedHook};
 
 /// Log directive both binaries add to their filter: Zenoh logs its whole configuration at debug
 /// level when a session opens, the user/password of `[zenoh.auth]` in clear among it.
@@ -369,6 +371,56 @@ pub async fn subscribe(
         })?;
     Ok(Subscription {
         rx,
+        stats,
+        _sub: sub,
+    })
+}
+
+/// A live subscription feeding a [`FairQueue`]; dropping it undeclares the subscriber.
+pub struct FairSubscription {
+    /// The queue Zenoh's callback fills.
+    pub queue: Arc<FairQueue>,
+    /// Queue counters (`dropped` counts every shed sample).
+    pub stats: Arc<QueueStats>,
+    _sub: zenoh::pubsub::Subscriber<()>,
+}
+
+impl Drop for FairSubscription {
+    fn drop(&mut self) {
+        self.queue.close();
+    }
+}
+
+/// Subscribes to `selector` into a [`FairQueue`] with `limits`: per robot and topic lanes, so
+/// overload sheds the oldest frames of the robots sending most (each shed sample is reported
+/// to `on_shed`). The callback never blocks Zenoh's threads.
+pub async fn subscribe_fair(
+    session: &zenoh::Session,
+    selector: &str,
+    limits: FairLimits,
+    on_shed: ShedHook,
+) -> Result<FairSubscription, BusError> {
+    let stats = Arc::new(QueueStats::default());
+    let queue = Arc::new(FairQueue::new(limits, stats.clone(), on_shed));
+    let q = queue.clone();
+    let sub = session
+        .declare_subscriber(selector)
+        .callback(move |sample| {
+            q.push(RawSample {
+                key: sample.key_expr().as_str().to_string(),
+                payload: sample.payload().to_bytes().into_owned(),
+                encoding: Encoding::from_mime(&sample.encoding().to_string()),
+                recv_ns: now_ns(),
+            });
+        })
+        .await
+        .map_err(|e| BusError::Zenoh {
+            op: "declare_subscriber",
+            key: selector.to_string(),
+            detail: e.to_string(),
+        })?;
+    Ok(FairSubscription {
+        queue,
         stats,
         _sub: sub,
     })

@@ -89,6 +89,8 @@ fn map() -> (VictimsSnapshot, RobotsSnapshot, EnuFrame) {
             rejected_by_reason: Default::default(),
             dropped: 0,
             dropped_by_reason: Default::default(),
+            shed: 0,
+            shed_by_reason: Default::default(),
             cameras: vec![],
         }],
     };

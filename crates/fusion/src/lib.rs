@@ -788,6 +788,9 @@ impl Fusion {
                         .get(id)
                         .map(|c| c.dropped.clone())
                         .unwrap_or_default(),
+                    // Shedding happens before fusion sees a message: the server fills these in.
+                    shed: 0,
+                    shed_by_reason: Default::default(),
                     cameras: r.cameras.keys().cloned().collect(),
                 }
             })

@@ -168,6 +168,12 @@ pub struct RobotState {
     /// Detections dropped, per reason label (docs/protocol.md says what each means).
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub dropped_by_reason: BTreeMap<String, u64>,
+    /// Messages the server's ingest queue shed under overload (never recorded).
+    #[serde(default)]
+    pub shed: u64,
+    /// Messages shed, per reason label (docs/protocol.md says what each means).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub shed_by_reason: BTreeMap<String, u64>,
     /// Cameras with a known model.
     pub cameras: Vec<String>,
 }

@@ -155,8 +155,15 @@ impl Default for StoreConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct IngestConfig {
-    /// Samples queued between Zenoh and the pipeline; beyond it samples are dropped and counted.
+    /// Samples queued between Zenoh and the pipeline over all robots; beyond it the longest
+    /// lane's oldest sample is shed and counted.
     pub queue_capacity: usize,
+    /// Samples queued per robot and topic (one lane); beyond it the lane's oldest is shed.
+    pub lane_capacity: usize,
+    /// Longest a detection frame waits in its lane while a newer one of the same robot waits
+    /// behind it, ms; older ones are shed as `superseded` (below the tracker's reordering window,
+    /// so what is admitted under overload still reaches the tracks in time).
+    pub max_wait_ms: u64,
     /// Accept robots not listed in `[[robots]]` (with kind `unknown`).
     pub accept_unknown_robots: bool,
     /// Pipeline tick period (advances time-driven logic: reordering window, track deletion), ms.
@@ -171,6 +178,8 @@ impl Default for IngestConfig {
     fn default() -> Self {
         IngestConfig {
             queue_capacity: 65_536,
+            lane_capacity: 256,
+            max_wait_ms: 50,
             accept_unknown_robots: false,
             tick_ms: 100,
             publish_interval_ms: 200,
@@ -373,6 +382,21 @@ impl ServerConfig {
                 key: "ingest.queue_capacity",
                 value: "0".into(),
                 reason: "must be at least 1",
+            });
+        }
+        if self.ingest.lane_capacity == 0 {
+            return Err(ConfigError::Invalid {
+                key: "ingest.lane_capacity",
+                value: "0".into(),
+                reason: "must be at least 1",
+            });
+        }
+        if self.ingest.max_wait_ms as f64 >= self.fusion.tracker.reorder_window_s * 1e3 {
+            return Err(ConfigError::Invalid {
+                key: "ingest.max_wait_ms",
+                value: self.ingest.max_wait_ms.to_string(),
+                reason: "must be below fusion.tracker.reorder_window_s: a frame admitted after \
+                         waiting that long would reach the tracker late",
             });
         }
         if self.store.batch_max == 0 {

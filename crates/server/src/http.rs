@@ -120,7 +120,7 @@ impl From<ActionError> for ApiError {
                     e.to_string(),
                 );
             }
-            ActionError::Store(_) => StatusCode::INTERNAL_SERVER_ERROR,
+            ActionError::Store(_) => StatusCode::SERVICE_UNAVAILABLE,
             ActionError::Closed => StatusCode::SERVICE_UNAVAILABLE,
         };
         ApiError::new(status, e.to_string())
@@ -511,12 +511,24 @@ impl Drop for ClientGuard {
     }
 }
 
-#[utoipa::path(get, path = "/healthz", tag = "operations", responses((status = 200, description = "Alive")))]
+#[utoipa::path(get, path = "/healthz", tag = "operations", responses((status = 200, description = "Alive"), (status = 503, description = "Alive but the mission record cannot be written (read-only until it can; `record_error` says why)")))]
 pub(crate) async fn healthz(State(s): State<AppState>) -> impl IntoResponse {
     let st = s.record_stats();
-    Json(
-        serde_json::json!({"status": "ok", "mission": s.cfg.mission, "record_last_seq": st.last_seq}),
-    )
+    // A record that cannot be written is a degraded service (reads only): 503, with the cause.
+    match s.record_error() {
+        None => (
+            StatusCode::OK,
+            Json(
+                serde_json::json!({"status": "ok", "mission": s.cfg.mission, "record_last_seq": st.last_seq}),
+            ),
+        ),
+        Some(e) => (
+            StatusCode::SERVICE_UNAVAILABLE,
+            Json(
+                serde_json::json!({"status": "read_only", "mission": s.cfg.mission, "record_last_seq": st.last_seq, "record_error": e}),
+            ),
+        ),
+    }
 }
 
 #[utoipa::path(get, path = "/metrics", tag = "operations", responses((status = 200, description = "Prometheus text exposition", content_type = "text/plain")))]

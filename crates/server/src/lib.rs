@@ -135,6 +135,8 @@ pub struct Shared {
     pub live: broadcast::Sender<Arc<str>>,
     cmd: mpsc::Sender<Command>,
     record: Mutex<RecordStats>,
+    // The last append's failure, until an append succeeds: the service is read-only meanwhile.
+    record_error: Mutex<Option<String>>,
     queue: Mutex<Option<Arc<QueueStats>>>,
     /// Server start, ns since the Unix epoch.
     pub started_ns: i64,
@@ -153,6 +155,15 @@ impl Shared {
     /// Record counts as of the last commit.
     pub fn record_stats(&self) -> RecordStats {
         *self.record.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Why the mission record cannot be written now (disk full, read-only file), if it cannot:
+    /// nothing new is accepted until an append succeeds again; reads go on.
+    pub fn record_error(&self) -> Option<String> {
+        self.record_error
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .clone()
     }
 
     /// Current victim list.
@@ -220,6 +231,8 @@ pub(crate) fn snapshot_robots(cfg: &ServerConfig, metrics: &Metrics, f: &Fusion)
         // oversized, bad key): adding fusion's own again counted its refusals twice.
         r.rejected_by_reason = metrics.rejected_reasons(&r.robot);
         r.rejected = r.rejected_by_reason.values().sum();
+        r.shed_by_reason = metrics.shed_reasons(&r.robot);
+        r.shed = r.shed_by_reason.values().sum();
     }
     for rc in &cfg.robots {
         if !robots.iter().any(|r| r.robot == rc.id) {
@@ -236,6 +249,8 @@ pub(crate) fn snapshot_robots(cfg: &ServerConfig, metrics: &Metrics, f: &Fusion)
                 rejected_by_reason: metrics.rejected_reasons(&rc.id),
                 dropped: 0,
                 dropped_by_reason: Default::default(),
+                shed_by_reason: metrics.shed_reasons(&rc.id),
+                shed: metrics.shed_reasons(&rc.id).values().sum(),
                 cameras: rc.cameras.iter().map(|c| c.camera.clone()).collect(),
             });
         }
@@ -409,6 +424,23 @@ impl Core {
         self.rejects.note(&label, reason, detail);
     }
 
+    /// The time a batch advances the map to: `now_ns`, held back under overload to the batch's
+    /// oldest receive time plus half the slack between the tracker's reordering window and
+    /// `ingest.max_wait_ms`. Behind a backlog the wall clock runs ahead of what is admitted;
+    /// advancing to it would skip every admitted frame as late (the map stayed empty under
+    /// flood). Under normal load a batch is applied within milliseconds of its receipt and the
+    /// bound never binds. The tick is recorded with this time, so a replay does the same.
+    fn advance_time(&self, msgs: &[(sarmap_protocol::Message, i64)], now_ns: i64) -> i64 {
+        let Some(oldest) = msgs.iter().map(|(_, recv)| *recv).min() else {
+            return now_ns;
+        };
+        let cfg = &self.shared.cfg;
+        let window_ns = (cfg.fusion.tracker.reorder_window_s * 1e9) as i64;
+        let wait_ns = cfg.ingest.max_wait_ms as i64 * 1_000_000;
+        let slack = (window_ns - wait_ns).max(0) / 2;
+        now_ns.min(oldest.saturating_add(slack))
+    }
+
     /// Records, then applies one decoded batch followed by a tick at `now_ns`.
     fn process_decoded(&mut self, batch: Decoded, now_ns: i64) {
         let Decoded {
@@ -421,6 +453,7 @@ impl Core {
             self.reject(&robot, reason, &detail);
         }
         self.shared.metrics.decode.observe_ns(decode_ns);
+        let now_ns = self.advance_time(&msgs, now_ns);
         entries.push(Entry::Tick { now_ns });
         if !self.commit(&entries) {
             return;
@@ -464,7 +497,9 @@ impl Core {
         }
     }
 
-    /// Appends; on failure counts it and returns false (nothing is applied).
+    /// Appends; on failure counts it and returns false (nothing is applied). Every observation
+    /// of a failed batch is counted as rejected (`record_failed`) under its robot: it was never
+    /// acknowledged, and the robot's counts still add up to what it sent.
     fn commit(&mut self, entries: &[Entry]) -> bool {
         let t0 = Instant::now();
         let result = self.store.append(entries);
@@ -474,6 +509,15 @@ impl Core {
             .observe_ns(t0.elapsed().as_nanos() as i64);
         match result {
             Ok(seqs) => {
+                let recovered = self
+                    .shared
+                    .record_error
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .take();
+                if let Some(e) = recovered {
+                    tracing::info!("mission record writable again (it failed with: {e})");
+                }
                 let mut st = self.shared.record.lock().unwrap_or_else(|p| p.into_inner());
                 for e in entries {
                     match e {
@@ -492,10 +536,31 @@ impl Core {
                     .metrics
                     .store_errors
                     .fetch_add(1, Ordering::Relaxed);
-                tracing::error!(
-                    entries = entries.len(),
-                    "mission record append failed, batch not applied: {e}"
-                );
+                let text = e.to_string();
+                let first = {
+                    let mut last = self
+                        .shared
+                        .record_error
+                        .lock()
+                        .unwrap_or_else(|p| p.into_inner());
+                    let first = last.as_deref() != Some(text.as_str());
+                    *last = Some(text.clone());
+                    first
+                };
+                // Once per distinct error: a full disk fails every batch, and the log must not
+                // fill what is left of it. Every failure is counted (sarmap_store_errors_total).
+                if first {
+                    tracing::error!(
+                        entries = entries.len(),
+                        "mission record append failed, batch not applied; the service is \
+                         read-only until an append succeeds: {text}"
+                    );
+                }
+                for e in entries {
+                    if let Entry::Observation(o) = e {
+                        self.shared.metrics.reject(&o.robot, "record_failed");
+                    }
+                }
                 false
             }
         }
@@ -539,9 +604,12 @@ impl Core {
             json,
         };
         if !self.commit(&[entry]) {
-            return Err(ActionError::Store(
-                "append failed; see the server log".into(),
-            ));
+            return Err(ActionError::Store(format!(
+                "not writable, nothing changed: {}",
+                self.shared
+                    .record_error()
+                    .unwrap_or_else(|| "append failed; see the server log".into())
+            )));
         }
         self.shared
             .metrics
@@ -751,6 +819,7 @@ impl Server {
             live: live_tx,
             cmd: cmd_tx,
             record: Mutex::new(stats),
+            record_error: Mutex::new(None),
             queue: Mutex::new(None),
             started_ns: sarmap_bus::now_ns(),
             replayed,
@@ -771,10 +840,24 @@ impl Server {
                 "zenoh access control on: each robot publishes only under its own key space"
             );
         }
-        let sub = sarmap_bus::subscribe(
+        let sh = shared.clone();
+        let on_shed: sarmap_bus::ShedHook = Arc::new(move |robot: &str, reason: &'static str| {
+            let robot = if sarmap_protocol::is_valid_id(robot) {
+                robot
+            } else {
+                "_invalid"
+            };
+            sh.metrics.shed(robot, reason);
+        });
+        let sub = sarmap_bus::subscribe_fair(
             &session,
             &sarmap_protocol::mission_selector(&cfg.mission),
-            cfg.ingest.queue_capacity,
+            sarmap_bus::FairLimits {
+                capacity: cfg.ingest.queue_capacity,
+                lane_capacity: cfg.ingest.lane_capacity,
+                max_wait_ns: cfg.ingest.max_wait_ms as i64 * 1_000_000,
+            },
+            on_shed,
         )
         .await?;
         *shared.queue.lock().unwrap_or_else(|p| p.into_inner()) = Some(sub.stats.clone());
@@ -917,32 +1000,26 @@ async fn blocking<R: Send + 'static>(
     .ok()
 }
 
-/// Batches what the subscription queued and decodes it on the blocking pool, in arrival order,
-/// one batch ahead of the sequencer. The hand-over queue is short: when the sequencer lags, the
-/// decoder waits and the subscription's bounded queue takes the backlog (and counts its drops).
+/// Batches what the subscription queued (round-robin over robots, each robot's in arrival
+/// order) and decodes it on the blocking pool, one batch ahead of the sequencer. The hand-over
+/// queue is short: when the sequencer lags, the decoder waits and the subscription's fair queue
+/// takes the backlog, shedding (and counting) the oldest frames of the robots sending most.
 async fn decoder(
     admission: Admission,
     batch_max: usize,
-    mut sub: sarmap_bus::Subscription,
+    sub: sarmap_bus::FairSubscription,
     out: mpsc::Sender<Decoded>,
     mut shutdown: watch::Receiver<bool>,
 ) {
     loop {
-        let first = tokio::select! {
+        let batch = tokio::select! {
             biased;
             _ = stopped(&mut shutdown) => return,
-            s = sub.rx.recv() => match s {
-                Some(s) => s,
+            b = sub.queue.batch(batch_max) => match b {
+                Some(b) => b,
                 None => return,
             },
         };
-        let mut batch = vec![first];
-        while batch.len() < batch_max {
-            match sub.rx.try_recv() {
-                Ok(s) => batch.push(s),
-                Err(_) => break,
-            }
-        }
         let a = admission.clone();
         let Ok(decoded) = tokio::task::spawn_blocking(move || decode_batch(&a, batch)).await else {
             return;

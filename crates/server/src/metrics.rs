@@ -127,9 +127,10 @@ pub struct Metrics {
     labels: Mutex<RobotLabels>,
     accepted: Mutex<BTreeMap<(String, &'static str), u64>>,
     rejected: Mutex<BTreeMap<(String, String), u64>>,
+    shed: Mutex<BTreeMap<(String, &'static str), u64>>,
     /// Samples Zenoh handed to the ingest queue.
     pub queue_received: AtomicU64,
-    /// Samples dropped because the ingest queue was full.
+    /// Samples shed by the ingest queue (overload), all robots and reasons.
     pub queue_dropped: AtomicU64,
     /// Detections in accepted frames.
     pub detections: AtomicU64,
@@ -250,6 +251,46 @@ impl Metrics {
             .unwrap_or(0)
     }
 
+    /// Counts a message shed by the ingest queue under overload; the first of each robot and
+    /// reason is logged (the rest only counted: a flood must not flood the log too).
+    pub fn shed(&self, robot: &str, reason: &'static str) {
+        let label = self.robot_label(robot);
+        let first = match self.shed.lock() {
+            Ok(mut m) => {
+                let c = m.entry((label.clone(), reason)).or_default();
+                *c += 1;
+                *c == 1
+            }
+            Err(_) => false,
+        };
+        if first {
+            tracing::warn!(
+                robot = %label,
+                reason,
+                "ingest overloaded, shedding this robot's oldest frames (first one; all counted \
+                 in sarmap_messages_shed_total and /api/v1/robots)"
+            );
+        }
+    }
+
+    /// Messages of one robot shed by the ingest queue, per reason.
+    pub fn shed_reasons(&self, robot: &str) -> BTreeMap<String, u64> {
+        self.shed
+            .lock()
+            .map(|m| {
+                m.iter()
+                    .filter(|((r, _), _)| r == robot)
+                    .map(|((_, why), c)| ((*why).to_owned(), *c))
+                    .collect()
+            })
+            .unwrap_or_default()
+    }
+
+    /// Messages shed by the ingest queue, all robots and reasons.
+    pub fn shed_total(&self) -> u64 {
+        self.shed.lock().map(|m| m.values().sum()).unwrap_or(0)
+    }
+
     /// Total accepted messages.
     pub fn accepted_total(&self) -> u64 {
         self.accepted.lock().map(|m| m.values().sum()).unwrap_or(0)
@@ -285,6 +326,19 @@ impl Metrics {
                 );
             }
         }
+        let _ = writeln!(
+            out,
+            "# HELP sarmap_messages_shed_total Robot messages shed by the ingest queue under overload (never recorded), by robot and reason.\n# TYPE sarmap_messages_shed_total counter"
+        );
+        if let Ok(m) = self.shed.lock() {
+            for ((robot, reason), c) in m.iter() {
+                let _ = writeln!(
+                    out,
+                    "sarmap_messages_shed_total{{robot=\"{}\",reason=\"{reason}\"}} {c}",
+                    esc(robot)
+                );
+            }
+        }
         let counters: [(&str, &str, &AtomicU64); 8] = [
             (
                 "sarmap_queue_received_total",
@@ -293,7 +347,7 @@ impl Metrics {
             ),
             (
                 "sarmap_queue_dropped_total",
-                "Samples dropped because the ingest queue was full.",
+                "Samples shed by the ingest queue (sum of sarmap_messages_shed_total).",
                 &self.queue_dropped,
             ),
             (

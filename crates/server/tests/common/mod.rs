@@ -3,11 +3,12 @@
 #![allow(dead_code, clippy::unwrap_used)]
 
 use sarmap_bus::{BusConfig, Publisher};
-use sarmap_protocol::{Encoding, Message};
+use sarmap_protocol::{BBox, CameraInfo, Detection, DetectionFrame, Encoding, Message};
 use sarmap_server::{RobotConfig, RobotKind};
 use sarmap_server::{Server, ServerConfig};
 use sarmap_sim::{RealtimeOptions, publish_realtime};
 use sarmap_sim::{Scenario, SimRun};
+use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Duration;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
@@ -60,6 +61,14 @@ pub async fn start(cfg: ServerConfig) -> Server {
 /// each with its own server).
 static TOKENS: std::sync::Mutex<std::collections::BTreeMap<std::net::SocketAddr, String>> =
     std::sync::Mutex::new(std::collections::BTreeMap::new());
+
+/// Lets [`http`] authenticate to a server this process did not start (a child process).
+pub fn remember_token(addr: std::net::SocketAddr, token: &str) {
+    TOKENS
+        .lock()
+        .unwrap()
+        .insert(addr, token.trim().to_string());
+}
 
 /// The operator token of the server at `addr` (started with [`start`]).
 pub fn operator_token(addr: std::net::SocketAddr) -> String {
@@ -340,4 +349,95 @@ pub async fn live_socket_with(
             tokio_tungstenite::tungstenite::Error::Http(r) => r.status().as_u16(),
             other => panic!("websocket: {other}"),
         })
+}
+
+/// The CyberZoo ground camera (calibrated homography), moved `dx` metres east, for `robot`.
+pub fn fixed_camera(robot: &str, dx: f64) -> CameraInfo {
+    let mut sc = sarmap_sim::Scenario::builtin("cyberzoo-1.0").unwrap();
+    sc.duration_s = 1.0;
+    let run = sc.generate(1).unwrap();
+    let mut c = run
+        .messages
+        .iter()
+        .find_map(|(_, m)| match m {
+            Message::Camera(c) if c.ground_homography.is_some() => Some(c.clone()),
+            _ => None,
+        })
+        .unwrap();
+    c.robot = robot.into();
+    c.stamp_ns = sarmap_bus::now_ns();
+    if let Some(h) = c.ground_homography.as_mut() {
+        // Pre-multiplying by a translation moves the whole ground plane: x' = x + dx.
+        let last = h[2];
+        for (x, w) in h[0].iter_mut().zip(last) {
+            *x += dx * w;
+        }
+    }
+    c
+}
+
+/// Frame `n` of `robot`: three people standing in a row across the image, stamped `stamp_ns`.
+pub fn people_frame(robot: &str, cam: &CameraInfo, n: u64, stamp_ns: i64) -> Message {
+    let (w, h) = (cam.width as f64, cam.height as f64);
+    let detections = (0..3)
+        .map(|j| {
+            let cx = w * (0.2 + 0.3 * j as f64);
+            let bh = h * 0.25;
+            Detection {
+                class: "person".into(),
+                class_id: Some(0),
+                score: 0.9,
+                bbox: BBox {
+                    x_min: cx - bh * 0.15,
+                    y_min: h * 0.6 - bh,
+                    x_max: cx + bh * 0.15,
+                    y_max: h * 0.6,
+                },
+                obb: None,
+                keypoints: None,
+            }
+        })
+        .collect();
+    Message::Detections(DetectionFrame {
+        v: 1,
+        robot: robot.into(),
+        camera: cam.camera.clone(),
+        stamp_ns,
+        frame: n,
+        image_width: cam.width,
+        image_height: cam.height,
+        detections,
+    })
+}
+
+/// One robot's entry of `/api/v1/robots`.
+pub fn robot_entry<'a>(robots: &'a serde_json::Value, id: &str) -> &'a serde_json::Value {
+    robots["robots"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["robot"] == id)
+        .unwrap()
+}
+
+/// A counter of a robot entry (0 when absent).
+pub fn count(r: &serde_json::Value, field: &str) -> u64 {
+    r[field].as_u64().unwrap_or(0)
+}
+
+/// A per-reason map of a robot entry.
+pub fn reasons(r: &serde_json::Value, field: &str) -> BTreeMap<String, u64> {
+    serde_json::from_value(r[field].clone()).unwrap_or_default()
+}
+
+/// Fixed robots (no pose needed: the camera model places them) with these ids.
+pub fn fixed_robots(ids: &[&str]) -> Vec<RobotConfig> {
+    ids.iter()
+        .map(|id| RobotConfig {
+            id: (*id).into(),
+            kind: RobotKind::Fixed,
+            cameras: vec![],
+            noise: None,
+        })
+        .collect()
 }
