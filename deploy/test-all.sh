@@ -20,6 +20,9 @@ cargo fmt --all -- --check
 echo "==> cargo clippy"
 cargo clippy --workspace --all-targets --locked -- -D warnings
 echo "==> cargo test"
+# Includes the fault suite (about 30 s of the server's tests, no privileges needed):
+# crates/server/tests/{kill9,disk_full,clock_skew,overload}.rs, SIGKILL under load, a full disk
+# (RLIMIT_FSIZE), robot clock skew and overload; docs/server.md says what each checks.
 cargo test --workspace --locked
 # `cargo test` built target/debug/sarmap for the CLI's integration tests; the browser tests use
 # that binary (a separate `cargo build --bin sarmap` would resolve features differently and
