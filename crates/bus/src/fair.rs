@@ -7,8 +7,8 @@
 //! - `queue_full`: all lanes together hold `capacity` samples; the oldest of the longest lane
 //!   makes room (the robot sending most pays).
 //! - `superseded`: a detection frame waited longer than `max_wait` and a newer frame of the same
-//!   lane waits behind it. It would reach the tracker after its reordering window and be skipped
-//!   as late anyway; the newer one is worth more to the map. A lone frame is never shed for age.
+//!   lane waits behind it: under overload the newer one is worth more to the map than working
+//!   through a backlog. A lone frame is never shed for age, nor are poses, cameras or markers.
 //!
 //! Within a lane the order of arrival is kept (fusion's duplicate and restart rules rely on a
 //! robot's order); across lanes a batch takes one sample per lane per round.

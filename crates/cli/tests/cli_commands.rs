@@ -184,8 +184,8 @@ fn victims(addr: SocketAddr) -> Vec<serde_json::Value> {
         .unwrap_or_default()
 }
 
-/// Messages the server accepted or rejected, summed over robots, kinds and reasons (from
-/// /metrics): every message it received and decoded.
+/// Messages the server accepted, rejected or shed, summed over robots, kinds and reasons (from
+/// /metrics): every message it received (`sim --fast` floods it, so some may be shed).
 fn judged(addr: SocketAddr) -> u64 {
     http(addr, "/metrics")
         .map(|(_, body)| {
@@ -193,6 +193,7 @@ fn judged(addr: SocketAddr) -> u64 {
                 .filter(|l| {
                     l.starts_with("sarmap_messages_accepted_total{")
                         || l.starts_with("sarmap_messages_rejected_total{")
+                        || l.starts_with("sarmap_messages_shed_total{")
                 })
                 .filter_map(|l| l.rsplit(' ').next()?.parse::<u64>().ok())
                 .sum()

@@ -161,8 +161,8 @@ pub struct IngestConfig {
     /// Samples queued per robot and topic (one lane); beyond it the lane's oldest is shed.
     pub lane_capacity: usize,
     /// Longest a detection frame waits in its lane while a newer one of the same robot waits
-    /// behind it, ms; older ones are shed as `superseded` (below the tracker's reordering window,
-    /// so what is admitted under overload still reaches the tracks in time).
+    /// behind it, ms; older ones are shed as `superseded`: under overload the map is kept
+    /// current from each robot's newest frames instead of working through a backlog.
     pub max_wait_ms: u64,
     /// Accept robots not listed in `[[robots]]` (with kind `unknown`).
     pub accept_unknown_robots: bool,
@@ -179,7 +179,7 @@ impl Default for IngestConfig {
         IngestConfig {
             queue_capacity: 65_536,
             lane_capacity: 256,
-            max_wait_ms: 50,
+            max_wait_ms: 250,
             accept_unknown_robots: false,
             tick_ms: 100,
             publish_interval_ms: 200,
@@ -389,14 +389,6 @@ impl ServerConfig {
                 key: "ingest.lane_capacity",
                 value: "0".into(),
                 reason: "must be at least 1",
-            });
-        }
-        if self.ingest.max_wait_ms as f64 >= self.fusion.tracker.reorder_window_s * 1e3 {
-            return Err(ConfigError::Invalid {
-                key: "ingest.max_wait_ms",
-                value: self.ingest.max_wait_ms.to_string(),
-                reason: "must be below fusion.tracker.reorder_window_s: a frame admitted after \
-                         waiting that long would reach the tracker late",
             });
         }
         if self.store.batch_max == 0 {

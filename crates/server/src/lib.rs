@@ -425,20 +425,20 @@ impl Core {
     }
 
     /// The time a batch advances the map to: `now_ns`, held back under overload to the batch's
-    /// oldest receive time plus half the slack between the tracker's reordering window and
-    /// `ingest.max_wait_ms`. Behind a backlog the wall clock runs ahead of what is admitted;
-    /// advancing to it would skip every admitted frame as late (the map stayed empty under
-    /// flood). Under normal load a batch is applied within milliseconds of its receipt and the
-    /// bound never binds. The tick is recorded with this time, so a replay does the same.
+    /// oldest receive time plus a quarter of the tracker's reordering window. Behind a backlog
+    /// the wall clock runs ahead of what is admitted; advancing to it skipped every admitted
+    /// frame as late (the map stayed empty under flood). Each batch takes a sample of every
+    /// waiting lane, so no frame waiting at one batch's start is behind the next batch's oldest:
+    /// held back this way, a frame is late only if it arrived three quarters of the window
+    /// after its capture, however long it queued. Under normal load a batch is applied within
+    /// milliseconds of its receipt and the bound never binds. The tick is recorded with this
+    /// time, so a replay makes the same calls.
     fn advance_time(&self, msgs: &[(sarmap_protocol::Message, i64)], now_ns: i64) -> i64 {
         let Some(oldest) = msgs.iter().map(|(_, recv)| *recv).min() else {
             return now_ns;
         };
-        let cfg = &self.shared.cfg;
-        let window_ns = (cfg.fusion.tracker.reorder_window_s * 1e9) as i64;
-        let wait_ns = cfg.ingest.max_wait_ms as i64 * 1_000_000;
-        let slack = (window_ns - wait_ns).max(0) / 2;
-        now_ns.min(oldest.saturating_add(slack))
+        let window_ns = (self.shared.cfg.fusion.tracker.reorder_window_s * 1e9) as i64;
+        now_ns.min(oldest.saturating_add(window_ns / 4))
     }
 
     /// Records, then applies one decoded batch followed by a tick at `now_ns`.
