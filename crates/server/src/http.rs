@@ -120,7 +120,7 @@ impl From<ActionError> for ApiError {
                     e.to_string(),
                 );
             }
-            ActionError::Store(_) => StatusCode::INTERNAL_SERVER_ERROR,
+            ActionError::Store(_) => StatusCode::SERVICE_UNAVAILABLE,
             ActionError::Closed => StatusCode::SERVICE_UNAVAILABLE,
         };
         ApiError::new(status, e.to_string())
@@ -544,22 +544,40 @@ impl Drop for ClientGuard {
 /// Body of `GET /healthz`.
 #[derive(Debug, Serialize, utoipa::ToSchema)]
 pub(crate) struct Health {
-    /// Always `ok` when the server answers.
+    /// `ok`, or `read_only` when the mission record cannot be written (reads only, 503).
     status: &'static str,
     /// The mission name.
     mission: String,
     /// Sequence number of the newest entry in the mission record (0 when empty).
     record_last_seq: i64,
+    /// Why the record cannot be written, when it cannot.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    record_error: Option<String>,
 }
 
-#[utoipa::path(get, path = "/healthz", tag = "operations", responses((status = 200, description = "Alive", body = Health)))]
-pub(crate) async fn healthz(State(s): State<AppState>) -> Json<Health> {
+#[utoipa::path(get, path = "/healthz", tag = "operations", responses((status = 200, description = "Alive", body = Health), (status = 503, description = "Alive but the mission record cannot be written (read-only until it can; `record_error` says why)", body = Health)))]
+pub(crate) async fn healthz(State(s): State<AppState>) -> impl IntoResponse {
     let st = s.record_stats();
-    Json(Health {
-        status: "ok",
-        mission: s.cfg.mission.clone(),
-        record_last_seq: st.last_seq,
-    })
+    // A record that cannot be written is a degraded service (reads only): 503, with the cause.
+    let record_error = s.record_error();
+    let status = if record_error.is_some() {
+        StatusCode::SERVICE_UNAVAILABLE
+    } else {
+        StatusCode::OK
+    };
+    (
+        status,
+        Json(Health {
+            status: if record_error.is_some() {
+                "read_only"
+            } else {
+                "ok"
+            },
+            mission: s.cfg.mission.clone(),
+            record_last_seq: st.last_seq,
+            record_error,
+        }),
+    )
 }
 
 #[utoipa::path(get, path = "/metrics", tag = "operations", responses((status = 200, description = "Prometheus text exposition", content_type = "text/plain")))]
