@@ -389,9 +389,10 @@ impl KnownSizeAltitude {
         self.stats.frames += 1;
         let Some(att) = camera_attitude(&self.camera_to_body, body_to_enu) else {
             self.stats.errors += 1;
-            self.note_error(format!(
-                "body orientation {body_to_enu:?} is not a unit quaternion"
-            ));
+            self.note_error(
+                "body_orientation",
+                format!("body orientation {body_to_enu:?} is not a unit quaternion"),
+            );
             return None;
         };
         let boxes = VehicleBox::all_in(df);
@@ -415,12 +416,12 @@ impl KnownSizeAltitude {
                 | AltitudeError::TiltUnidentified { .. }),
             ) => {
                 self.stats.refused += 1;
-                self.note_error(e.to_string());
+                self.note_error(e.reason(), e.to_string());
                 None
             }
             Err(e) => {
                 self.stats.errors += 1;
-                self.note_error(e.to_string());
+                self.note_error(e.reason(), e.to_string());
                 None
             }
         }
@@ -428,11 +429,10 @@ impl KnownSizeAltitude {
 
     /// Logs a refusal when its kind differs from the last one's (the text carries numbers that
     /// change every frame; the kind does not).
-    fn note_error(&mut self, e: String) {
-        let kind: String = e.chars().take_while(|c| !c.is_ascii_digit()).collect();
-        if self.last_error.as_ref() != Some(&kind) {
+    fn note_error(&mut self, kind: &str, e: String) {
+        if self.last_error.as_deref() != Some(kind) {
             tracing::warn!(error = %e, "known-size altitude refused a frame");
-            self.last_error = Some(kind);
+            self.last_error = Some(kind.to_string());
         }
     }
 

@@ -191,6 +191,15 @@ pub fn evaluate_altitude(opts: &AltitudeEvalOptions) -> Result<AltitudeReport, A
     })
 }
 
+/// A parked car's heading: in its row (70 %, ± 8°) or anywhere.
+pub(crate) fn parked_yaw(rng: &mut ChaCha8Rng, row_yaw: f64) -> f64 {
+    if rng.random_bool(0.7) {
+        row_yaw + gauss(rng, 0.0, 8f64.to_radians())
+    } else {
+        rng.random_range(0.0..std::f64::consts::TAU)
+    }
+}
+
 pub(crate) fn gauss(rng: &mut ChaCha8Rng, mean: f64, sd: f64) -> f64 {
     let z: f64 = rng.sample(StandardNormal);
     mean + sd * z
@@ -263,12 +272,7 @@ fn eval_height(
                     "car",
                 )
             };
-            // Parked in rows (70 %) or anywhere.
-            let yaw = if rng.random_bool(0.7) {
-                row_yaw + gauss(&mut rng, 0.0, 8f64.to_radians())
-            } else {
-                rng.random_range(0.0..std::f64::consts::TAU)
-            };
+            let yaw = parked_yaw(&mut rng, row_yaw);
             let v = GroundVehicle {
                 forward_m: t * rl.x,
                 left_m: t * rl.y,

@@ -16,10 +16,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::altitude::{
     AltitudeConfig, AltitudeError, CameraAttitude, GroundVehicle, Tilt, VehicleBox,
-    estimate_altitude_tilt, obb_of_quad, project_vehicle,
+    estimate_altitude_tilt, near_border, obb_of_quad, project_vehicle,
 };
 use crate::axis::axis_box_of_vehicle;
-use crate::eval::{gauss, percentile, rectangle_fit};
+use crate::eval::{gauss, parked_yaw, percentile, rectangle_fit};
 
 /// How the boxes of a condition are drawn.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -315,11 +315,7 @@ fn one_frame(
             )
         };
         let t = (h - plane) / -rl.z;
-        let yaw = if rng.random_bool(0.7) {
-            row_yaw + gauss(rng, 0.0, 8f64.to_radians())
-        } else {
-            rng.random_range(0.0..std::f64::consts::TAU)
-        };
+        let yaw = parked_yaw(rng, row_yaw);
         let v = GroundVehicle {
             forward_m: t * rl.x,
             left_m: t * rl.y,
@@ -428,16 +424,19 @@ fn one_frame(
     } else {
         Tilt::UNKNOWN
     };
+    // The estimator's own border rule and margin, so the count is what it skips as truncated.
+    let margin = opts.estimator.border_margin_px;
     let truncated = boxes
         .iter()
         .filter(|b| match b {
             VehicleBox::Axis(a) => {
-                a.x_min <= 2.0 || a.y_min <= 2.0 || a.x_max >= w - 2.0 || a.y_max >= hgt - 2.0
+                near_border(cam, a.x_min, a.y_min, margin)
+                    || near_border(cam, a.x_max, a.y_max, margin)
             }
             VehicleBox::Oriented(o) => o
                 .corners()
                 .iter()
-                .any(|p| p.x <= 2.0 || p.y <= 2.0 || p.x >= w - 2.0 || p.y >= hgt - 2.0),
+                .any(|p| near_border(cam, p.x, p.y, margin)),
         })
         .count();
     let res = estimate_altitude_tilt(&boxes, cam, &tilt, &opts.estimator);
