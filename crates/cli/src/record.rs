@@ -29,13 +29,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let sel = sarmap_protocol::mission_selector(&args.mission);
         let mut sub = sarmap_bus::subscribe(&session, &sel, 65_536).await?;
         let mut w = RecordWriter::create(&args.out)?;
+        // Listening before the banner: a signal sent as soon as the banner shows is never missed.
+        let stop = stop_signal()?;
+        tokio::pin!(stop);
         eprintln!("recording {sel} into {}", args.out.display());
         let deadline = args.duration.map(|d| tokio::time::Instant::now() + std::time::Duration::from_secs_f64(d.max(0.0)));
         loop {
             let sample = tokio::select! {
-                s = sub.rx.recv() => s,
-                _ = tokio::signal::ctrl_c() => None,
+                biased;
+                _ = &mut stop => None,
                 _ = async { match deadline { Some(d) => tokio::time::sleep_until(d).await, None => std::future::pending().await } } => None,
+                s = sub.rx.recv() => s,
             };
             let Some(s) = sample else { break };
             w.write(&Record::from_raw(&s.key, s.payload, s.encoding, s.recv_ns))?;
@@ -43,7 +47,32 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let sum = w.finish()?;
         let dropped = sub.stats.dropped.load(std::sync::atomic::Ordering::Relaxed);
         eprintln!("wrote {} messages on {} channels ({dropped} dropped by a full queue)", sum.messages, sum.channels);
-        let _ = session.close().await;
+        // The file is complete; a peer that does not answer the close must not hold the exit.
+        let _ = tokio::time::timeout(std::time::Duration::from_secs(5), session.close()).await;
         anyhow::Ok(())
+    })
+}
+
+/// Resolves on SIGINT or SIGTERM. One listener for the whole recording: a `ctrl_c()` made afresh
+/// per sample only sees signals after it was made, so a Ctrl-C that landed while a busy stream
+/// was being written was lost and the recorder never stopped.
+#[cfg(unix)]
+fn stop_signal() -> anyhow::Result<impl std::future::Future<Output = ()>> {
+    use tokio::signal::unix::{SignalKind, signal};
+    let mut int = signal(SignalKind::interrupt())?;
+    let mut term = signal(SignalKind::terminate())?;
+    Ok(async move {
+        tokio::select! {
+            _ = int.recv() => {}
+            _ = term.recv() => {}
+        }
+    })
+}
+
+/// Resolves on Ctrl-C.
+#[cfg(not(unix))]
+fn stop_signal() -> anyhow::Result<impl std::future::Future<Output = ()>> {
+    Ok(async {
+        let _ = tokio::signal::ctrl_c().await;
     })
 }
