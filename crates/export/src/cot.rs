@@ -58,8 +58,60 @@ fn secs_ns(s: f64) -> i64 {
     (s * 1e9) as i64
 }
 
+/// One CoT event with what a live feed needs to tell events apart.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CotEvent {
+    /// The event's `uid` (stable per victim or robot).
+    pub uid: String,
+    /// The event's CoT `type`.
+    pub cot_type: &'static str,
+    /// The whole XML document.
+    pub xml: String,
+}
+
+impl CotEvent {
+    /// The document without its generation time: equal for two generations of an unchanged
+    /// victim, so a feed re-sends only what moved or changed.
+    pub fn content(&self) -> String {
+        const ATTR: &str = " time=\"";
+        match self.xml.find(ATTR) {
+            Some(i) => {
+                let rest = &self.xml[i + ATTR.len()..];
+                let end = rest.find('"').map_or(rest.len(), |j| j + 1);
+                format!("{}{}", &self.xml[..i], &rest[end..])
+            }
+            None => self.xml.clone(),
+        }
+    }
+}
+
+/// A TAK delete (`t-x-d-d` with `__forcedelete`) for the event `uid` of type `cot_type`: ATAK and
+/// TAK Server remove the marker at once instead of waiting for its `stale` time.
+pub fn cot_delete(uid: &str, cot_type: &str, now_ns: i64) -> String {
+    let t = rfc3339(now_ns);
+    format!(
+        r#"<?xml version="1.0" encoding="UTF-8" standalone="yes"?><event version="2.0" uid="{u}.delete" type="t-x-d-d" how="h-g-i-g-o" time="{t}" start="{t}" stale="{sl}"><point lat="0" lon="0" hae="0" ce="{e}" le="{e}"/><detail><link uid="{u}" relation="none" type="{ty}"/><__forcedelete/></detail></event>"#,
+        u = xml_escape(uid),
+        ty = xml_escape(cot_type),
+        sl = rfc3339(now_ns.saturating_add(20_000_000_000)),
+        e = COT_UNKNOWN_ERROR,
+    )
+}
+
 /// One CoT `<event>` per victim (and robot, if asked), generated at `now_ns`.
 pub fn cot_events(m: &MapView, now_ns: i64, opts: &CotOptions) -> Result<Vec<String>, ExportError> {
+    Ok(cot_event_list(m, now_ns, opts)?
+        .into_iter()
+        .map(|e| e.xml)
+        .collect())
+}
+
+/// [`cot_events`] with each event's uid and type.
+pub fn cot_event_list(
+    m: &MapView,
+    now_ns: i64,
+    opts: &CotOptions,
+) -> Result<Vec<CotEvent>, ExportError> {
     for (name, v) in [
         ("stale_after_s", opts.stale_after_s),
         ("confirmed_stale_after_s", opts.confirmed_stale_after_s),
@@ -113,9 +165,10 @@ pub fn cot_events(m: &MapView, now_ns: i64, opts: &CotOptions) -> Result<Vec<Str
             remarks.push_str("; note: ");
             remarks.push_str(n);
         }
-        out.push(format!(
-            "<?xml version=\"1.0\" encoding=\"UTF-8\" standalone=\"yes\"?><event version=\"2.0\" uid=\"sarmap.{m}.victim.{id}\" type=\"{ty}\" how=\"m-f\" time=\"{t}\" start=\"{st}\" stale=\"{sl}\"><point lat=\"{lat:.8}\" lon=\"{lon:.8}\" hae=\"{hae:.2}\" ce=\"{ce:.2}\" le=\"{le}\"/><detail><contact callsign=\"V{id} {class}\"/><remarks>{rem}</remarks><sarmap status=\"{status}\" priority=\"{prio}\" observations=\"{obs}\"/></detail></event>",
-            m = xml_escape(mission),
+        let uid = format!("sarmap.{mission}.victim.{}", v.id);
+        let xml = format!(
+            "<?xml version=\"1.0\" encoding=\"UTF-8\" standalone=\"yes\"?><event version=\"2.0\" uid=\"{uid}\" type=\"{ty}\" how=\"m-f\" time=\"{t}\" start=\"{st}\" stale=\"{sl}\"><point lat=\"{lat:.8}\" lon=\"{lon:.8}\" hae=\"{hae:.2}\" ce=\"{ce:.2}\" le=\"{le}\"/><detail><contact callsign=\"V{id} {class}\"/><remarks>{rem}</remarks><sarmap status=\"{status}\" priority=\"{prio}\" observations=\"{obs}\"/></detail></event>",
+            uid = xml_escape(&uid),
             id = v.id,
             ty = victim_type(v),
             t = rfc3339(now_ns),
@@ -130,7 +183,12 @@ pub fn cot_events(m: &MapView, now_ns: i64, opts: &CotOptions) -> Result<Vec<Str
             status = status_label(v.status),
             prio = priority.unwrap_or_default(),
             obs = v.observations,
-        ));
+        );
+        out.push(CotEvent {
+            uid,
+            cot_type: victim_type(v),
+            xml,
+        });
     }
     if let (true, Some(r)) = (opts.include_robots, m.robots) {
         for rb in &r.robots {
@@ -150,9 +208,10 @@ pub fn cot_events(m: &MapView, now_ns: i64, opts: &CotOptions) -> Result<Vec<Str
                 .heading_deg
                 .map(|h| format!("<track course=\"{:.1}\" speed=\"0\"/>", h.rem_euclid(360.0)))
                 .unwrap_or_default();
-            out.push(format!(
-                "<?xml version=\"1.0\" encoding=\"UTF-8\" standalone=\"yes\"?><event version=\"2.0\" uid=\"sarmap.{m}.robot.{n}\" type=\"{ty}\" how=\"m-g\" time=\"{t}\" start=\"{st}\" stale=\"{sl}\"><point lat=\"{lat:.8}\" lon=\"{lon:.8}\" hae=\"{hae:.2}\" ce=\"{ce}\" le=\"{ce}\"/><detail><contact callsign=\"{n}\"/>{course}<remarks>sarmap robot ({k})</remarks></detail></event>",
-                m = xml_escape(mission),
+            let uid = format!("sarmap.{mission}.robot.{}", rb.robot);
+            let xml = format!(
+                "<?xml version=\"1.0\" encoding=\"UTF-8\" standalone=\"yes\"?><event version=\"2.0\" uid=\"{uid}\" type=\"{ty}\" how=\"m-g\" time=\"{t}\" start=\"{st}\" stale=\"{sl}\"><point lat=\"{lat:.8}\" lon=\"{lon:.8}\" hae=\"{hae:.2}\" ce=\"{ce}\" le=\"{ce}\"/><detail><contact callsign=\"{n}\"/>{course}<remarks>sarmap robot ({k})</remarks></detail></event>",
+                uid = xml_escape(&uid),
                 n = xml_escape(&rb.robot),
                 k = xml_escape(&rb.kind),
                 t = rfc3339(now_ns),
@@ -162,7 +221,12 @@ pub fn cot_events(m: &MapView, now_ns: i64, opts: &CotOptions) -> Result<Vec<Str
                 lon = g.lon_deg,
                 hae = g.alt_m,
                 ce = COT_UNKNOWN_ERROR,
-            ));
+            );
+            out.push(CotEvent {
+                uid,
+                cot_type: ty,
+                xml,
+            });
         }
     }
     Ok(out)

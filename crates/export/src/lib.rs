@@ -19,7 +19,9 @@ mod kml;
 use sarmap_geometry::{EnuFrame, Geodetic};
 use sarmap_protocol::{RobotsSnapshot, Victim, VictimStatus, VictimsSnapshot};
 
-pub use cot::{COT_UNKNOWN_ERROR, CotOptions, cot_events, push_to_tak};
+pub use cot::{
+    COT_UNKNOWN_ERROR, CotEvent, CotOptions, cot_delete, cot_event_list, cot_events, push_to_tak,
+};
 pub use csv_export::{CSV_HEADER, csv};
 pub use geojson::{foxglove_geojson, geojson};
 pub use kml::{kml, kml_network_link};

@@ -4,8 +4,8 @@
 
 use quick_xml::events::Event;
 use sarmap_export::{
-    CotOptions, MapView, cot_events, csv, ellipse, foxglove_geojson, geojson, kml,
-    kml_network_link, push_to_tak,
+    CotOptions, MapView, cot_delete, cot_event_list, cot_events, csv, ellipse, foxglove_geojson,
+    geojson, kml, kml_network_link, push_to_tak,
 };
 use sarmap_geometry::{EnuFrame, Geodetic};
 use sarmap_protocol::{
@@ -495,4 +495,43 @@ fn non_finite_positions_are_refused() {
     assert!(kml(&m).is_err());
     assert!(csv(&m).is_err());
     assert!(cot_events(&m, T0, &CotOptions::default()).is_err());
+}
+
+#[test]
+fn a_feed_tells_a_changed_event_from_a_regenerated_one() {
+    let (v, _, f) = map();
+    let view = MapView::new(&v).with_origin(&f);
+    let opts = CotOptions::default();
+    let a = cot_event_list(&view, T0 + 1_000_000_000, &opts).unwrap();
+    let b = cot_event_list(&view, T0 + 9_000_000_000, &opts).unwrap();
+    for ((x, y), vic) in a.iter().zip(&b).zip(&v.victims) {
+        assert_eq!(x.uid, y.uid);
+        assert_ne!(x.xml, y.xml, "generated at another time");
+        if vic.status == VictimStatus::FalseAlarm {
+            // Stale one second after each generation: every one differs (the live feed deletes
+            // false alarms instead of sending them).
+            assert_ne!(x.content(), y.content());
+            continue;
+        }
+        assert_eq!(x.content(), y.content(), "same victim, same content");
+        assert!(!x.content().contains(" time=\""));
+        assert!(
+            x.content().contains(" start=\""),
+            "only the generation time is left out"
+        );
+    }
+    let mut moved = v.clone();
+    moved.victims[0].position_enu[0] += 0.5;
+    let c = cot_event_list(&MapView::new(&moved).with_origin(&f), T0, &opts).unwrap();
+    assert_ne!(c[0].content(), a[0].content(), "a move is a change");
+    assert_eq!(c[1].content(), a[1].content());
+
+    let d = cot_delete(&a[0].uid, a[0].cot_type, T0);
+    let (_, _, attrs) = xml_texts(&d);
+    assert_eq!(attrs[0]["type"], "t-x-d-d");
+    let link = attrs.iter().find(|x| x["@"] == "link").unwrap();
+    assert_eq!(link["uid"], a[0].uid);
+    assert_eq!(link["type"], a[0].cot_type);
+    assert!(attrs.iter().any(|x| x["@"] == "__forcedelete"));
+    assert!(parse_time(&attrs[0]["stale"]) > parse_time(&attrs[0]["time"]));
 }

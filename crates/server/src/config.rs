@@ -261,6 +261,9 @@ pub struct ServerConfig {
     pub rerun: sarmap_rerun::RerunConfig,
     /// Crew access on HTTP (roles, tokens, sessions, rate limits).
     pub auth: crate::auth::AuthConfig,
+    /// Live Cursor-on-Target feed to TAK (off unless outputs are given).
+    #[serde(default)]
+    pub tak: crate::tak::TakConfig,
 }
 
 impl Default for ServerConfig {
@@ -277,6 +280,7 @@ impl Default for ServerConfig {
             demo: DemoConfig::default(),
             rerun: sarmap_rerun::RerunConfig::default(),
             auth: crate::auth::AuthConfig::default(),
+            tak: crate::tak::TakConfig::default(),
         }
     }
 }
@@ -381,6 +385,7 @@ impl ServerConfig {
             }
         }
         self.zenoh.check()?;
+        self.tak.check(self.origin.is_some())?;
         if self.zenoh.access_control.enabled && self.ingest.accept_unknown_robots {
             return Err(ConfigError::Invalid {
                 key: "ingest.accept_unknown_robots",

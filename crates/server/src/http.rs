@@ -587,6 +587,7 @@ pub(crate) async fn metrics(State(s): State<AppState>) -> impl IntoResponse {
     // Formatted under the lock: a clone would copy every robot's counters per scrape.
     crate::metrics::render_fusion(&mut body, s.fusion().counters());
     s.auth.render_metrics(&mut body);
+    s.tak.render(&mut body);
     (
         [(
             header::CONTENT_TYPE,

@@ -19,6 +19,7 @@ mod http;
 mod metrics;
 mod openapi;
 mod snapshot;
+mod tak;
 
 pub use auth::{
     AUTHOR_MAX_BYTES, Auth, AuthConfig, AuthConfigError, AuthError, COOKIE, NOTE_MAX_BYTES,
@@ -38,6 +39,7 @@ pub use http::{
 pub use metrics::{Histogram, MAX_UNCONFIGURED_LABELS, Metrics, OTHER_ROBOTS, render_fusion};
 pub use openapi::document;
 pub use snapshot::SNAPSHOT_FORMAT;
+pub use tak::{TakConfig, TakOutput, TakStats};
 
 use sarmap_bus::{QueueStats, RawSample};
 use sarmap_fusion::{CrewAction, Fusion, FusionError};
@@ -91,6 +93,9 @@ pub enum ServerError {
     /// snapshot that cannot be used is passed over, see [`SNAPSHOT_FORMAT`]).
     #[error("snapshots: {0}")]
     Snapshot(String),
+    /// The live TAK feed could not start (TLS material unreadable, …).
+    #[error("TAK feed: {0}")]
+    Tak(String),
 }
 
 /// Why a crew action was refused (mapped to HTTP status codes by [`http`]).
@@ -150,6 +155,8 @@ pub struct Shared {
     pub replayed: u64,
     /// Crew access: tokens, sessions, rate limits, refusal counts.
     pub auth: auth::Auth,
+    /// The live TAK feed's counters.
+    pub tak: tak::TakStats,
 }
 
 impl Shared {
@@ -964,6 +971,7 @@ impl Server {
             started_ns: sarmap_bus::now_ns(),
             replayed,
             auth,
+            tak: tak::TakStats::default(),
         });
 
         // The robots' access on Zenoh comes from the same list the fusion admits (`[[robots]]`);
@@ -1068,6 +1076,7 @@ impl Server {
                 tracing::error!("HTTP server stopped: {e}");
             }
         }));
+        tasks.extend(tak::spawn(shared.clone(), shutdown_rx.clone())?);
         if let Some(run) = demo_run {
             tasks.push(demo::spawn(&cfg, run, session.clone(), shutdown_rx.clone()));
         }
