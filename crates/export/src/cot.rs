@@ -167,7 +167,7 @@ pub fn cot_event_list(
         }
         let uid = format!("sarmap.{mission}.victim.{}", v.id);
         let xml = format!(
-            "<?xml version=\"1.0\" encoding=\"UTF-8\" standalone=\"yes\"?><event version=\"2.0\" uid=\"{uid}\" type=\"{ty}\" how=\"m-f\" time=\"{t}\" start=\"{st}\" stale=\"{sl}\"><point lat=\"{lat:.8}\" lon=\"{lon:.8}\" hae=\"{hae:.2}\" ce=\"{ce:.2}\" le=\"{le}\"/><detail><contact callsign=\"V{id} {class}\"/><remarks>{rem}</remarks><sarmap status=\"{status}\" priority=\"{prio}\" observations=\"{obs}\"/></detail></event>",
+            "<?xml version=\"1.0\" encoding=\"UTF-8\" standalone=\"yes\"?><event version=\"2.0\" uid=\"{uid}\" type=\"{ty}\" how=\"m-f\" time=\"{t}\" start=\"{st}\" stale=\"{sl}\"><point lat=\"{lat:.8}\" lon=\"{lon:.8}\" hae=\"{hae:.2}\" ce=\"{ce:.2}\" le=\"{le}\"/><detail><contact callsign=\"V{id} {class}{mark}\"/><remarks>{rem}</remarks><sarmap status=\"{status}\" priority=\"{prio}\" observations=\"{obs}\"/></detail></event>",
             uid = xml_escape(&uid),
             id = v.id,
             ty = victim_type(v),
@@ -179,6 +179,11 @@ pub fn cot_event_list(
             hae = g.alt_m,
             le = COT_UNKNOWN_ERROR,
             class = xml_escape(&v.class),
+            // The callsign is the label TAK draws on the map: a crew's decision shows there.
+            mark = match v.status {
+                VictimStatus::Detected => String::new(),
+                s => format!(" ({})", status_label(s)),
+            },
             rem = xml_escape(&remarks),
             status = status_label(v.status),
             prio = priority.unwrap_or_default(),

@@ -415,7 +415,16 @@ fn cot_events_are_consistent_with_the_tracks() {
         );
         assert!(texts["event/detail/remarks"][0].contains(&format!("victim {}", vic.id)));
         let contact = attrs.iter().find(|a| a["@"] == "contact").unwrap();
-        assert_eq!(contact["callsign"], format!("V{} {}", vic.id, vic.class));
+        let mark = match vic.status {
+            VictimStatus::Detected => String::new(),
+            VictimStatus::Confirmed => " (confirmed)".into(),
+            VictimStatus::Rescued => " (rescued)".into(),
+            VictimStatus::FalseAlarm => " (false_alarm)".into(),
+        };
+        assert_eq!(
+            contact["callsign"],
+            format!("V{} {}{mark}", vic.id, vic.class)
+        );
     }
     let (_, _, robot) = xml_texts(&evs[3]);
     assert_eq!(robot[0]["type"], "a-f-A-M-F-Q");

@@ -257,6 +257,29 @@ async fn victims_reach_tak_live_over_tcp_tls_and_udp() {
             .all(|e| e["uid"].as_str().unwrap().contains(".victim."))
     );
 
+    // The crew marks one rescued: its marker says so (label and detail).
+    let rescued = &victims[1];
+    let (st, body) = http(
+        addr,
+        "POST",
+        &format!("/api/v1/victims/{}/actions", rescued["id"]),
+        Some(r#"{"action":"rescued"}"#),
+    )
+    .await;
+    assert_eq!(st, 200, "{body}");
+    for via in ["tcp", "tls", "udp"] {
+        until(&format!("the rescue over {via}"), || {
+            l1.events(via).iter().any(|e| {
+                e["uid"] == uid(rescued)
+                    && e["status"] == "rescued"
+                    && e["callsign"]
+                        .as_str()
+                        .is_some_and(|c| c.ends_with("(rescued)"))
+            })
+        })
+        .await;
+    }
+
     // The crew clears one as a false alarm: every TAK side is told to delete it.
     let cleared = victims[0]["id"].as_u64().unwrap();
     let (st, body) = http(
