@@ -273,7 +273,10 @@ fn covered() -> BTreeMap<&'static str, (Vec<&'static str>, Vec<&'static str>)> {
         ),
         (
             "record",
-            (vec![], with_bus(&["out", "mission", "duration"])),
+            (
+                vec![],
+                with_bus(&["out", "mission", "duration", "foxglove"]),
+            ),
         ),
         // The cyberzoo-foreign flags run in tests/foreign_live.rs.
         (
@@ -801,6 +804,74 @@ fn sim_and_serve_build_a_map_that_export_writes_in_every_format() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// Python with `mcap`, `jsonschema` and `cbor2`: `SARMAP_PYTHON`, else the repo's `.venv`;
+/// skipped without unless `SARMAP_REQUIRE_EXTERNAL=1`.
+fn python_with(modules: &str) -> Option<String> {
+    let py = std::env::var("SARMAP_PYTHON").ok().or_else(|| {
+        let venv = concat!(env!("CARGO_MANIFEST_DIR"), "/../../.venv/bin/python");
+        Path::new(venv).exists().then(|| venv.to_string())
+    });
+    if let Some(p) = &py
+        && Command::new(p)
+            .args(["-c", &format!("import {modules}")])
+            .status()
+            .is_ok_and(|s| s.success())
+    {
+        return py;
+    }
+    assert!(
+        std::env::var_os("SARMAP_REQUIRE_EXTERNAL").is_none(),
+        "no Python with {modules}: run deploy/test-all.sh or set SARMAP_PYTHON"
+    );
+    eprintln!("SKIP: no Python with {modules}");
+    None
+}
+
+/// The `mcap` Python package resolves a JSON Schema for every channel of a `--foxglove`
+/// recording, every message (JSON and CBOR) validates against it, and the Foxglove views hold
+/// the robots' transforms and the victims.
+fn mcap_has_schemas(file: &Path, recorder_stderr: &str) {
+    let Some(py) = python_with("mcap, jsonschema, cbor2") else {
+        return;
+    };
+    let script = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../tests/mcap/check_schemas.py"
+    );
+    let o = Command::new(py).arg(script).arg(file).output().unwrap();
+    let text = String::from_utf8_lossy(&o.stdout).to_string();
+    let report: serde_json::Value = serde_json::from_str(&text)
+        .unwrap_or_else(|e| panic!("{e}: {text} {}", String::from_utf8_lossy(&o.stderr)));
+    assert!(o.status.success(), "{report:#}");
+    let ch = report["channels"].as_object().unwrap();
+    let schema = |t: &str| ch[t]["schema"].as_str().unwrap().to_string();
+    let pose = ch
+        .keys()
+        .find(|t| t.ends_with("/drone/pose"))
+        .unwrap_or_else(|| panic!("no drone pose channel: {report:#}"));
+    assert_eq!(schema(pose), "sarmap.RobotPose");
+    let det = ch.keys().find(|t| t.contains("/detections/")).unwrap();
+    assert_eq!(schema(det), "sarmap.DetectionFrame");
+    assert_eq!(ch[det]["encoding"], "cbor", "the demo's robots speak CBOR");
+    assert_eq!(
+        schema("sarmap/@v1/demo2/@server/victims"),
+        "sarmap.VictimsSnapshot"
+    );
+    assert_eq!(schema("/foxglove/tf"), "foxglove.FrameTransform");
+    assert_eq!(schema("/foxglove/victims"), "foxglove.SceneUpdate");
+    assert!(
+        ch["/foxglove/victims"]["entities"].as_u64().unwrap_or(0) >= 1,
+        "a victim in the scene: {report:#}"
+    );
+    let lists = ch["sarmap/@v1/demo2/@server/victims"]["messages"]
+        .as_u64()
+        .unwrap();
+    assert!(
+        recorder_stderr.contains(&format!("and {lists} server victim lists")),
+        "{recorder_stderr}"
+    );
+}
+
 #[test]
 fn record_captures_the_demo_mission_and_a_looping_sim() {
     let dir = tmp("record");
@@ -817,6 +888,7 @@ fn record_captures_the_demo_mission_and_a_looping_sim() {
             out.to_str().unwrap(),
             "--mission",
             "demo2",
+            "--foxglove",
             "--mode",
             "peer",
             "--listen",
@@ -865,8 +937,10 @@ fn record_captures_the_demo_mission_and_a_looping_sim() {
         "the demo's messages reached the recorder over --connect: {e}"
     );
     drop(server);
+    // Robot messages only: the server's lists and the Foxglove views are skipped on reading.
     let (o, _) = ok(&["eval", out.to_str().unwrap()]);
     assert!(o.contains(&format!("{n} records")), "{o}");
+    mcap_has_schemas(&out, &e);
 
     // --duration ends the recording by itself; a sim on --loop at --speed 20 keeps publishing,
     // so a 2 s window holds more than one pass of the 3 s scenario (retried while the sessions

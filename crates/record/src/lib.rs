@@ -6,12 +6,24 @@
 //! Each MCAP message has `log_time` = receive time at the recorder and `publish_time` = the
 //! capture time (`stamp_ns` of the payload when it decodes, else the receive time), both ns
 //! since the Unix epoch. Foxglove Studio and the `mcap` Python package read these files.
+//!
+//! Every channel on a sarmap key has a schema: `jsonschema`, named `sarmap.<Type>`, holding the
+//! protocol's JSON Schema of that message (the same for its CBOR channels). With
+//! [`RecordWriter::with_foxglove`] the writer adds JSON channels under `/foxglove/` that
+//! Foxglove's 3D and Map panels draw (`foxglove.FrameTransform`, `foxglove.LocationFix`,
+//! `foxglove.SceneUpdate`); readers here skip them and the server's `@server/` outputs, which
+//! are views of the robot traffic, not part of it.
 
 use std::collections::{BTreeMap, HashMap};
 use std::io::{BufWriter, Seek, Write};
 use std::path::Path;
 
 use sarmap_protocol::{Encoding, KeyExpr, Message, ProtocolError, decode_message, encode_message};
+
+mod schemas;
+pub use schemas::{
+    Derived, FOXGLOVE_PREFIX, foxglove_schema, from_pose, from_victims, schema_of_key,
+};
 
 /// Why a recording could not be written or read.
 #[derive(Debug, thiserror::Error)]
@@ -141,8 +153,13 @@ fn mcap_encoding(e: Encoding) -> &'static str {
 pub struct RecordWriter<W: Write + Seek> {
     inner: mcap::Writer<W>,
     channels: HashMap<(String, Encoding), u16>,
+    derived_channels: HashMap<String, u16>,
+    schemas: HashMap<&'static str, u16>,
+    protocol_schemas: Option<Vec<(&'static str, serde_json::Value)>>,
     seq: HashMap<u16, u32>,
     count: u64,
+    derived: u64,
+    foxglove: bool,
 }
 
 /// What a finished recording holds.
@@ -152,6 +169,8 @@ pub struct RecordingSummary {
     pub messages: u64,
     /// Channels (distinct keys × encodings).
     pub channels: usize,
+    /// Foxglove view messages written besides (see [`RecordWriter::with_foxglove`]).
+    pub derived: u64,
 }
 
 impl RecordWriter<BufWriter<std::fs::File>> {
@@ -172,9 +191,45 @@ impl<W: Write + Seek> RecordWriter<W> {
         Ok(RecordWriter {
             inner: opts.create(w)?,
             channels: HashMap::new(),
+            derived_channels: HashMap::new(),
+            schemas: HashMap::new(),
+            protocol_schemas: None,
             seq: HashMap::new(),
             count: 0,
+            derived: 0,
+            foxglove: false,
         })
+    }
+
+    /// Also writes Foxglove views of poses and victim snapshots (channels under `/foxglove/`).
+    pub fn with_foxglove(mut self, on: bool) -> Self {
+        self.foxglove = on;
+        self
+    }
+
+    /// The id of schema `name`, added on first use with the document `make` gives.
+    fn schema(
+        &mut self,
+        name: &'static str,
+        make: impl FnOnce(&mut Self) -> Option<serde_json::Value>,
+    ) -> Result<u16, RecordError> {
+        if let Some(id) = self.schemas.get(name) {
+            return Ok(*id);
+        }
+        let Some(doc) = make(self) else { return Ok(0) };
+        let data = serde_json::to_vec(&doc).map_err(|e| RecordError::BadRecord {
+            record: "schema",
+            detail: format!("{name}: {e}"),
+        })?;
+        let id = self.inner.add_schema(name, "jsonschema", &data)?;
+        self.schemas.insert(name, id);
+        Ok(id)
+    }
+
+    fn next_seq(&mut self, id: u16) -> u32 {
+        let seq = self.seq.entry(id).or_insert(0);
+        *seq = seq.wrapping_add(1);
+        *seq
     }
 
     /// Appends one record.
@@ -192,25 +247,74 @@ impl<W: Write + Seek> RecordWriter<W> {
             None => {
                 let meta =
                     BTreeMap::from([("encoding".to_string(), r.encoding.mime().to_string())]);
-                let id = self
-                    .inner
-                    .add_channel(0, &r.key, mcap_encoding(r.encoding), &meta)?;
+                let schema = match schema_of_key(&r.key) {
+                    Some((name, stem)) => self.schema(name, |w| {
+                        w.protocol_schemas
+                            .get_or_insert_with(sarmap_protocol::all_schemas)
+                            .iter()
+                            .find(|(s, _)| *s == stem)
+                            .map(|(_, d)| d.clone())
+                    })?,
+                    None => 0,
+                };
+                let id =
+                    self.inner
+                        .add_channel(schema, &r.key, mcap_encoding(r.encoding), &meta)?;
                 self.channels.insert((r.key.clone(), r.encoding), id);
                 id
             }
         };
-        let seq = self.seq.entry(id).or_insert(0);
-        *seq = seq.wrapping_add(1);
+        let sequence = self.next_seq(id);
         self.inner.write_to_known_channel(
             &mcap::records::MessageHeader {
                 channel_id: id,
-                sequence: *seq,
+                sequence,
                 log_time,
                 publish_time,
             },
             &r.payload,
         )?;
         self.count += 1;
+        if self.foxglove {
+            for d in derive(r) {
+                self.write_derived(&d, log_time, publish_time)?;
+            }
+        }
+        Ok(())
+    }
+
+    fn write_derived(
+        &mut self,
+        d: &Derived,
+        log_time: u64,
+        publish_time: u64,
+    ) -> Result<(), RecordError> {
+        let id = match self.derived_channels.get(&d.topic) {
+            Some(id) => *id,
+            None => {
+                let schema = self.schema(d.schema, |_| foxglove_schema(d.schema))?;
+                let id = self
+                    .inner
+                    .add_channel(schema, &d.topic, "json", &BTreeMap::new())?;
+                self.derived_channels.insert(d.topic.clone(), id);
+                id
+            }
+        };
+        let body = serde_json::to_vec(&d.body).map_err(|e| RecordError::BadRecord {
+            record: "message",
+            detail: format!("{}: {e}", d.topic),
+        })?;
+        let sequence = self.next_seq(id);
+        self.inner.write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id: id,
+                sequence,
+                log_time,
+                publish_time,
+            },
+            &body,
+        )?;
+        self.derived += 1;
         Ok(())
     }
 
@@ -231,7 +335,26 @@ impl<W: Write + Seek> RecordWriter<W> {
         Ok(RecordingSummary {
             messages: self.count,
             channels: self.channels.len(),
+            derived: self.derived,
         })
+    }
+}
+
+/// Foxglove views of one record: a pose's transform and fix, a victim snapshot's scene. A payload
+/// that does not decode gets none (it is still recorded as it came).
+fn derive(r: &Record) -> Vec<Derived> {
+    if r.key.ends_with("/@server/victims") {
+        let snap: Result<sarmap_protocol::VictimsSnapshot, _> = match r.encoding {
+            Encoding::Json => serde_json::from_slice(&r.payload).map_err(|e| e.to_string()),
+            Encoding::Cbor => {
+                ciborium::from_reader(r.payload.as_slice()).map_err(|e| e.to_string())
+            }
+        };
+        return snap.map(|s| vec![from_victims(&s)]).unwrap_or_default();
+    }
+    match r.decode() {
+        Ok(Message::Pose(p)) => from_pose(&p),
+        _ => vec![],
     }
 }
 
@@ -258,6 +381,8 @@ pub fn read_bytes(bytes: &[u8]) -> Result<Vec<Record>, RecordError> {
         LinearReaderOptions::default().with_record_length_limit(limit),
     );
     let mut channels: std::collections::HashMap<u16, (String, String)> = Default::default();
+    // Views (Foxglove channels, the server's outputs): not robot traffic.
+    let mut views: std::collections::HashSet<u16> = Default::default();
     let mut out = Vec::new();
     let mut rest = bytes;
     while let Some(event) = reader.next_event() {
@@ -285,10 +410,17 @@ pub fn read_bytes(bytes: &[u8]) -> Result<Vec<Record>, RecordError> {
         match opcode {
             OP_CHANNEL => {
                 let c = parse_channel(data)?;
-                channels.insert(c.0, (c.1, c.2));
+                if c.1.starts_with(FOXGLOVE_PREFIX) || c.1.contains("/@server/") {
+                    views.insert(c.0);
+                } else {
+                    channels.insert(c.0, (c.1, c.2));
+                }
             }
             OP_MESSAGE => {
                 let m = parse_message(data)?;
+                if views.contains(&m.channel) {
+                    continue;
+                }
                 let (topic, encoding) = channels
                     .get(&m.channel)
                     .ok_or(mcap::McapError::UnknownChannel(m.sequence, m.channel))?;
