@@ -389,7 +389,7 @@ pub(crate) struct TimelineQuery {
     at: Option<i64>,
 }
 
-#[utoipa::path(get, path = "/api/v1/timeline", tag = "map", params(TimelineQuery), responses((status = 200, description = "Without `at`: `{start_ns, end_ns}` of the mission record. With `at`: `{at_ns, victims: VictimsSnapshot, robots: RobotsSnapshot}`, the map rebuilt from the record as it stood then (from the nearest snapshot at or before `at`: cost is the replay of the entries after it)", body = Object)))]
+#[utoipa::path(get, path = "/api/v1/timeline", tag = "map", params(TimelineQuery), responses((status = 200, description = "Without `at`: `{start_ns, end_ns}` of the mission record. With `at`: `{at_ns, victims: VictimsSnapshot, robots: RobotsSnapshot}`, the map rebuilt from the record as it stood then (from the nearest snapshot at or before `at`: cost is the replay of the entries after it)", body = Object), (status = 400, description = "`at` is not an integer (ns since the Unix epoch)", body = ApiError), (status = 500, description = "The record could not be read or replayed", body = ApiError)))]
 pub(crate) async fn timeline(
     State(s): State<AppState>,
     Query(q): Query<TimelineQuery>,

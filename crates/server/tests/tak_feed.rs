@@ -20,30 +20,6 @@ use std::time::Duration;
 
 const WAIT: Duration = Duration::from_secs(60);
 
-/// Python with `takproto`: `SARMAP_PYTHON`, else the repo's `.venv`; skipped without one unless
-/// `SARMAP_REQUIRE_EXTERNAL=1` (set by deploy/test-all.sh).
-fn python() -> Option<String> {
-    let py = std::env::var("SARMAP_PYTHON").ok().or_else(|| {
-        let venv = concat!(env!("CARGO_MANIFEST_DIR"), "/../../.venv/bin/python");
-        Path::new(venv).exists().then(|| venv.to_string())
-    });
-    let usable = py.as_ref().is_some_and(|p| {
-        Command::new(p)
-            .args(["-c", "import takproto"])
-            .status()
-            .is_ok_and(|s| s.success())
-    });
-    if usable {
-        return py;
-    }
-    assert!(
-        std::env::var_os("SARMAP_REQUIRE_EXTERNAL").is_none(),
-        "no Python with takproto: run deploy/test-all.sh or set SARMAP_PYTHON"
-    );
-    eprintln!("SKIP: no Python with takproto (set SARMAP_PYTHON or run deploy/test-all.sh)");
-    None
-}
-
 /// Test CA and certificates from deploy/make-test-certs.sh (server.pem is the listener's).
 fn certs(dir: &Path, client: &str) {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/make-test-certs.sh");
@@ -147,7 +123,9 @@ async fn until(what: &str, mut f: impl FnMut() -> bool) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn victims_reach_tak_live_over_tcp_tls_and_udp() {
-    let Some(py) = python() else { return };
+    let Some(py) = python_with("takproto") else {
+        return;
+    };
     let dir = tempfile::tempdir().unwrap();
     let good = dir.path().join("pki");
     let other = dir.path().join("other-pki");
