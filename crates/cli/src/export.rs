@@ -58,6 +58,10 @@ pub struct Args {
     /// Also push the CoT events to a TAK server's plain TCP input (`host:port`, often 8087).
     #[arg(long)]
     pub tak: Option<String>,
+    /// CSV only: start with a UTF-8 byte order mark, so spreadsheets that guess the encoding
+    /// (Excel on Windows) read names and notes with accents right.
+    #[arg(long)]
+    pub bom: bool,
 }
 
 /// Replays a mission record into a fresh fusion engine, stopping after `until_ns` if given.
@@ -153,6 +157,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .map(|d| d.as_nanos() as i64)
         .unwrap_or(stamp);
     let cot = || sarmap_export::cot_events(&view, now_ns, &CotOptions::default());
+    if args.bom && !matches!(args.format, Format::Csv) {
+        anyhow::bail!("--bom applies to --format csv only");
+    }
     let text = match args.format {
         Format::Geojson => serde_json::to_string_pretty(&sarmap_export::geojson(&view)?)?,
         Format::Foxglove => serde_json::to_string(&sarmap_export::foxglove_geojson(&view)?)?,
@@ -162,6 +169,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             &args.url,
             args.refresh_s,
         )?,
+        Format::Csv if args.bom => format!("\u{feff}{}", sarmap_export::csv(&view)?),
         Format::Csv => sarmap_export::csv(&view)?,
         Format::Cot => cot()?.join("\n"),
     };

@@ -329,6 +329,7 @@ fn covered() -> BTreeMap<&'static str, (Vec<&'static str>, Vec<&'static str>)> {
                     "url",
                     "refresh-s",
                     "tak",
+                    "bom",
                 ],
             ),
         ),
@@ -776,6 +777,16 @@ fn sim_and_serve_build_a_map_that_export_writes_in_every_format() {
         "export", "--db", dbs, "--config", cfgs, "--format", "csv", "--at-ns", "1",
     ]);
     assert_eq!(early.trim().lines().count(), 1, "header only: {early}");
+    // --bom: the same table behind a UTF-8 byte order mark; refused for other formats.
+    let (bom, _) = ok(&[
+        "export", "--db", dbs, "--config", cfgs, "--format", "csv", "--bom",
+    ]);
+    assert_eq!(bom.strip_prefix('\u{feff}'), Some(csv.as_str()), "{bom}");
+    assert!(!csv.starts_with('\u{feff}'), "no mark unless asked");
+    let e = fails(&[
+        "export", "--db", dbs, "--config", cfgs, "--format", "geojson", "--bom",
+    ]);
+    assert!(e.contains("--bom applies to --format csv only"), "{e}");
     // cot, also pushed to a TAK input that is a real TCP listener here.
     let tak = TcpListener::bind("127.0.0.1:0").unwrap();
     let tak_addr = tak.local_addr().unwrap().to_string();
