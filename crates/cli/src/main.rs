@@ -9,6 +9,7 @@ mod eval;
 mod export;
 mod record;
 mod replay;
+mod ros2_bridge;
 mod serve;
 mod sim;
 mod token;
@@ -42,6 +43,8 @@ enum Cmd {
     Export(export::Args),
     /// Estimate drone altitude from detection frames of objects of known size.
     Altitude(altitude::Args),
+    /// Bridge a ROS 2 robot (rmw_zenoh, CDR) into a mission and the victims back into ROS.
+    Ros2Bridge(ros2_bridge::Args),
     /// Make a crew access token (viewer or operator) and its `[[auth.tokens]]` config entry.
     Token(token::Args),
 }
@@ -66,6 +69,7 @@ fn main() -> std::process::ExitCode {
         Cmd::Export(a) => export::run(a),
         Cmd::Altitude(a) => altitude::run(a),
         Cmd::Token(a) => token::run(a),
+        Cmd::Ros2Bridge(a) => ros2_bridge::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
