@@ -130,7 +130,7 @@ impl Tally {
     fn add(&mut self, what: &'static str, outcome: &'static str, detail: &str) {
         let n = self.counts.entry((what, outcome)).or_default();
         *n += 1;
-        if *n == 1 && outcome != "bridged" && outcome != "published" {
+        if *n == 1 && !matches!(outcome, "bridged" | "published" | "unchanged") {
             tracing::warn!("ros2-bridge: {what}: {outcome}: {detail} (counted; logged once)");
         }
     }
@@ -197,10 +197,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let (tx, mut rx) = tokio::sync::mpsc::channel::<(In, sarmap_bus::RawSample)>(4096);
         let mut subs = Vec::new();
         for (kind, sel) in &inputs {
-            let mut sub = sarmap_bus::subscribe(&session, sel, 1024).await?;
+            let sub = sarmap_bus::subscribe(&session, sel, 1024).await?;
             let tx = tx.clone();
             let kind = *kind;
             subs.push(tokio::spawn(async move {
+                // The whole subscription moves in: dropping it would undeclare the subscriber.
+                let mut sub = sub;
                 while let Some(s) = sub.rx.recv().await {
                     if tx.send((kind, s)).await.is_err() {
                         break;
@@ -257,7 +259,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                                 tally.add(what, "detection_dropped", "a box with no area inside the image or no scored hypothesis");
                             }
                             if out.is_empty() {
-                                tally.add(what, "waiting", "no CameraInfo yet (detections) or no attitude yet (NavSatFix), or no fix");
+                                let (outcome, why) = match kind {
+                                    In::CameraInfo => ("unchanged", "re-sent only when it changes or every 5 s"),
+                                    In::Detections => ("no_camera_info", "detections before the first CameraInfo (image size unknown): dropped"),
+                                    _ => ("no_attitude_or_fix", "a NavSatFix without a fix, or before any pose gave the attitude: dropped"),
+                                };
+                                tally.add(what, outcome, why);
                             }
                             for m in out {
                                 match publisher.publish(&m).await {

@@ -334,6 +334,8 @@ fn covered() -> BTreeMap<&'static str, (Vec<&'static str>, Vec<&'static str>)> {
             ),
         ),
         ("token", (vec![], vec!["name", "role", "url"])),
+        // Run end to end with a ROS 2 robot in tests/ros2_bridge.rs.
+        ("ros2-bridge", (vec![], with_bus(&["config", "duration"]))),
         (
             "altitude",
             (

@@ -63,3 +63,33 @@ impl Ros2Error {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::msgs::*;
+
+    /// Decoders meet arbitrary bytes (a xorshift stream, every length up to 600, each with a
+    /// valid header in front too): they answer or refuse, never panic or over-allocate.
+    #[test]
+    fn decoders_survive_arbitrary_bytes() {
+        let mut x = 0x9E37_79B9_7F4A_7C15u64;
+        let mut next = move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x as u8
+        };
+        for len in 0..600 {
+            let raw: Vec<u8> = (0..len).map(|_| next()).collect();
+            let mut framed = crate::cdr::CDR_LE.to_vec();
+            framed.extend(&raw);
+            for p in [&raw, &framed] {
+                let _ = CameraInfo::decode(p);
+                let _ = Detection2DArray::decode(p);
+                let _ = PoseReading::decode_pose_stamped(p);
+                let _ = PoseReading::decode_odometry(p);
+                let _ = NavSatFix::decode(p);
+            }
+        }
+    }
+}
