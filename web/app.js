@@ -2,6 +2,8 @@
 // World frame: local ENU metres (x east, y north). The SVG is drawn in screen pixels through a
 // view transform (scale px/m, centre), recomputed on pan/zoom.
 
+import { enuFrame, tileLon, tileLat, lonTile, latTile, tileZoom, gridRefs, distanceBearing } from './geo.js';
+
 const API = '/api/v1';
 const SVGNS = 'http://www.w3.org/2000/svg';
 const STATUS_COLOR = { detected: '#e8590c', confirmed: '#c92a2a', rescued: '#2b8a3e', false_alarm: '#868e96' };
@@ -14,6 +16,10 @@ const LIMBS = [[5,7],[7,9],[6,8],[8,10],[5,6],[5,11],[6,12],[11,12],[11,13],[13,
 
 const st = {
   mission: null, origin: null,
+  frame: null,                   // the mission's ENU frame (geo.js), with a WGS84 origin
+  tiles: null,                   // GET /api/v1/tiles.json: the base map, when the server has one
+  fromRobot: null,               // robot chosen for distance and bearing to the selected victim
+  pointer: null,                 // {e, n, ll, refs}: the last map position under the pointer
   victims: [], robots: [], terrain: null, stamp: 0,
   trails: new Map(),             // id -> [[t, x, y]]
   selected: null, detail: null,
@@ -30,7 +36,7 @@ const st = {
   // Who is signed in ({name, role, via}); null until known. Writes are offered to operators only.
   who: null, authLost: false,
 };
-window.__sarmap = { state: st, worldToScreen, screenToWorld, render };
+window.__sarmap = { state: st, worldToScreen, screenToWorld, render, lonlat, gridRefs };
 
 const $ = (id) => document.getElementById(id);
 const svg = $('map');
@@ -53,12 +59,14 @@ function screenToWorld(px, py) {
   const r = mapSize();
   return [st.view.cx + (px - r.width / 2) / st.view.s, st.view.cy - (py - r.height / 2) / st.view.s];
 }
-// Display-only lat/lon from the origin (local tangent plane; < 1 cm error within 1 km).
-function lonlat(x, y) {
-  if (!st.origin) return null;
-  const R = 6378137, lat0 = st.origin.lat_deg * Math.PI / 180;
-  return [st.origin.lat_deg + (y / R) * 180 / Math.PI, st.origin.lon_deg + (x / (R * Math.cos(lat0))) * 180 / Math.PI];
+// [lat, lon] of an ENU point (at the origin's height unless `z` is given), through the
+// server's own ENU frame (geo.js); null without a WGS84 origin.
+function lonlat(x, y, z = 0) {
+  if (!st.frame) return null;
+  const g = st.frame.toGeodetic(x, y, z);
+  return [g.lat_deg, g.lon_deg];
 }
+const fmtDeg = (ll) => `${ll[0].toFixed(6)}°, ${ll[1].toFixed(6)}°`;
 const fmtM = (m) => (m < 1 ? m.toFixed(2) : m.toFixed(1));
 const fmtTime = (ns) => ns ? new Date(ns / 1e6).toISOString().substring(11, 19) + 'Z' : '—';
 function ago(ns) {
@@ -174,9 +182,25 @@ async function loadMission() {
   try {
     const m = await getJSON('/mission');
     st.mission = m.mission; st.origin = m.origin || null;
+    st.frame = st.origin ? enuFrame(st.origin) : null;
+    if (st.origin && !st.tilesAsked) loadTiles();
     $('mission').textContent = m.mission + (st.origin ? ` · ${st.origin.lat_deg.toFixed(5)}, ${st.origin.lon_deg.toFixed(5)}` : ' · local frame');
   } catch { /* shown as disconnected by the socket */ }
   if (st.selected != null) loadDetail(st.selected);
+}
+
+// The base map's metadata, asked once per page: 404 means the server has no tile file, and the
+// map keeps its metre grid alone (no tile is ever requested then).
+async function loadTiles() {
+  st.tilesAsked = true;
+  try {
+    const r = await fetch(`${API}/tiles.json`, { cache: 'no-store' });
+    st.tiles = r.ok ? await r.json() : null;
+  } catch { st.tiles = null; st.tilesAsked = false; /* unreachable: asked again on reconnect */ }
+  const a = $('attrib');
+  a.textContent = st.tiles?.attribution || '';
+  a.hidden = !st.tiles?.attribution;
+  renderMap();
 }
 
 async function loadDetail(id) {
@@ -232,6 +256,47 @@ function terrainDataUrl(t) {
   return { url: c.toDataURL(), lo, hi };
 }
 
+// Base-map tiles: one <image> per tile, kept across redraws (live pushes redraw the map several
+// times a second; a new element would fetch and decode its tile again and flicker).
+const tileImages = new Map(); // "z/x/y" -> SVGImageElement, oldest first
+const TILE_CACHE = 256, TILES_MAX = 200; // elements kept; most tiles drawn in one view
+function drawTiles(W, H) {
+  const t = st.tiles, f = st.frame;
+  if (!t || !f) return;
+  // The view's corners in WGS84: the tile range that covers them.
+  const corners = [[0, 0], [W, 0], [0, H], [W, H]].map(([px, py]) => {
+    const [x, y] = screenToWorld(px, py);
+    return f.toGeodetic(x, y, 0);
+  });
+  const z = tileZoom(st.view.s, f.origin.lat_deg, t.minzoom, t.maxzoom, window.devicePixelRatio || 1);
+  const [bw, bs, be, bn] = t.bounds;
+  const lons = corners.map((c) => c.lon_deg), lats = corners.map((c) => c.lat_deg);
+  const west = Math.max(Math.min(...lons), bw), east = Math.min(Math.max(...lons), be);
+  const south = Math.max(Math.min(...lats), bs), north = Math.min(Math.max(...lats), bn);
+  if (west >= east || south >= north) return; // the view is outside the tile file
+  const n = 2 ** z, clamp = (v) => Math.max(0, Math.min(n - 1, v));
+  const x0 = clamp(Math.floor(lonTile(west, z))), x1 = clamp(Math.floor(lonTile(east, z)));
+  const y0 = clamp(Math.floor(latTile(north, z))), y1 = clamp(Math.floor(latTile(south, z)));
+  // Zoomed out far below the file's least zoom: too many tiles to draw; the grid alone then.
+  if ((x1 - x0 + 1) * (y1 - y0 + 1) > TILES_MAX) return;
+  const layer = el('g', { class: 'basemap', 'data-zoom': z }, svg);
+  const screen = (x, y) => { const e = f.toEnu(tileLat(y, z), tileLon(x, z)); return worldToScreen(e[0], e[1]); };
+  for (let x = x0; x <= x1; x++) for (let y = y0; y <= y1; y++) {
+    const key = `${z}/${x}/${y}`;
+    let img = tileImages.get(key);
+    if (img) tileImages.delete(key); // re-inserted below: most recently used last
+    else img = el('image', { href: `${API}/tiles/${key}`, width: 256, height: 256, preserveAspectRatio: 'none', 'data-tile': key });
+    tileImages.set(key, img);
+    // The tile's north-west, north-east and south-west corners on screen fix an affine map of
+    // its 256 px square: exact at the corners, and within a fraction of a tile pixel inside
+    // (Mercator is nearly affine over one tile at the zoom chosen for the view).
+    const [nwx, nwy] = screen(x, y), [nex, ney] = screen(x + 1, y), [swx, swy] = screen(x, y + 1);
+    img.setAttribute('transform', `matrix(${(nex - nwx) / 256} ${(ney - nwy) / 256} ${(swx - nwx) / 256} ${(swy - nwy) / 256} ${nwx} ${nwy})`);
+    layer.appendChild(img);
+  }
+  while (tileImages.size > TILE_CACHE) tileImages.delete(tileImages.keys().next().value);
+}
+
 function niceStep(pxPerM) {
   const target = 80 / pxPerM;
   const p = 10 ** Math.floor(Math.log10(target));
@@ -246,6 +311,7 @@ function renderMap() {
   svg.replaceChildren();
   const W = r.width, H = r.height, s = st.view.s;
   const [x0, y1] = screenToWorld(0, 0), [x1, y0] = screenToWorld(W, H);
+  drawTiles(W, H);
   // terrain
   if (st.showTerrain && st.terrain && st.terrain.cols > 0) {
     if (!terrainImage) terrainImage = terrainDataUrl(st.terrain);
@@ -255,8 +321,8 @@ function renderMap() {
       el('image', { href: terrainImage.url, x: sx, y: sy, width: t.cols * t.cell_m * s, height: t.rows * t.cell_m * s, preserveAspectRatio: 'none', style: 'image-rendering: pixelated', class: 'terrain' }, svg);
     }
   }
-  // grid
-  const step = niceStep(s), g = el('g', { stroke: '#adb5bd', 'stroke-width': 1 }, svg);
+  // grid (fainter over a base map, so the imagery shows through)
+  const step = niceStep(s), g = el('g', { stroke: '#adb5bd', 'stroke-width': 1, 'stroke-opacity': st.tiles ? 0.55 : 1, class: 'grid' }, svg);
   for (let x = Math.ceil(x0 / step) * step; x <= x1; x += step) {
     const [px] = worldToScreen(x, 0);
     el('line', { x1: px, y1: 0, x2: px, y2: H, 'stroke-width': Math.abs(x) < 1e-9 ? 2.5 : 1, stroke: Math.abs(x) < 1e-9 ? '#495057' : '#ced4da' }, g);
@@ -368,10 +434,20 @@ svg.addEventListener('pointerup', (e) => {
   const v = victimAt(px, py);
   if (v) select(v.id, false);
 });
+/** The readout under the map: ENU, lat/lon, MGRS and UTM of the map point at `mx, my`. */
+function showPointer(mx, my) {
+  const w = screenToWorld(mx, my), ll = lonlat(w[0], w[1]);
+  const refs = ll ? gridRefs(ll[0], ll[1]) : null;
+  st.pointer = { e: w[0], n: w[1], ll, refs };
+  $('cursortext').textContent = `E ${w[0].toFixed(1)} m  N ${w[1].toFixed(1)} m` + (ll ? `  ·  ${fmtDeg(ll)}` : '') +
+    (refs ? `  ·  MGRS ${refs.mgrs}  ·  UTM ${refs.utm}` : '');
+  $('cursorcopy').hidden = !refs;
+}
+// A finger has no hover: a touch shows the readout where it lands.
+svg.addEventListener('pointerdown', (e) => { const [mx, my] = mapPoint(e); showPointer(mx, my); });
 svg.addEventListener('pointermove', (e) => {
   const [mx, my] = mapPoint(e);
-  const w = screenToWorld(mx, my), ll = lonlat(w[0], w[1]);
-  $('cursor').textContent = `E ${w[0].toFixed(1)} m  N ${w[1].toFixed(1)} m` + (ll ? `  ·  ${ll[0].toFixed(6)}°, ${ll[1].toFixed(6)}°` : '');
+  showPointer(mx, my);
   const p = pointers.get(e.pointerId);
   if (!p) return;
   if (pointers.size === 1) {
@@ -389,8 +465,53 @@ const up = (e) => { pointers.delete(e.pointerId); if (pointers.size < 2) pinchDi
 svg.addEventListener('pointerup', up); svg.addEventListener('pointercancel', up);
 svg.addEventListener('wheel', (e) => { e.preventDefault(); zoom(e.deltaY < 0 ? 1.2 : 1 / 1.2, e.offsetX, e.offsetY); }, { passive: false });
 $('zin').onclick = () => zoom(1.5); $('zout').onclick = () => zoom(1 / 1.5); $('fit').onclick = fit;
+$('cursorcopy').onclick = () => { if (st.pointer?.refs) copyText(st.pointer.refs.mgrs, $('cursorcopy')); };
 $('terrainbtn').onclick = (e) => { st.showTerrain = !st.showTerrain; e.target.setAttribute('aria-pressed', st.showTerrain); renderMap(); };
 new ResizeObserver(() => renderMap()).observe(svg);
+
+// ---------- grid references ----------
+/**
+ * Puts `text` on the clipboard and says so on `button`. The Clipboard API needs a secure
+ * context (https, or the base station's own localhost); on a plain-http LAN address the page
+ * falls back to selecting the text in a hidden field and the browser's copy command.
+ */
+async function copyText(text, button) {
+  let ok = false;
+  try {
+    if (navigator.clipboard && window.isSecureContext) { await navigator.clipboard.writeText(text); ok = true; }
+  } catch { /* refused: try the fallback */ }
+  if (!ok) {
+    const ta = document.createElement('textarea');
+    ta.value = text; ta.setAttribute('readonly', ''); ta.style.position = 'fixed'; ta.style.opacity = '0';
+    document.body.appendChild(ta); ta.select();
+    try { ok = document.execCommand('copy'); } catch { ok = false; }
+    ta.remove();
+  }
+  const was = button.dataset.label || button.textContent;
+  button.dataset.label = was;
+  button.textContent = ok ? 'Copied' : 'Copy failed';
+  clearTimeout(button.__t);
+  button.__t = setTimeout(() => { button.textContent = was; }, 1500);
+}
+/** WGS84 {lat_deg, lon_deg} of a victim: the server's, else from its ENU position. */
+function victimLL(v) {
+  if (v.geodetic) return v.geodetic;
+  const ll = lonlat(v.position_enu[0], v.position_enu[1], v.position_enu[2]);
+  return ll && { lat_deg: ll[0], lon_deg: ll[1] };
+}
+/** Distance and bearing from robot `rb` to victim `v`: true bearing on the ellipsoid with an
+ * origin, else grid bearing in the local frame (whose north is the frame's y axis). */
+function fromRobot(rb, v) {
+  if (!rb?.position_enu) return null;
+  const vl = victimLL(v);
+  if (st.frame && vl) {
+    const g = st.frame.toGeodetic(...rb.position_enu);
+    return { ...distanceBearing(g, vl), ref: 'true' };
+  }
+  const de = v.position_enu[0] - rb.position_enu[0], dn = v.position_enu[1] - rb.position_enu[1];
+  const d = Math.hypot(de, dn);
+  return { distance_m: d, bearing_deg: d > 0 ? ((Math.atan2(de, dn) * 180 / Math.PI) + 360) % 360 : null, ref: 'grid' };
+}
 
 // ---------- list and detail ----------
 function select(id, centre = true) {
@@ -423,9 +544,10 @@ function renderList() {
     li.style.borderLeftColor = STATUS_COLOR[v.status];
     li.classList.toggle('sel', st.selected === v.id);
     const posture = v.posture ? `${v.posture.class} ${(v.posture.confidence * 100).toFixed(0)}%` : v.class;
+    const vl = victimLL(v), refs = vl && gridRefs(vl.lat_deg, vl.lon_deg);
     setHtml(li, `<span class="vid">V${v.id}</span><span class="st" style="color:${STATUS_COLOR[v.status]}">${STATUS_WORD[v.status]}</span>` +
       `<span>${v.priority ? `<span class="badge ${v.priority}">${v.priority.toUpperCase()}</span>` : ''}</span>` +
-      `<span class="meta">${esc(posture)} · E ${v.position_enu[0].toFixed(1)} N ${v.position_enu[1].toFixed(1)} m · ±${fmtM(2 * ellipse(v.covariance_xy)[0])} m · ${ago(v.last_seen_ns)} · ${esc(v.seen_by.join(', '))} · score ${v.score.toFixed(2)}</span>`);
+      `<span class="meta">${esc(posture)} · ${refs ? `<span class="mgrs">${refs.mgrs}</span> · ` : ''}E ${v.position_enu[0].toFixed(1)} N ${v.position_enu[1].toFixed(1)} m · ±${fmtM(2 * ellipse(v.covariance_xy)[0])} m · ${ago(v.last_seen_ns)} · ${esc(v.seen_by.join(', '))} · score ${v.score.toFixed(2)}</span>`);
     return li;
   });
   // Reorder only when the order changed: moving a row is harmless to a tap, but pointless work.
@@ -476,6 +598,11 @@ const ACTIONS = [
 function buildDetail(box, id) {
   box.innerHTML = `<h3><span id="dettitle"></span><button id="closedet" aria-label="Close">✕</button></h3>
     <dl id="detinfo"></dl>
+    <dl id="detgrid">
+      <dt>MGRS</dt><dd><span id="detmgrs" class="gridref"></span> <button id="copymgrs" class="copy">Copy</button></dd>
+      <dt>UTM</dt><dd><span id="detutm" class="gridref"></span> <button id="copyutm" class="copy">Copy</button></dd>
+      <dt><label for="fromrobot">From</label></dt><dd><select id="fromrobot"></select> <span id="detrange"></span></dd>
+    </dl>
     <div class="actions">${ACTIONS.map(([cls, label]) => `<button class="${cls}">${label}</button>`).join('')}</div>
     <form class="notebox" id="noteform"><input id="note" placeholder="Note for the crew"><button>Save note</button></form>
     <div id="viewonly" class="viewonly" hidden>View only: crew actions need an operator sign-in.</div>
@@ -485,6 +612,9 @@ function buildDetail(box, id) {
   const buttons = box.querySelectorAll('.actions button');
   ACTIONS.forEach(([, , body], i) => { buttons[i].onclick = () => act(id, body); });
   $('note').oninput = (e) => { st.drafts.set(id, e.target.value); };
+  $('copymgrs').onclick = () => copyText($('detmgrs').textContent, $('copymgrs'));
+  $('copyutm').onclick = () => copyText($('detutm').textContent, $('copyutm'));
+  $('fromrobot').onchange = (e) => { st.fromRobot = e.target.value; renderDetail(); };
   $('noteform').onsubmit = (e) => { e.preventDefault(); act(id, { action: 'note', text: $('note').value }); };
   $('closedet').onclick = () => { st.selected = null; st.detail = null; box.hidden = true; render(); };
 }
@@ -507,7 +637,7 @@ function renderDetail(error) {
   setHtml($('dettitle'), `V${v.id} · <span style="color:${STATUS_COLOR[v.status]}">${STATUS_WORD[v.status]}</span>`);
   setHtml($('detinfo'), `
       <dt>Position</dt><dd>E ${v.position_enu[0].toFixed(2)} m, N ${v.position_enu[1].toFixed(2)} m (±${fmtM(2 * a)} m, 2σ)</dd>
-      ${ll ? `<dt>Lat/Lon</dt><dd>${ll[0].toFixed(6)}°, ${ll[1].toFixed(6)}°</dd>` : ''}
+      ${ll ? `<dt>Lat/Lon</dt><dd>${fmtDeg(ll)}</dd>` : ''}
       <dt>Class</dt><dd>${esc(v.class)}${v.posture ? ` · ${v.posture.class} (${(v.posture.confidence * 100).toFixed(0)}%)` : ''}</dd>
       <dt>Priority</dt><dd>${v.priority ? v.priority.toUpperCase() : '—'}</dd>
       <dt>Last seen</dt><dd>${fmtTime(v.last_seen_ns)} (${ago(v.last_seen_ns)})</dd>
@@ -515,6 +645,7 @@ function renderDetail(error) {
       <dt>Seen by</dt><dd>${esc(v.seen_by.join(', '))} · ${v.observations} obs · score ${v.score.toFixed(2)}</dd>
       <dt>Track</dt><dd>${d.history ? d.history.length : 0} points${d.live === false ? ' · lost' : ''}</dd>
       ${v.note ? `<dt>Note</dt><dd>${esc(v.note)}</dd>` : ''}`);
+  renderGridRefs(v);
   const buttons = box.querySelectorAll('.actions button');
   ACTIONS.forEach(([cls, , , current], i) => {
     const b = buttons[i];
@@ -532,6 +663,33 @@ function renderDetail(error) {
   const shown = st.drafts.has(v.id) ? st.drafts.get(v.id) : (v.note || '');
   if (document.activeElement !== note && note.value !== shown) note.value = shown;
   setHtml($('detskel'), v.skeleton ? skeletonSvg(v.skeleton) : '');
+}
+
+/** The detail's MGRS, UTM and distance/bearing rows, updated in place (never rebuilt: a tap
+ * on Copy or an open robot menu must survive the live redraws). */
+function renderGridRefs(v) {
+  const vl = victimLL(v), refs = vl && gridRefs(vl.lat_deg, vl.lon_deg);
+  $('detgrid').hidden = false;
+  $('detmgrs').textContent = refs ? refs.mgrs : '— (no WGS84 origin)';
+  $('detutm').textContent = refs ? refs.utm : '—';
+  if (vl) { $('detmgrs').dataset.lat = vl.lat_deg; $('detmgrs').dataset.lon = vl.lon_deg; }
+  $('copymgrs').hidden = $('copyutm').hidden = !refs;
+  const robots = shownRobots().filter((r) => r.position_enu);
+  const sel = $('fromrobot');
+  const ids = robots.map((r) => r.robot);
+  if (!ids.includes(st.fromRobot)) st.fromRobot = v.seen_by.find((r) => ids.includes(r)) ?? ids[0] ?? null;
+  const opts = ids.join('\n');
+  if (sel.__opts !== opts) {
+    sel.replaceChildren(...ids.map((id) => { const o = document.createElement('option'); o.value = id; o.textContent = id; return o; }));
+    sel.__opts = opts;
+  }
+  if (st.fromRobot != null && sel.value !== st.fromRobot) sel.value = st.fromRobot;
+  const r = fromRobot(robots.find((x) => x.robot === st.fromRobot), v);
+  $('detrange').textContent = !r ? 'no robot position' :
+    `${r.distance_m < 100 ? r.distance_m.toFixed(1) : r.distance_m.toFixed(0)} m, bearing ` +
+    (r.bearing_deg == null ? '—' : `${r.bearing_deg.toFixed(0).padStart(3, '0')}° ${r.ref}`);
+  $('detrange').dataset.distance = r ? r.distance_m : '';
+  $('detrange').dataset.bearing = r?.bearing_deg ?? '';
 }
 
 function renderConn() {

@@ -31,6 +31,9 @@ pub struct Args {
     /// Folder served at `/` (overrides `http.web_root`).
     #[arg(long)]
     web_root: Option<PathBuf>,
+    /// Raster MBTiles file drawn under the victims in the crew UI (overrides `map.tiles`).
+    #[arg(long)]
+    tiles: Option<PathBuf>,
 }
 
 /// Runs `sarmap serve` until Ctrl-C or SIGTERM.
@@ -59,6 +62,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     if let Some(w) = args.web_root {
         cfg.http.web_root = w;
+    }
+    if let Some(t) = args.tiles {
+        cfg.map.tiles = Some(t);
     }
     cfg.check()?;
     let rt = tokio::runtime::Builder::new_multi_thread()

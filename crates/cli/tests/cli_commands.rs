@@ -259,6 +259,7 @@ fn covered() -> BTreeMap<&'static str, (Vec<&'static str>, Vec<&'static str>)> {
                 vec![],
                 vec![
                     "config", "http", "db", "demo", "no-demo", "listen", "connect", "web-root",
+                    "tiles",
                 ],
             ),
         ),
@@ -596,6 +597,19 @@ fn sim_and_serve_build_a_map_that_export_writes_in_every_format() {
     std::fs::create_dir_all(&web).unwrap();
     std::fs::write(web.join("index.html"), "<title>cli test root</title>").unwrap();
     let db = dir.join("s1.db");
+    // A base map: a real MBTiles (SQLite) file with one tile; the bytes need not be an image
+    // for the server, which serves what the file holds.
+    let tiles = dir.join("base.mbtiles");
+    {
+        let c = rusqlite::Connection::open(&tiles).unwrap();
+        c.execute_batch(
+            "CREATE TABLE metadata (name TEXT, value TEXT);
+             CREATE TABLE tiles (zoom_level INTEGER, tile_column INTEGER, tile_row INTEGER, tile_data BLOB);
+             INSERT INTO metadata VALUES ('name', 'cli test tiles'), ('format', 'png');
+             INSERT INTO tiles VALUES (0, 0, 0, x'89504e470d0a1a0a');",
+        )
+        .unwrap();
+    }
     let (zport, hport) = (port(), port());
     let addr: SocketAddr = format!("127.0.0.1:{hport}").parse().unwrap();
     serves(addr, &db);
@@ -616,6 +630,8 @@ fn sim_and_serve_build_a_map_that_export_writes_in_every_format() {
             &endpoint(zport),
             "--web-root",
             web.to_str().unwrap(),
+            "--tiles",
+            tiles.to_str().unwrap(),
         ],
         &[],
     );
@@ -625,6 +641,8 @@ fn sim_and_serve_build_a_map_that_export_writes_in_every_format() {
     let (st, body) = http(addr, "/").unwrap();
     assert_eq!(st, 200);
     assert!(body.contains("cli test root"), "--web-root: {body}");
+    let t = get_json(addr, "/api/v1/tiles.json").unwrap();
+    assert_eq!(t["name"], "cli test tiles", "--tiles: {t}");
     let m = get_json(addr, "/api/v1/mission").unwrap();
     assert_eq!(m["mission"], "clitest");
     assert_eq!(m["demo"], false, "--no-demo given last wins over --demo");

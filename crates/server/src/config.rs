@@ -261,6 +261,8 @@ pub struct ServerConfig {
     pub rerun: sarmap_rerun::RerunConfig,
     /// Crew access on HTTP (roles, tokens, sessions, rate limits).
     pub auth: crate::auth::AuthConfig,
+    /// The crew UI's base map.
+    pub map: crate::tiles::MapConfig,
 }
 
 impl Default for ServerConfig {
@@ -277,6 +279,7 @@ impl Default for ServerConfig {
             demo: DemoConfig::default(),
             rerun: sarmap_rerun::RerunConfig::default(),
             auth: crate::auth::AuthConfig::default(),
+            map: crate::tiles::MapConfig::default(),
         }
     }
 }

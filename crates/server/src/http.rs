@@ -43,7 +43,8 @@ pub fn router(shared: AppState) -> Router {
         .route(
             "/session",
             get(session_get).post(session_login).delete(session_logout),
-        );
+        )
+        .merge(crate::tiles::routes());
     let body_limit = shared.cfg.http.max_body_bytes;
     let mut app = Router::new()
         .nest("/api/v1", api)
@@ -77,7 +78,8 @@ pub struct ApiError {
 }
 
 impl ApiError {
-    fn new(status: StatusCode, error: impl Into<String>) -> Self {
+    /// An error with `status` (not counted as a refusal).
+    pub(crate) fn new(status: StatusCode, error: impl Into<String>) -> Self {
         ApiError {
             status,
             reason: None,
@@ -85,7 +87,12 @@ impl ApiError {
         }
     }
 
-    fn refused(status: StatusCode, reason: &'static str, error: impl Into<String>) -> Self {
+    /// A refusal counted in `sarmap_http_refused_total` under `reason`.
+    pub(crate) fn refused(
+        status: StatusCode,
+        reason: &'static str,
+        error: impl Into<String>,
+    ) -> Self {
         ApiError {
             status,
             reason: Some(reason),

@@ -19,6 +19,7 @@ mod http;
 mod metrics;
 mod openapi;
 mod snapshot;
+mod tiles;
 
 pub use auth::{
     AUTHOR_MAX_BYTES, Auth, AuthConfig, AuthConfigError, AuthError, COOKIE, NOTE_MAX_BYTES,
@@ -38,6 +39,7 @@ pub use http::{
 pub use metrics::{Histogram, MAX_UNCONFIGURED_LABELS, Metrics, OTHER_ROBOTS, render_fusion};
 pub use openapi::document;
 pub use snapshot::SNAPSHOT_FORMAT;
+pub use tiles::{MapConfig, TileFormat, TileInfo, Tiles, TilesError};
 
 use sarmap_bus::{QueueStats, RawSample};
 use sarmap_fusion::{CrewAction, Fusion, FusionError};
@@ -91,6 +93,9 @@ pub enum ServerError {
     /// snapshot that cannot be used is passed over, see [`SNAPSHOT_FORMAT`]).
     #[error("snapshots: {0}")]
     Snapshot(String),
+    /// The base map's tile file is unusable (`[map] tiles`).
+    #[error(transparent)]
+    Tiles(#[from] tiles::TilesError),
 }
 
 /// Why a crew action was refused (mapped to HTTP status codes by [`http`]).
@@ -150,6 +155,8 @@ pub struct Shared {
     pub replayed: u64,
     /// Crew access: tokens, sessions, rate limits, refusal counts.
     pub auth: auth::Auth,
+    /// The crew UI's base map (`[map] tiles`), opened and checked at start.
+    pub tiles: Option<Arc<tiles::Tiles>>,
 }
 
 impl Shared {
@@ -842,6 +849,16 @@ impl Server {
     pub async fn start(mut cfg: ServerConfig) -> Result<Server, ServerError> {
         cfg.check()?;
         cfg = effective_config(&cfg)?;
+        // The base map is checked first: a wrong file stops the start before the record opens.
+        let tiles = match &cfg.map.tiles {
+            Some(p) => {
+                let t = tiles::Tiles::open(p)?;
+                let i = t.info();
+                tracing::info!(file = %p.display(), format = ?i.format, minzoom = i.minzoom, maxzoom = i.maxzoom, "base map tiles");
+                Some(Arc::new(t))
+            }
+            None => None,
+        };
         // Before anything heavy: a token file that cannot be read or made stops the start.
         let (auth, operator_token) = auth::Auth::start(&cfg.auth, &cfg.store.path)?;
         match &operator_token {
@@ -964,6 +981,7 @@ impl Server {
             started_ns: sarmap_bus::now_ns(),
             replayed,
             auth,
+            tiles,
         });
 
         // The robots' access on Zenoh comes from the same list the fusion admits (`[[robots]]`);

@@ -63,6 +63,8 @@ protocol_schema!(GeoJsonDoc, "FeatureCollection");
         crate::http::session_get,
         crate::http::session_login,
         crate::http::session_logout,
+        crate::tiles::tiles_json,
+        crate::tiles::tile,
     ),
     components(schemas(
         crate::http::ActionRequest,
@@ -73,7 +75,9 @@ protocol_schema!(GeoJsonDoc, "FeatureCollection");
         crate::http::LoginRequest,
         crate::http::SessionInfo,
         crate::http::Health,
-        crate::auth::Role
+        crate::auth::Role,
+        crate::tiles::TileInfo,
+        crate::tiles::TileFormat
     ))
 )]
 struct Doc;
