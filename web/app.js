@@ -18,6 +18,7 @@ const st = {
   mission: null, origin: null,
   frame: null,                   // the mission's ENU frame (geo.js), with a WGS84 origin
   tiles: null,                   // GET /api/v1/tiles.json: the base map, when the server has one
+  tilesAsked: false, tilesKnown: false, // asked once; known: answered (a tile file or none)
   fromRobot: null,               // robot chosen for distance and bearing to the selected victim
   pointer: null,                 // {e, n, ll, refs}: the last map position under the pointer
   victims: [], robots: [], terrain: null, stamp: 0,
@@ -196,6 +197,7 @@ async function loadTiles() {
   try {
     const r = await fetch(`${API}/tiles.json`, { cache: 'no-store' });
     st.tiles = r.ok ? await r.json() : null;
+    st.tilesKnown = true;
   } catch { st.tiles = null; st.tilesAsked = false; /* unreachable: asked again on reconnect */ }
   const a = $('attrib');
   a.textContent = st.tiles?.attribution || '';

@@ -594,6 +594,9 @@ pub(crate) async fn metrics(State(s): State<AppState>) -> impl IntoResponse {
     // Formatted under the lock: a clone would copy every robot's counters per scrape.
     crate::metrics::render_fusion(&mut body, s.fusion().counters());
     s.auth.render_metrics(&mut body);
+    if let Some(t) = &s.tiles {
+        t.render_metrics(&mut body);
+    }
     (
         [(
             header::CONTENT_TYPE,

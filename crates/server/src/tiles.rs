@@ -322,6 +322,26 @@ impl Tiles {
         })
     }
 
+    /// Appends the tile counters to a Prometheus exposition.
+    pub fn render_metrics(&self, out: &mut String) {
+        use std::fmt::Write as _;
+        let _ = writeln!(
+            out,
+            "# HELP sarmap_tiles_total Base-map tile requests, by outcome (served, missing: 404, error: 500).\n# TYPE sarmap_tiles_total counter"
+        );
+        for (outcome, n) in [
+            ("served", &self.served),
+            ("missing", &self.missing),
+            ("error", &self.errors),
+        ] {
+            let _ = writeln!(
+                out,
+                "sarmap_tiles_total{{outcome=\"{outcome}\"}} {}",
+                n.load(Ordering::Relaxed)
+            );
+        }
+    }
+
     /// What the file covers.
     pub fn info(&self) -> &TileInfo {
         &self.info

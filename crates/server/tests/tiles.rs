@@ -221,6 +221,24 @@ async fn tiles_are_served_by_xyz_row_with_their_type_and_cache_to_viewers() {
     assert!(doc["paths"]["/api/v1/tiles/{z}/{x}/{y}"]["get"].is_object());
     assert!(doc["paths"]["/api/v1/tiles.json"]["get"].is_object());
     assert!(doc["components"]["schemas"]["TileInfo"].is_object());
+    let op = &doc["paths"]["/api/v1/tiles/{z}/{x}/{y}"]["get"];
+    assert!(
+        op["security"].is_array() && op["responses"]["401"].is_object(),
+        "{op}"
+    );
+
+    // Counted: two tiles served, four missing (the 400s never reached the file).
+    let m = get(addr, "/metrics", v).await;
+    let m = String::from_utf8(m.body).unwrap();
+    assert!(
+        m.contains("sarmap_tiles_total{outcome=\"served\"} 2"),
+        "{m}"
+    );
+    assert!(
+        m.contains("sarmap_tiles_total{outcome=\"missing\"} 4"),
+        "{m}"
+    );
+    assert!(m.contains("sarmap_tiles_total{outcome=\"error\"} 0"), "{m}");
     s.shutdown().await;
 }
 
