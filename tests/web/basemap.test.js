@@ -7,7 +7,7 @@
 import { test, before, after } from 'node:test';
 import assert from 'node:assert/strict';
 import { spawn, execFileSync } from 'node:child_process';
-import { mkdtempSync, rmSync, readFileSync, writeFileSync, existsSync } from 'node:fs';
+import { mkdtempSync, mkdirSync, rmSync, readFileSync, writeFileSync, existsSync } from 'node:fs';
 import { tmpdir } from 'node:os';
 import { join, resolve, dirname } from 'node:path';
 import { fileURLToPath } from 'node:url';
@@ -21,6 +21,7 @@ const CHROMIUM = process.env.CHROMIUM_PATH || '/usr/bin/chromium';
 const PYTHON = process.env.SARMAP_PYTHON || resolve(here, '../../.venv/bin/python');
 const FIXTURE = join(here, 'basemap_fixture.py');
 const WEB_ROOT = resolve(here, '../../web');
+const ARTIFACTS = resolve(here, '../artifacts');
 const tmp = mkdtempSync(join(tmpdir(), 'sarmap-basemap-'));
 const DB = join(tmp, 'mission.db');
 const CONFIG = join(tmp, 'sarmap.toml');
@@ -215,6 +216,8 @@ test('a tile from the MBTiles file lands under its coordinate at the right scale
   assert.ok(await page.$$eval('#map g.grid line', (l) => l.length) >= 4);
   assert.equal(await page.textContent('#attrib'), 'test tile, not a map');
   assert.equal(await page.$eval('#map g.basemap', (g) => g.dataset.zoom), String(fixture.z));
+  mkdirSync(ARTIFACTS, { recursive: true });
+  await page.screenshot({ path: join(ARTIFACTS, 'crew-ui-basemap.png') });
 
   // The pointer over P: its MGRS is the `mgrs` package's for the position the page read, and
   // that position is P's within a pixel (0.33 m at this scale).
