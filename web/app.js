@@ -441,8 +441,14 @@ function showPointer(mx, my) {
   const w = screenToWorld(mx, my), ll = lonlat(w[0], w[1]);
   const refs = ll ? gridRefs(ll[0], ll[1]) : null;
   st.pointer = { e: w[0], n: w[1], ll, refs };
-  $('cursortext').textContent = `E ${w[0].toFixed(1)} m  N ${w[1].toFixed(1)} m` + (ll ? `  ·  ${fmtDeg(ll)}` : '') +
-    (refs ? `  ·  MGRS ${refs.mgrs}  ·  UTM ${refs.utm}` : '');
+  // One span per reference, each kept on one line when the readout wraps.
+  const parts = [`E ${w[0].toFixed(1)} m  N ${w[1].toFixed(1)} m`];
+  if (ll) parts.push(fmtDeg(ll));
+  if (refs) parts.push(`MGRS ${refs.mgrs}`, `UTM ${refs.utm}`);
+  $('cursortext').replaceChildren(...parts.flatMap((p, i) => {
+    const sp = document.createElement('span'); sp.textContent = p;
+    return i ? ['  ·  ', sp] : [sp];
+  }));
   $('cursorcopy').hidden = !refs;
 }
 // A finger has no hover: a touch shows the readout where it lands.

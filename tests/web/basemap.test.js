@@ -216,8 +216,6 @@ test('a tile from the MBTiles file lands under its coordinate at the right scale
   assert.ok(await page.$$eval('#map g.grid line', (l) => l.length) >= 4);
   assert.equal(await page.textContent('#attrib'), 'test tile, not a map');
   assert.equal(await page.$eval('#map g.basemap', (g) => g.dataset.zoom), String(fixture.z));
-  mkdirSync(ARTIFACTS, { recursive: true });
-  await page.screenshot({ path: join(ARTIFACTS, 'crew-ui-basemap.png') });
 
   // The pointer over P: its MGRS is the `mgrs` package's for the position the page read, and
   // that position is P's within a pixel (0.33 m at this scale).
@@ -228,6 +226,8 @@ test('a tile from the MBTiles file lands under its coordinate at the right scale
   const pref = py('refs', ptr.ll[0], ptr.ll[1]);
   assert.equal(ptr.refs.mgrs.replace(/ /g, ''), pref.mgrs);
   assert.ok(ptr.text.includes(`MGRS ${ptr.refs.mgrs}`), ptr.text);
+  mkdirSync(ARTIFACTS, { recursive: true });
+  await page.screenshot({ path: join(ARTIFACTS, 'crew-ui-basemap.png') });
   await page.click('#cursorcopy');
   assert.equal(await page.evaluate(() => navigator.clipboard.readText()), ptr.refs.mgrs);
   await closePage(page);
@@ -291,5 +291,6 @@ test('every victim shows MGRS and UTM as the reference packages give them, a cop
     assert.ok(Math.hypot(de, dn) < 0.05 || diff < 0.1, `${r}: bearing ${got.b} vs plane ${plane}`);
     assert.match(got.text, /^\d+(\.\d)? m, bearing \d{3}° true$/);
   }
+  await page.screenshot({ path: join(ARTIFACTS, 'crew-ui-gridrefs.png') });
   await closePage(page);
 });
