@@ -643,6 +643,24 @@ fn sim_and_serve_build_a_map_that_export_writes_in_every_format() {
     assert!(body.contains("cli test root"), "--web-root: {body}");
     let t = get_json(addr, "/api/v1/tiles.json").unwrap();
     assert_eq!(t["name"], "cli test tiles", "--tiles: {t}");
+    // A tile file that is not one stops `serve` with its reason, before anything starts.
+    let not_tiles = dir.join("not.mbtiles");
+    std::fs::write(&not_tiles, "not a database, only text of some length").unwrap();
+    let e = fails(&[
+        "serve",
+        "--no-demo",
+        "--db",
+        dir.join("refused.db").to_str().unwrap(),
+        "--http",
+        "127.0.0.1:0",
+        "--tiles",
+        not_tiles.to_str().unwrap(),
+    ]);
+    assert!(
+        e.contains("map.tiles") && e.contains("not.mbtiles") && e.contains("not a database"),
+        "{e}"
+    );
+    assert!(!dir.join("refused.db").exists());
     let m = get_json(addr, "/api/v1/mission").unwrap();
     assert_eq!(m["mission"], "clitest");
     assert_eq!(m["demo"], false, "--no-demo given last wins over --demo");
