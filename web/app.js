@@ -21,6 +21,7 @@ const st = {
   tilesAsked: false, tilesKnown: false, // asked once; known: answered (a tile file or none)
   fromRobot: null,               // robot chosen for distance and bearing to the selected victim
   pointer: null,                 // {e, n, ll, refs}: the last map position under the pointer
+  device: null, deviceError: null, deviceWatch: null, // this device's GPS fix, when asked for
   victims: [], robots: [], terrain: null, stamp: 0,
   trails: new Map(),             // id -> [[t, x, y]]
   selected: null, detail: null,
@@ -673,6 +674,17 @@ function renderDetail(error) {
   setHtml($('detskel'), v.skeleton ? skeletonSvg(v.skeleton) : '');
 }
 
+const DEVICE = '@device'; // the *From* menu's entry for this device's own position
+/** Starts following this device's position (once per page); the detail redraws on each fix. */
+function watchDevice() {
+  if (st.deviceWatch != null) return;
+  st.deviceWatch = navigator.geolocation.watchPosition((p) => {
+    st.device = { lat_deg: p.coords.latitude, lon_deg: p.coords.longitude, accuracy_m: p.coords.accuracy };
+    st.deviceError = null; renderDetail();
+  }, (e) => { st.deviceError = `no device position: ${e.message || 'refused'}`; renderDetail(); },
+  { enableHighAccuracy: true, maximumAge: 5000 });
+}
+
 /** The detail's MGRS, UTM and distance/bearing rows, updated in place (never rebuilt: a tap
  * on Copy or an open robot menu must survive the live redraws). */
 function renderGridRefs(v) {
@@ -685,17 +697,28 @@ function renderGridRefs(v) {
   const robots = shownRobots().filter((r) => r.position_enu);
   const sel = $('fromrobot');
   const ids = robots.map((r) => r.robot);
+  // The crew's own position, where the browser can give it (a secure context with a location
+  // source): the tablet's GPS, as its browser reports it (WGS84).
+  if (st.frame && vl && 'geolocation' in navigator && window.isSecureContext) ids.push(DEVICE);
   if (!ids.includes(st.fromRobot)) st.fromRobot = v.seen_by.find((r) => ids.includes(r)) ?? ids[0] ?? null;
   const opts = ids.join('\n');
   if (sel.__opts !== opts) {
-    sel.replaceChildren(...ids.map((id) => { const o = document.createElement('option'); o.value = id; o.textContent = id; return o; }));
+    sel.replaceChildren(...ids.map((id) => {
+      const o = document.createElement('option'); o.value = id; o.textContent = id === DEVICE ? 'this device (GPS)' : id; return o;
+    }));
     sel.__opts = opts;
   }
   if (st.fromRobot != null && sel.value !== st.fromRobot) sel.value = st.fromRobot;
-  const r = fromRobot(robots.find((x) => x.robot === st.fromRobot), v);
-  $('detrange').textContent = !r ? 'no robot position' :
+  let r = null, none = 'no robot position';
+  if (st.fromRobot === DEVICE) {
+    watchDevice();
+    if (st.device) r = { ...distanceBearing(st.device, vl), ref: 'true' };
+    else none = st.deviceError || 'waiting for this device\'s position…';
+  } else r = fromRobot(robots.find((x) => x.robot === st.fromRobot), v);
+  $('detrange').textContent = !r ? none :
     `${r.distance_m < 100 ? r.distance_m.toFixed(1) : r.distance_m.toFixed(0)} m, bearing ` +
-    (r.bearing_deg == null ? '—' : `${r.bearing_deg.toFixed(0).padStart(3, '0')}° ${r.ref}`);
+    (r.bearing_deg == null ? '—' : `${r.bearing_deg.toFixed(0).padStart(3, '0')}° ${r.ref}`) +
+    (st.fromRobot === DEVICE && st.device ? ` (device ±${st.device.accuracy_m.toFixed(0)} m)` : '');
   $('detrange').dataset.distance = r ? r.distance_m : '';
   $('detrange').dataset.bearing = r?.bearing_deg ?? '';
 }

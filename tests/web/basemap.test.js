@@ -88,7 +88,7 @@ const pageErrors = [];
 async function newPage() {
   const ctx = await browser.newContext({ viewport: { width: 1024, height: 768 }, deviceScaleFactor: 1 });
   ctx.setDefaultTimeout(WAIT_MS);
-  await ctx.grantPermissions(['clipboard-read', 'clipboard-write'], { origin: base });
+  await ctx.grantPermissions(['clipboard-read', 'clipboard-write', 'geolocation'], { origin: base });
   const page = await ctx.newPage();
   page.on('pageerror', (e) => pageErrors.push(`${e.message}\n${e.stack}`));
   page.requestsSeen = [];
@@ -275,7 +275,7 @@ test('every victim shows MGRS and UTM as the reference packages give them, a cop
   // Range and bearing from each robot: the ellipsoid's (Vincenty) against the plane of the
   // mission frame, which agree to centimetres and hundredths of a degree this close to the
   // origin (the frame's north is true north at the origin, 30 m away at most).
-  const robots = await page.$$eval('#fromrobot option', (o) => o.map((x) => x.value));
+  const robots = (await page.$$eval('#fromrobot option', (o) => o.map((x) => x.value))).filter((x) => x !== '@device');
   assert.deepEqual([...robots].sort(), ['drone', 'ugv']);
   for (const r of robots) {
     await page.selectOption('#fromrobot', r);
@@ -291,6 +291,21 @@ test('every victim shows MGRS and UTM as the reference packages give them, a cop
     assert.ok(Math.hypot(de, dn) < 0.05 || diff < 0.1, `${r}: bearing ${got.b} vs plane ${plane}`);
     assert.match(got.text, /^\d+(\.\d)? m, bearing \d{3}° true$/);
   }
+
+  // From this device: the browser's position (emulated at P, 23.3 m east and 13.7 m north of the
+  // origin) to the victim, again against the mission frame's plane.
+  await page.context().setGeolocation({ latitude: fixture.lat, longitude: fixture.lon, accuracy: 4 });
+  await page.selectOption('#fromrobot', '@device');
+  await page.waitForFunction(() => document.getElementById('detrange').dataset.distance !== '', null, WAIT);
+  const dev = await page.evaluate(() => {
+    const d = document.getElementById('detrange');
+    return { d: Number(d.dataset.distance), b: Number(d.dataset.bearing), text: d.textContent, v: window.__sarmap.state.detail.victim.position_enu };
+  });
+  const de = dev.v[0] - P.e, dn = dev.v[1] - P.n;
+  assert.ok(Math.abs(dev.d - Math.hypot(de, dn)) < 0.02, `device: ${dev.d} m vs plane ${Math.hypot(de, dn)}`);
+  const plane = (Math.atan2(de, dn) * 180 / Math.PI + 360) % 360;
+  assert.ok(Math.abs(((dev.b - plane + 540) % 360) - 180) < 0.1, `device: bearing ${dev.b} vs plane ${plane}`);
+  assert.match(dev.text, /^\d+(\.\d)? m, bearing \d{3}° true \(device ±4 m\)$/);
   await page.screenshot({ path: join(ARTIFACTS, 'crew-ui-gridrefs.png') });
   await closePage(page);
 });
