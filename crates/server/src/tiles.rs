@@ -210,19 +210,19 @@ impl Tiles {
                 }
             }
         }
-        let (minz, maxz, count): (Option<i64>, Option<i64>, i64) = conn
+        // One MIN and one MAX per subquery: SQLite answers each from the end of the spec's
+        // (zoom_level, tile_column, tile_row) index instead of scanning a large file at start
+        // (a COUNT, or both in one SELECT, reads every row). Both are NULL without tiles.
+        let (minz, maxz): (Option<i64>, Option<i64>) = conn
             .query_row(
-                "SELECT MIN(zoom_level), MAX(zoom_level), COUNT(*) FROM tiles",
+                "SELECT (SELECT MIN(zoom_level) FROM tiles), (SELECT MAX(zoom_level) FROM tiles)",
                 [],
-                |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)),
+                |r| Ok((r.get(0)?, r.get(1)?)),
             )
             .map_err(|e| unusable(format!("reading `tiles`: {e}")))?;
         let (Some(minz), Some(maxz)) = (minz, maxz) else {
             return Err(unusable("the `tiles` table holds no tiles".into()));
         };
-        if count == 0 {
-            return Err(unusable("the `tiles` table holds no tiles".into()));
-        }
         let zoom = |key: &str, v: i64| -> Result<u8, TilesError> {
             u8::try_from(v)
                 .ok()
