@@ -263,6 +263,9 @@ pub struct ServerConfig {
     pub auth: crate::auth::AuthConfig,
     /// The crew UI's base map.
     pub map: crate::tiles::MapConfig,
+    /// Live Cursor-on-Target feed to TAK (off unless outputs are given).
+    #[serde(default)]
+    pub tak: crate::tak::TakConfig,
 }
 
 impl Default for ServerConfig {
@@ -280,6 +283,7 @@ impl Default for ServerConfig {
             rerun: sarmap_rerun::RerunConfig::default(),
             auth: crate::auth::AuthConfig::default(),
             map: crate::tiles::MapConfig::default(),
+            tak: crate::tak::TakConfig::default(),
         }
     }
 }
@@ -384,6 +388,7 @@ impl ServerConfig {
             }
         }
         self.zenoh.check()?;
+        self.tak.check(self.origin.is_some())?;
         if self.zenoh.access_control.enabled && self.ingest.accept_unknown_robots {
             return Err(ConfigError::Invalid {
                 key: "ingest.accept_unknown_robots",

@@ -19,6 +19,7 @@ mod http;
 mod metrics;
 mod openapi;
 mod snapshot;
+mod tak;
 mod tiles;
 
 pub use auth::{
@@ -39,6 +40,7 @@ pub use http::{
 pub use metrics::{Histogram, MAX_UNCONFIGURED_LABELS, Metrics, OTHER_ROBOTS, render_fusion};
 pub use openapi::document;
 pub use snapshot::SNAPSHOT_FORMAT;
+pub use tak::{TakConfig, TakOutput, TakStats};
 pub use tiles::{MapConfig, TileFormat, TileInfo, Tiles, TilesError};
 
 use sarmap_bus::{QueueStats, RawSample};
@@ -96,6 +98,9 @@ pub enum ServerError {
     /// The base map's tile file is unusable (`[map] tiles`).
     #[error(transparent)]
     Tiles(#[from] tiles::TilesError),
+    /// The live TAK feed could not start (TLS material unreadable, …).
+    #[error("TAK feed: {0}")]
+    Tak(String),
 }
 
 /// Why a crew action was refused (mapped to HTTP status codes by [`http`]).
@@ -157,6 +162,8 @@ pub struct Shared {
     pub auth: auth::Auth,
     /// The crew UI's base map (`[map] tiles`), opened and checked at start.
     pub tiles: Option<Arc<tiles::Tiles>>,
+    /// The live TAK feed's counters.
+    pub tak: tak::TakStats,
 }
 
 impl Shared {
@@ -982,6 +989,7 @@ impl Server {
             replayed,
             auth,
             tiles,
+            tak: tak::TakStats::default(),
         });
 
         // The robots' access on Zenoh comes from the same list the fusion admits (`[[robots]]`);
@@ -1086,6 +1094,7 @@ impl Server {
                 tracing::error!("HTTP server stopped: {e}");
             }
         }));
+        tasks.extend(tak::spawn(shared.clone(), shutdown_rx.clone())?);
         if let Some(run) = demo_run {
             tasks.push(demo::spawn(&cfg, run, session.clone(), shutdown_rx.clone()));
         }

@@ -437,9 +437,6 @@ pub(crate) async fn tile(
     State(s): State<AppState>,
     p: Result<Path<(String, String, String)>, axum::extract::rejection::PathRejection>,
 ) -> Result<Response, ApiError> {
-    let Some(t) = s.tiles.clone() else {
-        return Err(not_configured());
-    };
     let bad = |what: &str, v: &str| {
         let shown: String = v.chars().take(32).collect();
         ApiError::refused(
@@ -453,6 +450,10 @@ pub(crate) async fn tile(
     let zn: u8 = z.parse().map_err(|_| bad("z", &z))?;
     let xn: u32 = x.parse().map_err(|_| bad("x", &x))?;
     let yn: u32 = y.parse().map_err(|_| bad("y", &y))?;
+    // After the address: a malformed one is a 400 whether or not a file is configured.
+    let Some(t) = s.tiles.clone() else {
+        return Err(not_configured());
+    };
     let t2 = t.clone();
     let read = tokio::task::spawn_blocking(move || t2.tile(zn, xn, yn))
         .await

@@ -254,6 +254,11 @@ async fn without_a_tile_file_both_routes_answer_404_json() {
             "{path}"
         );
     }
+    let a = get(s.http_addr, "/api/v1/tiles/z/0/0", Some(&viewer)).await;
+    assert_eq!(
+        a.status, 400,
+        "a malformed address is a 400 with or without a file"
+    );
     s.shutdown().await;
 }
 
