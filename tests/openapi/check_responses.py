@@ -72,6 +72,11 @@ def main(base, token):
         ("GET", "/api/v1/map.kml", token, None, {}),
         ("GET", f"/api/v1/timeline?at={at}", token, None, {}),
         ("GET", "/api/v1/timeline?at=yesterday", token, None, {}),
+        # No tile file on this server: both base-map routes answer their documented 404; a tile
+        # address that is not numbers is a 400 all the same.
+        ("GET", "/api/v1/tiles.json", token, None, {}),
+        ("GET", "/api/v1/tiles/0/0/0", token, None, {}),
+        ("GET", "/api/v1/tiles/z/0/0", token, None, {}),
         ("GET", "/api/v1/victims", None, None, {}),
         ("GET", "/api/v1/victims", "garbage", None, {}),
         ("POST", f"/api/v1/victims/{vid}/actions", token, {"action": "confirm"}, {}),

@@ -261,6 +261,8 @@ pub struct ServerConfig {
     pub rerun: sarmap_rerun::RerunConfig,
     /// Crew access on HTTP (roles, tokens, sessions, rate limits).
     pub auth: crate::auth::AuthConfig,
+    /// The crew UI's base map.
+    pub map: crate::tiles::MapConfig,
     /// Live Cursor-on-Target feed to TAK (off unless outputs are given).
     #[serde(default)]
     pub tak: crate::tak::TakConfig,
@@ -280,6 +282,7 @@ impl Default for ServerConfig {
             demo: DemoConfig::default(),
             rerun: sarmap_rerun::RerunConfig::default(),
             auth: crate::auth::AuthConfig::default(),
+            map: crate::tiles::MapConfig::default(),
             tak: crate::tak::TakConfig::default(),
         }
     }
