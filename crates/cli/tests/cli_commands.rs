@@ -807,6 +807,24 @@ fn sim_and_serve_build_a_map_that_export_writes_in_every_format() {
         "{link}"
     );
     assert!(link.contains("<refreshInterval>7"), "{link}");
+    // Both documents are valid OGC KML 2.2 (the XSD, through lxml) with no icon off the machine.
+    let link_path = dir.join("link.kml");
+    std::fs::write(&link_path, &link).unwrap();
+    if let Some(py) = python_with("lxml, fastkml") {
+        let script = repo().join("tests/kml/validate.py");
+        let o = Command::new(py)
+            .arg(script)
+            .arg(&kml_path)
+            .arg(&link_path)
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "KML against the OGC 2.2 schema: {}{}",
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
     let (csv, _) = ok(&["export", "--db", dbs, "--config", cfgs, "--format", "csv"]);
     let rows: Vec<&str> = csv.lines().collect();
     assert!(rows.len() >= 2 && rows[0].contains("id"), "{csv}");
