@@ -8,6 +8,8 @@ attachment. It also subscribes to what sarmap publishes back and decodes it with
       {"MarkerArray": "RIHS01_…", "NavSatFix": "RIHS01_…"}
   ros_robot.py vectors
       CDR test vectors as hex, for the Rust decoder's tests
+  ros_robot.py bag OUT_DIR
+      writes the same robot as a ROS 2 bag (MCAP storage) for `sarmap eval`/`replay`
   ros_robot.py run --connect tcp/127.0.0.1:P --seconds S
       publishes a ground robot (CameraInfo, Detection2DArray with a person 5 m ahead, Odometry,
       one truncated Detection2DArray) at 10 Hz, prints what came back as one JSON document.
@@ -262,6 +264,35 @@ def run(a):
     print(json.dumps(got))
 
 
+def bag(a):
+    """Writes a ROS 2 bag (MCAP storage) of the same robot: 8 s at 10 Hz of CameraInfo,
+    Odometry and a person 5 m ahead, plus a topic the bridge config does not name."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    ts = store()
+    t0 = 1_750_000_000_000_000_000
+    with Writer(a.out, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conns = {
+            name: w.add_connection(topic, name, typestore=ts)
+            for topic, name in [
+                ("/ugv/camera_info", "sensor_msgs/msg/CameraInfo"),
+                ("/ugv/odom", "nav_msgs/msg/Odometry"),
+                ("/ugv/detections", "vision_msgs/msg/Detection2DArray"),
+                ("/ugv/fix", "sensor_msgs/msg/NavSatFix"),
+            ]
+        }
+        for i in range(80):
+            t = t0 + i * 100_000_000
+            for name, msg in [
+                ("sensor_msgs/msg/CameraInfo", camera_info(ts, t)),
+                ("nav_msgs/msg/Odometry", odometry(ts, t, (0.0, 0.0, 0.0), (0, 0, 0, 1))),
+                ("vision_msgs/msg/Detection2DArray", detections(ts, t, [("person", 0.9, 320.0, 205.0, 50.0, 170.0, 0.0)])),
+                ("sensor_msgs/msg/NavSatFix", navsat(ts, t, 0)),
+            ]:
+                w.write(conns[name], t, cdr(ts, msg, name))
+    print(json.dumps({"frames": 80}))
+
+
 def main():
     ap = argparse.ArgumentParser()
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -269,6 +300,8 @@ def main():
     sub.add_parser("vectors")
     dm = sub.add_parser("decode-markers")
     dm.add_argument("file")
+    b = sub.add_parser("bag")
+    b.add_argument("out")
     r = sub.add_parser("run")
     r.add_argument("--connect", required=True)
     r.add_argument("--seconds", type=float, default=6.0)
@@ -279,6 +312,8 @@ def main():
         print(json.dumps({n.split("/")[-1]: ts.hash_rihs01(n) for n in ["visualization_msgs/msg/MarkerArray", "sensor_msgs/msg/NavSatFix"]}))
     elif a.cmd == "vectors":
         vectors()
+    elif a.cmd == "bag":
+        bag(a)
     elif a.cmd == "decode-markers":
         decode_markers_file(a.file)
     else:

@@ -52,6 +52,9 @@ pub struct Args {
     /// Override the scenario duration, seconds.
     #[arg(long)]
     pub duration: Option<f64>,
+    /// A `.mcap` that is a ROS 2 bag: the `sarmap ros2-bridge` config mapping its topics.
+    #[arg(long)]
+    pub ros2_config: Option<PathBuf>,
 }
 
 fn fmt(m: Option<&MeanSd>, pct: bool) -> String {
@@ -121,6 +124,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.annotations.is_none() && args.trials.is_none() && args.out.is_none(),
         "--annotations, --trials and --out apply to `sarmap eval keypoints|terrain|altitude|vo` only"
     );
+    anyhow::ensure!(
+        args.ros2_config.is_none() || name.ends_with(".mcap"),
+        "--ros2-config applies to a `.mcap` ROS 2 bag"
+    );
     if name.ends_with(".mcap") {
         return eval_recording(&args);
     }
@@ -181,7 +188,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 }
 
 fn eval_recording(args: &Args) -> anyhow::Result<()> {
-    let recs = sarmap_record::read(std::path::Path::new(&args.scenario))?;
+    let path = std::path::Path::new(&args.scenario);
+    let recs = match &args.ros2_config {
+        Some(c) => {
+            let cfg = crate::ros2_bridge::load_config(c)?;
+            let (recs, tally) = crate::ros2_bridge::bag_records(path, &cfg)?;
+            eprintln!("ros2 bag {}: {}", args.scenario, tally.join("; "));
+            recs
+        }
+        None => sarmap_record::read(path).map_err(|e| match e {
+            sarmap_record::RecordError::UnknownEncoding { ref encoding, .. } if encoding == "cdr" => {
+                anyhow::anyhow!("{e}: a ROS 2 bag? give --ros2-config (a sarmap ros2-bridge config mapping its topics)")
+            }
+            e => e.into(),
+        })?,
+    };
     let mission = recs
         .iter()
         .find_map(|r| {

@@ -14,7 +14,8 @@ pub mod replay_foreign;
 pub struct Args {
     /// MCAP recording, or with `--format cyberzoo-foreign` a clip folder (`<scenario>/seed<k>`).
     pub file: PathBuf,
-    /// Input format: `mcap` or `cyberzoo-foreign`.
+    /// Input format: `mcap`, `ros2-bag` (a ROS 2 bag in MCAP, with `--ros2-config`) or
+    /// `cyberzoo-foreign`.
     #[arg(long, default_value = "mcap")]
     pub format: String,
     /// Time scale (2 = twice as fast); 0 = as fast as possible (`mcap` only: a foreign clip is
@@ -51,6 +52,9 @@ pub struct Args {
     /// `cyberzoo-foreign`: write the display samples (JSON) to this file.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// `ros2-bag`: the `sarmap ros2-bridge` config that maps the bag's topics to a robot.
+    #[arg(long)]
+    pub ros2_config: Option<PathBuf>,
     /// Zenoh options.
     #[command(flatten)]
     pub bus: crate::sim::BusArgs,
@@ -59,7 +63,7 @@ pub struct Args {
 /// Runs `sarmap replay`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     match args.format.as_str() {
-        "mcap" => {}
+        "mcap" | "ros2-bag" => {}
         "cyberzoo-foreign" => {
             anyhow::ensure!(
                 args.speed == 1.0,
@@ -81,7 +85,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 &args.bus.config(),
             );
         }
-        f => anyhow::bail!("--format {f:?}: expected mcap or cyberzoo-foreign"),
+        f => anyhow::bail!("--format {f:?}: expected mcap, ros2-bag or cyberzoo-foreign"),
     }
     anyhow::ensure!(
         args.speed >= 0.0 && args.speed.is_finite(),
@@ -93,7 +97,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "--speed 0 (as fast as possible) has no wall-clock time to re-time stamps with, and a \
          live server drops the recorded stamps as late: give a speed, or --keep-stamps for a recorder"
     );
-    let recs = sarmap_record::read(&args.file)?;
+    anyhow::ensure!(
+        (args.format == "ros2-bag") == args.ros2_config.is_some(),
+        "--ros2-config goes with --format ros2-bag (it maps the bag's ROS topics to a robot)"
+    );
+    let recs = match &args.ros2_config {
+        Some(c) => {
+            let cfg = crate::ros2_bridge::load_config(c)?;
+            let (recs, tally) = crate::ros2_bridge::bag_records(&args.file, &cfg)?;
+            eprintln!("ros2 bag {}: {}", args.file.display(), tally.join("; "));
+            recs
+        }
+        None => sarmap_record::read(&args.file)?,
+    };
     let rt = tokio::runtime::Runtime::new()?;
     rt.block_on(async {
         let session = sarmap_bus::open(&args.bus.config()).await?;

@@ -127,6 +127,13 @@ struct Tally {
 }
 
 impl Tally {
+    fn lines(&self) -> Vec<String> {
+        self.counts
+            .iter()
+            .map(|((w, o), n)| format!("{w} {o}: {n}"))
+            .collect()
+    }
+
     fn add(&mut self, what: &'static str, outcome: &'static str, detail: &str) {
         let n = self.counts.entry((what, outcome)).or_default();
         *n += 1;
@@ -138,34 +145,13 @@ impl Tally {
 
 /// Runs `sarmap ros2-bridge`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let text = std::fs::read_to_string(&args.config)
-        .with_context(|| format!("reading {}", args.config.display()))?;
-    let cfg: BridgeConfig =
-        toml::from_str(&text).with_context(|| format!("parsing {}", args.config.display()))?;
-    for (what, id) in [
-        ("robot", &cfg.robot),
-        ("mission", &cfg.mission),
-        ("camera.id", &cfg.camera.id),
-    ] {
-        anyhow::ensure!(
-            sarmap_protocol::is_valid_id(id),
-            "{what} {id:?}: must be 1-64 characters of [A-Za-z0-9_-]"
-        );
-    }
+    let cfg = load_config(&args.config)?;
     let t = &cfg.topics;
-    let mut inputs = Vec::new();
-    for (kind, topic) in [
-        (In::Detections, &t.detections),
-        (In::CameraInfo, &t.camera_info),
-        (In::Pose, &t.pose),
-        (In::Odometry, &t.odometry),
-        (In::NavSat, &t.navsat),
-    ] {
-        if !topic.is_empty() {
-            let sel = sarmap_ros2::topic_selector(cfg.domain_id, topic, kind.ros_type())
-                .with_context(|| format!("[topics] {kind:?}"))?;
-            inputs.push((kind, sel));
-        }
+    let mut selectors = Vec::new();
+    for (kind, topic) in inputs(&cfg) {
+        let sel = sarmap_ros2::topic_selector(cfg.domain_id, topic, kind.ros_type())
+            .with_context(|| format!("[topics] {kind:?}"))?;
+        selectors.push((kind, sel));
     }
     anyhow::ensure!(
         t.detections.is_empty() == t.camera_info.is_empty(),
@@ -196,7 +182,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let publisher = sarmap_bus::Publisher::new(session.clone(), &cfg.mission, Encoding::Cbor);
         let (tx, mut rx) = tokio::sync::mpsc::channel::<(In, sarmap_bus::RawSample)>(4096);
         let mut subs = Vec::new();
-        for (kind, sel) in &inputs {
+        for (kind, sel) in &selectors {
             let sub = sarmap_bus::subscribe(&session, sel, 1024).await?;
             let tx = tx.clone();
             let kind = *kind;
@@ -219,23 +205,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             cfg.robot,
             cfg.mission,
             cfg.domain_id,
-            inputs.len()
+            selectors.len()
         );
-        let binding = CameraBinding {
-            robot: cfg.robot.clone(),
-            camera: cfg.camera.id.clone(),
-            camera_to_body: cfg.camera.camera_to_body,
-        };
+        let mut conv = Converter::new(&cfg);
         let deadline = args
             .duration
             .map(|d| tokio::time::Instant::now() + std::time::Duration::from_secs_f64(d.max(0.0)));
         let stop = tokio::signal::ctrl_c();
         tokio::pin!(stop);
         let mut tally = Tally::default();
-        let mut camera: Option<sarmap_protocol::CameraInfo> = None;
-        let mut camera_sent_ns = i64::MIN;
-        let mut orientation: Option<[f64; 4]> = None;
-        let mut frame = 0u64;
         let mut seq = 0i64;
         // The GID of this bridge's publishers: stable per robot so a ROS tool sees one source.
         let gid = {
@@ -251,29 +229,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 _ = &mut stop => break,
                 _ = async { match deadline { Some(d) => tokio::time::sleep_until(d).await, None => std::future::pending().await } } => break,
                 Some((kind, s)) = rx.recv() => {
-                    let msgs = bridge_one(kind, &s.payload, &binding, &cfg, &mut camera, &mut camera_sent_ns, &mut orientation, &mut frame);
-                    let what = kind.ros_type();
-                    match msgs {
-                        Ok((out, dropped)) => {
-                            for _ in 0..dropped {
-                                tally.add(what, "detection_dropped", "a box with no area inside the image or no scored hypothesis");
-                            }
-                            if out.is_empty() {
-                                let (outcome, why) = match kind {
-                                    In::CameraInfo => ("unchanged", "re-sent only when it changes or every 5 s"),
-                                    In::Detections => ("no_camera_info", "detections before the first CameraInfo (image size unknown): dropped"),
-                                    _ => ("no_attitude_or_fix", "a NavSatFix without a fix, or before any pose gave the attitude: dropped"),
-                                };
-                                tally.add(what, outcome, why);
-                            }
-                            for m in out {
-                                match publisher.publish(&m).await {
-                                    Ok(()) => tally.add(what, "bridged", ""),
-                                    Err(e) => tally.add(what, "publish_failed", &e.to_string()),
-                                }
+                    let r = conv.convert(kind, &s.payload, sarmap_bus::now_ns());
+                    count(&mut tally, kind, &r, &format!("key {}", s.key));
+                    if let Ok((out, _)) = r {
+                        for m in out {
+                            match publisher.publish(&m).await {
+                                Ok(()) => tally.add(kind.ros_type(), "bridged", ""),
+                                Err(e) => tally.add(kind.ros_type(), "publish_failed", &e.to_string()),
                             }
                         }
-                        Err(e) => tally.add(what, e.reason(), &format!("{e} (key {})", s.key)),
                     }
                 }
                 Some(v) = victims.rx.recv() => {
@@ -305,11 +269,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         for s in subs {
             s.abort();
         }
-        let summary: Vec<String> = tally
-            .counts
-            .iter()
-            .map(|((w, o), n)| format!("{w} {o}: {n}"))
-            .collect();
+        let summary = tally.lines();
         eprintln!("ros2-bridge: {}", if summary.is_empty() { "nothing bridged".into() } else { summary.join("; ") });
         let _ = tokio::time::timeout(std::time::Duration::from_secs(5), session.close()).await;
         anyhow::Ok(())
@@ -330,68 +290,227 @@ async fn put(
     }
 }
 
-/// One ROS sample → the sarmap messages it makes, and how many detections it dropped.
-#[allow(clippy::too_many_arguments)]
-fn bridge_one(
+/// The bridge's state between samples: the latest camera model (detections need its image
+/// size), the latest attitude (a NavSatFix has none), the frame counter.
+pub struct Converter {
+    binding: CameraBinding,
+    class_names: Vec<String>,
+    pose_source: PoseSource,
+    camera: Option<sarmap_protocol::CameraInfo>,
+    camera_sent_ns: i64,
+    orientation: Option<[f64; 4]>,
+    frame: u64,
+}
+
+impl Converter {
+    /// A converter for the robot and camera of `cfg`.
+    pub fn new(cfg: &BridgeConfig) -> Self {
+        Converter {
+            binding: CameraBinding {
+                robot: cfg.robot.clone(),
+                camera: cfg.camera.id.clone(),
+                camera_to_body: cfg.camera.camera_to_body,
+            },
+            class_names: cfg.class_names.clone(),
+            pose_source: cfg.topics.pose_source,
+            camera: None,
+            camera_sent_ns: i64::MIN,
+            orientation: None,
+            frame: 0,
+        }
+    }
+
+    /// One ROS sample received at `now_ns` → the sarmap messages it makes, and how many
+    /// detections it dropped.
+    fn convert(
+        &mut self,
+        kind: In,
+        payload: &[u8],
+        now_ns: i64,
+    ) -> Result<(Vec<Message>, usize), Ros2Error> {
+        use sarmap_ros2::msgs;
+        let b = &self.binding;
+        Ok(match kind {
+            In::CameraInfo => {
+                let c = sarmap_ros2::camera_info(&msgs::CameraInfo::decode(payload)?, b)?;
+                // Re-sent when it changes and every 5 s (a server that joins later learns it).
+                let changed = self.camera.as_ref().is_none_or(|old| {
+                    (old.width, old.height, old.intrinsics, old.distortion)
+                        != (c.width, c.height, c.intrinsics, c.distortion)
+                });
+                self.camera = Some(c.clone());
+                if changed || now_ns.saturating_sub(self.camera_sent_ns) > 5_000_000_000 {
+                    self.camera_sent_ns = now_ns;
+                    (vec![Message::Camera(c)], 0)
+                } else {
+                    (vec![], 0)
+                }
+            }
+            In::Detections => {
+                let d = msgs::Detection2DArray::decode(payload)?;
+                let Some(c) = self.camera.as_ref() else {
+                    return Ok((vec![], 0));
+                };
+                self.frame += 1;
+                let (f, dropped) = sarmap_ros2::detections(
+                    &d,
+                    b,
+                    self.frame,
+                    (c.width, c.height),
+                    &self.class_names,
+                );
+                (vec![Message::Detections(f)], dropped)
+            }
+            In::Pose | In::Odometry => {
+                let p = if kind == In::Pose {
+                    msgs::PoseReading::decode_pose_stamped(payload)?
+                } else {
+                    msgs::PoseReading::decode_odometry(payload)?
+                };
+                self.orientation = Some(p.pose.orientation);
+                (
+                    vec![Message::Pose(sarmap_ros2::pose(
+                        &p,
+                        &b.robot,
+                        self.pose_source,
+                    ))],
+                    0,
+                )
+            }
+            In::NavSat => {
+                let f = msgs::NavSatFix::decode(payload)?;
+                match self
+                    .orientation
+                    .and_then(|q| sarmap_ros2::navsat(&f, &b.robot, q))
+                {
+                    Some(p) => (vec![Message::Pose(p)], 0),
+                    None => (vec![], 0),
+                }
+            }
+        })
+    }
+}
+
+/// Counts one conversion's outcome (and its dropped detections) in `tally`.
+fn count(
+    tally: &mut Tally,
     kind: In,
-    payload: &[u8],
-    b: &CameraBinding,
+    result: &Result<(Vec<Message>, usize), Ros2Error>,
+    source: &str,
+) {
+    let what = kind.ros_type();
+    match result {
+        Ok((out, dropped)) => {
+            for _ in 0..*dropped {
+                tally.add(
+                    what,
+                    "detection_dropped",
+                    "a box with no area inside the image or no scored hypothesis",
+                );
+            }
+            if out.is_empty() {
+                let (outcome, why) = match kind {
+                    In::CameraInfo => ("unchanged", "re-sent only when it changes or every 5 s"),
+                    In::Detections => (
+                        "no_camera_info",
+                        "detections before the first CameraInfo (image size unknown): dropped",
+                    ),
+                    _ => (
+                        "no_attitude_or_fix",
+                        "a NavSatFix without a fix, or before any pose gave the attitude: dropped",
+                    ),
+                };
+                tally.add(what, outcome, why);
+            }
+        }
+        Err(e) => tally.add(what, e.reason(), &format!("{e} ({source})")),
+    }
+}
+
+/// Reads the bridge config at `path`, checking its ids.
+pub fn load_config(path: &std::path::Path) -> anyhow::Result<BridgeConfig> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let cfg: BridgeConfig =
+        toml::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    for (what, id) in [
+        ("robot", &cfg.robot),
+        ("mission", &cfg.mission),
+        ("camera.id", &cfg.camera.id),
+    ] {
+        anyhow::ensure!(
+            sarmap_protocol::is_valid_id(id),
+            "{what} {id:?}: must be 1-64 characters of [A-Za-z0-9_-]"
+        );
+    }
+    Ok(cfg)
+}
+
+/// The configured input topics of `cfg` with their message kinds.
+fn inputs(cfg: &BridgeConfig) -> Vec<(In, &str)> {
+    let t = &cfg.topics;
+    [
+        (In::Detections, &t.detections),
+        (In::CameraInfo, &t.camera_info),
+        (In::Pose, &t.pose),
+        (In::Odometry, &t.odometry),
+        (In::NavSat, &t.navsat),
+    ]
+    .into_iter()
+    .filter(|(_, topic)| !topic.is_empty())
+    .map(|(k, t)| (k, t.as_str()))
+    .collect()
+}
+
+/// A ROS 2 bag (MCAP, CDR) as sarmap records: the configured topics converted as the live
+/// bridge converts them, stamped with the bag's log times, and the tally of outcomes (messages
+/// on other topics count as `not_configured`).
+pub fn bag_records(
+    bag: &std::path::Path,
     cfg: &BridgeConfig,
-    camera: &mut Option<sarmap_protocol::CameraInfo>,
-    camera_sent_ns: &mut i64,
-    orientation: &mut Option<[f64; 4]>,
-    frame: &mut u64,
-) -> Result<(Vec<Message>, usize), Ros2Error> {
-    use sarmap_ros2::msgs;
-    Ok(match kind {
-        In::CameraInfo => {
-            let c = sarmap_ros2::camera_info(&msgs::CameraInfo::decode(payload)?, b)?;
-            // Re-sent when it changes and every 5 s (a server that joins later learns it).
-            let now = sarmap_bus::now_ns();
-            let changed = camera.as_ref().is_none_or(|old| {
-                (old.width, old.height, old.intrinsics, old.distortion)
-                    != (c.width, c.height, c.intrinsics, c.distortion)
-            });
-            *camera = Some(c.clone());
-            if changed || now - *camera_sent_ns > 5_000_000_000 {
-                *camera_sent_ns = now;
-                (vec![Message::Camera(c)], 0)
-            } else {
-                (vec![], 0)
+) -> anyhow::Result<(Vec<sarmap_record::Record>, Vec<String>)> {
+    let bytes = std::fs::read(bag).with_context(|| format!("reading {}", bag.display()))?;
+    let msgs =
+        sarmap_record::read_any(&bytes).with_context(|| format!("reading {}", bag.display()))?;
+    let topics = inputs(cfg);
+    let mut conv = Converter::new(cfg);
+    let mut tally = Tally::default();
+    let mut out = Vec::new();
+    for m in &msgs {
+        let name = m.topic.trim_matches('/');
+        let Some((kind, _)) = topics.iter().find(|(_, t)| t.trim_matches('/') == name) else {
+            tally.add(
+                "bag",
+                "not_configured",
+                &format!("topic {} is not in [topics]", m.topic),
+            );
+            continue;
+        };
+        let what = kind.ros_type();
+        if m.encoding != "cdr" || (!m.schema.is_empty() && m.schema != what) {
+            tally.add(
+                what,
+                "wrong_type",
+                &format!(
+                    "{} is {} ({}), expected {what} (cdr)",
+                    m.topic, m.schema, m.encoding
+                ),
+            );
+            continue;
+        }
+        let r = conv.convert(*kind, &m.data, m.log_ns);
+        count(&mut tally, *kind, &r, &m.topic);
+        if let Ok((made, _)) = r {
+            for msg in made {
+                tally.add(what, "bridged", "");
+                out.push(sarmap_record::Record::from_message(
+                    &cfg.mission,
+                    &msg,
+                    Encoding::Cbor,
+                    m.log_ns,
+                )?);
             }
         }
-        In::Detections => {
-            let d = msgs::Detection2DArray::decode(payload)?;
-            let Some(c) = camera.as_ref() else {
-                return Ok((vec![], 0));
-            };
-            *frame += 1;
-            let (f, dropped) =
-                sarmap_ros2::detections(&d, b, *frame, (c.width, c.height), &cfg.class_names);
-            (vec![Message::Detections(f)], dropped)
-        }
-        In::Pose | In::Odometry => {
-            let p = if kind == In::Pose {
-                msgs::PoseReading::decode_pose_stamped(payload)?
-            } else {
-                msgs::PoseReading::decode_odometry(payload)?
-            };
-            *orientation = Some(p.pose.orientation);
-            (
-                vec![Message::Pose(sarmap_ros2::pose(
-                    &p,
-                    &b.robot,
-                    cfg.topics.pose_source,
-                ))],
-                0,
-            )
-        }
-        In::NavSat => {
-            let f = msgs::NavSatFix::decode(payload)?;
-            match orientation.and_then(|q| sarmap_ros2::navsat(&f, &b.robot, q)) {
-                Some(p) => (vec![Message::Pose(p)], 0),
-                None => (vec![], 0),
-            }
-        }
-    })
+    }
+    Ok((out, tally.lines()))
 }

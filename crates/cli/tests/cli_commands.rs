@@ -279,7 +279,8 @@ fn covered() -> BTreeMap<&'static str, (Vec<&'static str>, Vec<&'static str>)> {
                 with_bus(&["out", "mission", "duration", "foxglove"]),
             ),
         ),
-        // The cyberzoo-foreign flags run in tests/foreign_live.rs.
+        // The cyberzoo-foreign flags run in tests/foreign_live.rs, --ros2-config (replay and
+        // eval of a ROS 2 bag) in tests/ros2_bridge.rs.
         (
             "replay",
             (
@@ -296,6 +297,7 @@ fn covered() -> BTreeMap<&'static str, (Vec<&'static str>, Vec<&'static str>)> {
                     "json",
                     "out",
                     "token",
+                    "ros2-config",
                 ]),
             ),
         ),
@@ -313,6 +315,7 @@ fn covered() -> BTreeMap<&'static str, (Vec<&'static str>, Vec<&'static str>)> {
                     "trials",
                     "duration",
                     "out",
+                    "ros2-config",
                 ],
             ),
         ),

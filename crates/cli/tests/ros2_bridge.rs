@@ -209,6 +209,77 @@ pose_source = "vo"
         err.contains(&format!("vision_msgs/msg/Detection2DArray bridged: {sent}")),
         "every good frame bridged ({sent}): {err}"
     );
+
+    // The same robot as a ROS 2 bag (MCAP storage, written by rosbags): `sarmap eval` maps it
+    // offline to the same victim; without the bridge config it says what is missing; `sarmap
+    // replay --format ros2-bag` feeds it to the live server, which adds the observations to the
+    // victim it has.
+    let bag = dir.join("bag");
+    let o = Command::new(&py)
+        .arg(script)
+        .arg("bag")
+        .arg(&bag)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let bag_file = bag.join("bag.mcap");
+    let bag_s = bag_file.to_str().unwrap();
+    let cfg_s = bridge_cfg.to_str().unwrap();
+    let run = |args: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_sarmap"))
+            .args(args)
+            .env("SARMAP_LOG", "warn")
+            .output()
+            .unwrap()
+    };
+    let o = run(&["eval", bag_s, "--ros2-config", cfg_s, "--json"]);
+    let err = String::from_utf8_lossy(&o.stderr).to_string();
+    assert!(o.status.success(), "{err}");
+    let offline: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let offline = offline.as_array().unwrap();
+    assert_eq!(offline.len(), 1, "{offline:?}");
+    let p = &offline[0]["position_enu"];
+    assert!((p[0].as_f64().unwrap() - 5.0).abs() < 0.5 && p[1].as_f64().unwrap().abs() < 0.5);
+    assert!(
+        err.contains("vision_msgs/msg/Detection2DArray bridged: 80"),
+        "{err}"
+    );
+    assert!(
+        err.contains("bag not_configured: 80"),
+        "the bag's /ugv/fix: {err}"
+    );
+    let o = run(&["eval", bag_s]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("give --ros2-config"));
+    let before = victims[0]["observations"].as_u64().unwrap();
+    let o = run(&[
+        "replay",
+        bag_s,
+        "--format",
+        "ros2-bag",
+        "--ros2-config",
+        cfg_s,
+        "--speed",
+        "4",
+        "--connect",
+        &format!("tcp/127.0.0.1:{zport}"),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // Most of its 80 frames (the first may come before its pose at the same instant).
+    let t0 = std::time::Instant::now();
+    loop {
+        let v = get(http, "/api/v1/victims");
+        let list = v["victims"].as_array().unwrap();
+        if list.len() == 1 && list[0]["observations"].as_u64().unwrap() >= before + 70 {
+            break;
+        }
+        assert!(
+            t0.elapsed() < std::time::Duration::from_secs(60),
+            "the replayed bag's detections on the map (had {before}): {v:#}\n{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        std::thread::sleep(std::time::Duration::from_millis(200));
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
 

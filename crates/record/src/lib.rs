@@ -372,29 +372,27 @@ pub fn write_messages<'a>(
     w.finish()
 }
 
-/// Reads every record of an MCAP byte buffer in log-time (receive-time) order; records with the
-/// same log time keep file order.
-pub fn read_bytes(bytes: &[u8]) -> Result<Vec<Record>, RecordError> {
+/// Feeds every record of an MCAP byte buffer (chunks opened) to `f` as `(opcode, body)`, every
+/// record bounded by [`MAX_CHUNK_BYTES`] before anything is allocated for it.
+fn scan(
+    bytes: &[u8],
+    mut f: impl FnMut(u8, &[u8]) -> Result<(), RecordError>,
+) -> Result<(), RecordError> {
     use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
     let limit = usize::try_from(MAX_CHUNK_BYTES).unwrap_or(usize::MAX);
     let mut reader = LinearReader::new_with_options(
         LinearReaderOptions::default().with_record_length_limit(limit),
     );
-    let mut channels: std::collections::HashMap<u16, (String, String)> = Default::default();
-    // Views (Foxglove channels, the server's outputs): not robot traffic.
-    let mut views: std::collections::HashSet<u16> = Default::default();
-    let mut out = Vec::new();
     let mut rest = bytes;
     while let Some(event) = reader.next_event() {
-        let (data, opcode) = match event {
+        match event {
             Ok(LinearReadEvent::ReadRequest(need)) => {
                 let n = need.min(rest.len());
                 reader.insert(n).copy_from_slice(&rest[..n]);
                 reader.notify_read(n);
                 rest = &rest[n..];
-                continue;
             }
-            Ok(LinearReadEvent::Record { data, opcode }) => (data, opcode),
+            Ok(LinearReadEvent::Record { data, opcode }) => f(opcode, data)?,
             Err(
                 mcap::McapError::RecordTooLarge { len: size, .. }
                 | mcap::McapError::ChunkTooLarge(size)
@@ -406,7 +404,19 @@ pub fn read_bytes(bytes: &[u8]) -> Result<Vec<Record>, RecordError> {
                 });
             }
             Err(e) => return Err(e.into()),
-        };
+        }
+    }
+    Ok(())
+}
+
+/// Reads every record of an MCAP byte buffer in log-time (receive-time) order; records with the
+/// same log time keep file order.
+pub fn read_bytes(bytes: &[u8]) -> Result<Vec<Record>, RecordError> {
+    let mut channels: std::collections::HashMap<u16, (String, String)> = Default::default();
+    // Views (Foxglove channels, the server's outputs): not robot traffic.
+    let mut views: std::collections::HashSet<u16> = Default::default();
+    let mut out = Vec::new();
+    scan(bytes, |opcode, data| {
         match opcode {
             OP_CHANNEL => {
                 let c = parse_channel(data)?;
@@ -419,7 +429,7 @@ pub fn read_bytes(bytes: &[u8]) -> Result<Vec<Record>, RecordError> {
             OP_MESSAGE => {
                 let m = parse_message(data)?;
                 if views.contains(&m.channel) {
-                    continue;
+                    return Ok(());
                 }
                 let (topic, encoding) = channels
                     .get(&m.channel)
@@ -445,11 +455,77 @@ pub fn read_bytes(bytes: &[u8]) -> Result<Vec<Record>, RecordError> {
             // Schemas, indexes, statistics, metadata: nothing sarmap reads.
             _ => {}
         }
-    }
+        Ok(())
+    })?;
     out.sort_by_key(|r| r.recv_ns);
     Ok(out)
 }
 
+/// One message of any MCAP file (a ROS 2 bag, another tool's recording), with its channel's
+/// topic, message encoding and schema name.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct AnyMessage {
+    /// Channel topic.
+    pub topic: String,
+    /// Channel message encoding (`cdr`, `json`, …).
+    pub encoding: String,
+    /// Schema name (`sensor_msgs/msg/CameraInfo`, …); empty without a schema.
+    pub schema: String,
+    /// MCAP `log_time`, ns.
+    pub log_ns: i64,
+    /// Payload.
+    pub data: Vec<u8>,
+}
+
+/// Reads every message of any MCAP buffer in log-time order, with the same bounds as
+/// [`read_bytes`]; nothing is interpreted.
+pub fn read_any(bytes: &[u8]) -> Result<Vec<AnyMessage>, RecordError> {
+    let mut schemas: std::collections::HashMap<u16, String> = Default::default();
+    let mut channels: std::collections::HashMap<u16, (String, String, u16)> = Default::default();
+    let mut out = Vec::new();
+    scan(bytes, |opcode, data| {
+        match opcode {
+            OP_SCHEMA => {
+                let mut f = Fields {
+                    rest: data,
+                    record: "schema",
+                };
+                let id = f.u16()?;
+                schemas.insert(id, f.string()?);
+            }
+            OP_CHANNEL => {
+                let mut f = Fields {
+                    rest: data,
+                    record: "channel",
+                };
+                let id = f.u16()?;
+                let schema = f.u16()?;
+                let topic = f.string()?;
+                let encoding = f.string()?;
+                channels.insert(id, (topic, encoding, schema));
+            }
+            OP_MESSAGE => {
+                let m = parse_message(data)?;
+                let (topic, encoding, schema) = channels
+                    .get(&m.channel)
+                    .ok_or(mcap::McapError::UnknownChannel(m.sequence, m.channel))?;
+                out.push(AnyMessage {
+                    topic: topic.clone(),
+                    encoding: encoding.clone(),
+                    schema: schemas.get(schema).cloned().unwrap_or_default(),
+                    log_ns: i64::try_from(m.log_time).unwrap_or(i64::MAX),
+                    data: m.data.to_vec(),
+                });
+            }
+            _ => {}
+        }
+        Ok(())
+    })?;
+    out.sort_by_key(|m| m.log_ns);
+    Ok(out)
+}
+
+const OP_SCHEMA: u8 = 0x03;
 const OP_CHANNEL: u8 = 0x04;
 const OP_MESSAGE: u8 = 0x05;
 
