@@ -111,7 +111,7 @@ function onVictims(snap) {
   }
   render();
 }
-function onRobots(snap) { st.robots = snap.robots || []; pushTimeline(); renderMap(); }
+function onRobots(snap) { st.robots = snap.robots || []; pushTimeline(); renderMap(); renderRobots(); }
 function onTerrain(t) { st.terrain = t; terrainImage = null; renderMap(); }
 function pushTimeline() {
   const stamp = st.stamp || Date.now() * 1e6;
@@ -721,6 +721,32 @@ function renderGridRefs(v) {
     (st.fromRobot === DEVICE && st.device ? ` (device ±${st.device.accuracy_m.toFixed(0)} m)` : '');
   $('detrange').dataset.distance = r ? r.distance_m : '';
   $('detrange').dataset.bearing = r?.bearing_deg ?? '';
+}
+
+/** Reasons of a per-reason count map as a tooltip: `late 3, no_pose 1`. */
+function reasons(...maps) {
+  const all = {};
+  for (const m of maps) for (const [k, n] of Object.entries(m || {})) all[k] = (all[k] || 0) + n;
+  return Object.entries(all).sort((a, b) => b[1] - a[1]).map(([k, n]) => `${k} ${n}`).join(', ');
+}
+
+/** The robot status table: what each robot sent and what the server did with it, so a crew sees
+ * a robot whose messages are refused or shed (overload) without opening /metrics. Always live:
+ * the counts are the server's now, not the timeline's. */
+function renderRobots() {
+  const body = $('robots').tBodies[0];
+  const rows = [...st.robots].sort((a, b) => a.robot.localeCompare(b.robot)).map((r) => {
+    const refused = (r.rejected || 0) + (r.dropped || 0);
+    const stale = !r.last_seen_ns || Date.now() * 1e6 - r.last_seen_ns > 5e9;
+    const pose = r.pose_source ? `${r.pose_source}${r.pose_quality && r.pose_quality !== 'good' ? ` (${r.pose_quality})` : ''}` : '—';
+    const cls = [(refused || r.shed) ? 'warn' : '', stale ? 'stale' : ''].filter(Boolean).join(' ');
+    return `<tr data-robot="${esc(r.robot)}" class="${cls}"><th scope="row">${esc(r.robot)} <small>${esc(r.kind)}</small></th>` +
+      `<td data-field="pose">${esc(pose)}</td><td data-field="seen">${ago(r.last_seen_ns)}</td>` +
+      `<td data-field="accepted">${r.accepted || 0}</td>` +
+      `<td data-field="refused" title="${esc(reasons(r.rejected_by_reason, r.dropped_by_reason))}">${refused}</td>` +
+      `<td data-field="shed" title="${esc(reasons(r.shed_by_reason))}">${r.shed || 0}</td></tr>`;
+  });
+  setHtml(body, rows.join(''));
 }
 
 function renderConn() {

@@ -169,6 +169,43 @@ test('victims from the simulated stream appear on the map where the API puts the
   await closePages(page);
 });
 
+test('the robot table shows what each robot sent and what the server refused or shed', async () => {
+  const page = await newPage();
+  await page.waitForSelector('#robots tbody tr[data-robot="drone"]', WAIT);
+  await page.waitForSelector('#robots tbody tr[data-robot="ugv"]', WAIT);
+  const read = () => page.evaluate(() => Object.fromEntries([...document.querySelectorAll('#robots tbody tr')].map((tr) => [
+    tr.dataset.robot, Object.fromEntries([...tr.querySelectorAll('td[data-field]')].map((td) => [td.dataset.field, td.textContent])),
+  ])));
+  const counts = (r) => ({ accepted: r.accepted, refused: r.rejected + r.dropped, shed: r.shed });
+  // The counts only grow: the page's must lie between the API's read before it and after it
+  // (tries go on until a page update falls between two reads, never for a fixed count).
+  let ok = false, detail = '';
+  for (const t0 = Date.now(); !ok && Date.now() - t0 < WAIT_MS;) {
+    const before = Object.fromEntries((await api('/robots')).robots.map((r) => [r.robot, counts(r)]));
+    await new Promise((r) => setTimeout(r, 300));
+    const shown = await read();
+    const after = Object.fromEntries((await api('/robots')).robots.map((r) => [r.robot, counts(r)]));
+    ok = true;
+    for (const id of ['drone', 'ugv']) {
+      for (const k of ['accepted', 'refused', 'shed']) {
+        const v = Number(shown[id][k]);
+        if (!(before[id][k] <= v && v <= after[id][k])) { ok = false; detail = `${id} ${k}: page ${v}, API ${before[id][k]}..${after[id][k]}`; }
+      }
+      if (!(after[id].accepted > 0)) { ok = false; detail = `${id}: nothing accepted yet`; }
+    }
+  }
+  assert.ok(ok, detail);
+  // The pose source the robot reported, and a recent last-seen time.
+  const shown = await read();
+  const robots = (await api('/robots')).robots;
+  for (const id of ['drone', 'ugv']) {
+    const r = robots.find((x) => x.robot === id);
+    assert.ok(shown[id].pose.startsWith(r.pose_source), `${id}: ${shown[id].pose} vs ${r.pose_source}`);
+    assert.match(shown[id].seen, /^\d+ s ago$/);
+  }
+  await closePages(page);
+});
+
 test('a crew action in one browser shows in another and survives a server restart', async () => {
   const a = await newPage(), b = await newPage();
   await a.waitForSelector('#list li', WAIT);
