@@ -874,29 +874,6 @@ fn sim_and_serve_build_a_map_that_export_writes_in_every_format() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// Python with `mcap`, `jsonschema` and `cbor2`: `SARMAP_PYTHON`, else the repo's `.venv`;
-/// skipped without unless `SARMAP_REQUIRE_EXTERNAL=1`.
-fn python_with(modules: &str) -> Option<String> {
-    let py = std::env::var("SARMAP_PYTHON").ok().or_else(|| {
-        let venv = concat!(env!("CARGO_MANIFEST_DIR"), "/../../.venv/bin/python");
-        Path::new(venv).exists().then(|| venv.to_string())
-    });
-    if let Some(p) = &py
-        && Command::new(p)
-            .args(["-c", &format!("import {modules}")])
-            .status()
-            .is_ok_and(|s| s.success())
-    {
-        return py;
-    }
-    assert!(
-        std::env::var_os("SARMAP_REQUIRE_EXTERNAL").is_none(),
-        "no Python with {modules}: run deploy/test-all.sh or set SARMAP_PYTHON"
-    );
-    eprintln!("SKIP: no Python with {modules}");
-    None
-}
-
 /// The `mcap` Python package resolves a JSON Schema for every channel of a `--foxglove`
 /// recording, every message (JSON and CBOR) validates against it, and the Foxglove views hold
 /// the robots' transforms and the victims.

@@ -10,7 +10,6 @@ mod common;
 
 use common::*;
 use std::net::SocketAddr;
-use std::path::Path;
 use std::process::{Child, Command, Stdio};
 
 struct Killed(Child);
@@ -22,30 +21,11 @@ impl Drop for Killed {
     }
 }
 
-fn python() -> Option<String> {
-    let py = std::env::var("SARMAP_PYTHON").ok().or_else(|| {
-        let venv = concat!(env!("CARGO_MANIFEST_DIR"), "/../../.venv/bin/python");
-        Path::new(venv).exists().then(|| venv.to_string())
-    });
-    if let Some(p) = &py
-        && Command::new(p)
-            .args(["-c", "import rosbags, zenoh"])
-            .status()
-            .is_ok_and(|s| s.success())
-    {
-        return py;
-    }
-    assert!(
-        std::env::var_os("SARMAP_REQUIRE_EXTERNAL").is_none(),
-        "no Python with rosbags and eclipse-zenoh: run deploy/test-all.sh or set SARMAP_PYTHON"
-    );
-    eprintln!("SKIP: no Python with rosbags and eclipse-zenoh");
-    None
-}
-
 #[test]
 fn a_ros2_robot_maps_a_victim_and_gets_the_map_back() {
-    let Some(py) = python() else { return };
+    let Some(py) = python_with("rosbags, zenoh") else {
+        return;
+    };
     let dir = std::env::temp_dir().join(format!(
         "sarmap-ros2-{}-{}",
         std::process::id(),
