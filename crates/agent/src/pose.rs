@@ -251,6 +251,7 @@ pub fn static_pose(
         covariance: None,
         source: PoseSource::Static,
         fix: None,
+        quality: None,
     }))
 }
 
@@ -278,6 +279,7 @@ pub fn fix_to_pose(
         covariance: None,
         source: PoseSource::Gps,
         fix: Some(wire_fix(fix)),
+        quality: None,
     })
 }
 
@@ -604,6 +606,7 @@ impl NmeaPoseState {
             covariance: None,
             source: PoseSource::Gps,
             fix: None,
+            quality: None,
         }
     }
 

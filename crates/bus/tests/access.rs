@@ -103,6 +103,7 @@ fn pose(robot: &str, x: f64) -> Message {
         covariance: None,
         source: PoseSource::Static,
         fix: None,
+        quality: None,
     })
 }
 

@@ -18,6 +18,7 @@ fn pose(i: i64) -> Message {
         covariance: None,
         source: PoseSource::Static,
         fix: None,
+        quality: None,
     })
 }
 

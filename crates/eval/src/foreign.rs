@@ -332,6 +332,7 @@ pub fn robot_pose(c: &Calib, stamp_ns: i64) -> RobotPose {
         covariance: None,
         source: PoseSource::Static,
         fix: None,
+        quality: None,
     }
 }
 

@@ -62,6 +62,7 @@ fn localize(height_agl_m: Option<f64>) -> [f64; 3] {
         covariance: None,
         source: PoseSource::KnownSize,
         fix: None,
+        quality: None,
     });
     f.ingest(&pose, T0).unwrap();
     let (u, v) = (940.0, 510.0);

@@ -103,6 +103,7 @@ fn stream(persons: &[Person]) -> Vec<(Message, i64)> {
                     covariance: None,
                     source: PoseSource::Sim,
                     fix: None,
+                    quality: None,
                 }),
                 stamp,
             ));

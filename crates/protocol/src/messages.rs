@@ -118,6 +118,22 @@ pub enum PoseSource {
     Fused,
     /// Simulated ground truth.
     Sim,
+    /// Visual odometry anchored to GPS fixes on the robot (fixes correct drift, VO bridges
+    /// dropouts).
+    VoGps,
+}
+
+/// How far a tracked pose (visual odometry) can be trusted, beyond its covariance.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum PoseQuality {
+    /// Tracked normally.
+    Good,
+    /// Tracked again after a loss: the motion while lost is unknown, so the position carries an
+    /// unknown offset (in the covariance) until a GPS fix re-anchors it.
+    Reinitialised,
+    /// Tracking failed on this frame: the pose is the last good one, frozen, not a measurement.
+    Lost,
 }
 
 /// GPS fix quality as reported by the receiver.
@@ -161,6 +177,9 @@ pub struct RobotPose {
     /// GPS fix details when `source` is `gps`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fix: Option<GpsFix>,
+    /// Tracking quality, from sources that track (visual odometry); absent: not reported.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub quality: Option<PoseQuality>,
 }
 
 /// Axis-aligned box in pixels; `x_min < x_max`, `y_min < y_max`, inside the image.

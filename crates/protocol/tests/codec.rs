@@ -67,6 +67,7 @@ fn pose() -> RobotPose {
             satellites: 14,
             hdop: 0.7,
         }),
+        quality: Some(PoseQuality::Good),
     }
 }
 

@@ -55,6 +55,7 @@ fn pose() -> RobotPose {
         covariance: None,
         source: PoseSource::Sim,
         fix: None,
+        quality: None,
     }
 }
 

@@ -52,6 +52,7 @@ fn pose(robot: &str, x: f64) -> Vec<u8> {
         covariance: None,
         source: PoseSource::Static,
         fix: None,
+        quality: None,
     });
     sarmap_protocol::encode_message(&m, Encoding::Json).unwrap()
 }

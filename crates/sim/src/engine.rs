@@ -467,11 +467,12 @@ fn pose_source(s: &str) -> Result<proto::PoseSource, SimError> {
         "known_size" => P::KnownSize,
         "fused" => P::Fused,
         "sim" => P::Sim,
+        "vo_gps" => P::VoGps,
         other => {
             return Err(SimError::Invalid {
                 field: "pose.source".into(),
                 reason: format!(
-                    "unknown source {other:?} (gps, vo, mocap, static, known_size, fused, sim)"
+                    "unknown source {other:?} (gps, vo, vo_gps, mocap, static, known_size, fused, sim)"
                 ),
             });
         }
@@ -911,6 +912,7 @@ impl Scenario {
                             satellites: 12,
                             hdop: 0.9,
                         }),
+                        quality: None,
                     });
                     push(&mut out, stamp + (POSE_LATENCY_MS * 1e6) as i64, msg);
                 }

@@ -72,6 +72,16 @@ impl GpsAnchor {
     /// A GPS position of the camera (world ENU, m) with its σ per axis (m), at the time of the
     /// last odometry estimate. Ok(false): refused by the gate (a jump while VO tracks).
     pub fn on_gps(&mut self, position: Vector3<f64>, sigma_m: f64) -> Result<bool, VoError> {
+        self.on_gps_axes(position, [sigma_m; 3])
+    }
+
+    /// Like [`GpsAnchor::on_gps`] with a σ for each axis (m): GPS is typically twice as
+    /// uncertain vertically as horizontally.
+    pub fn on_gps_axes(
+        &mut self,
+        position: Vector3<f64>,
+        sigma_m: [f64; 3],
+    ) -> Result<bool, VoError> {
         if !position.iter().all(|v| v.is_finite()) {
             return Err(VoError::Param {
                 what: "GPS position",
@@ -79,26 +89,28 @@ impl GpsAnchor {
                 expected: "finite",
             });
         }
-        crate::error::positive("GPS sigma", sigma_m)?;
+        for s in sigma_m {
+            crate::error::positive("GPS sigma", s)?;
+        }
         let last = self
             .last
             .clone()
             .ok_or_else(|| VoError::Degenerate("a GPS fix before any odometry estimate".into()))?;
         let p = self.offset + last.pose.translation.vector;
         let var = self.variance(&last);
-        let r = sigma_m * sigma_m;
+        let r: [f64; 3] = std::array::from_fn(|k| sigma_m[k] * sigma_m[k]);
         let first = self.var_at_fix.is_none();
         let gated = !first && last.state == TrackingState::Tracking;
-        if gated && (0..3).any(|k| (position[k] - p[k]).powi(2) > GATE_SIGMA.powi(2) * (var[k] + r))
+        if gated && (0..3).any(|k| (position[k] - p[k]).powi(2) > GATE_SIGMA.powi(2) * (var[k] + r[k]))
         {
             return Ok(false);
         }
         let mut after = [0.0; 3];
         for k in 0..3 {
             // The first fix places the trajectory outright (VO's start is arbitrary in world).
-            let gain = if first { 1.0 } else { var[k] / (var[k] + r) };
+            let gain = if first { 1.0 } else { var[k] / (var[k] + r[k]) };
             self.offset[k] += gain * (position[k] - p[k]);
-            after[k] = if first { r } else { (1.0 - gain) * var[k] };
+            after[k] = if first { r[k] } else { (1.0 - gain) * var[k] };
         }
         self.var_at_fix = Some(after);
         self.vo_var_at_fix = std::array::from_fn(|k| last.covariance[(k, k)]);

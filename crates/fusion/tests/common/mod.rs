@@ -102,6 +102,7 @@ pub fn pose(c: &Cam, stamp_ns: i64) -> RobotPose {
         covariance: None,
         source: PoseSource::Sim,
         fix: None,
+        quality: None,
     }
 }
 
