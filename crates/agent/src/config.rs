@@ -198,9 +198,14 @@ impl AgentConfig {
             )));
         }
         self.wire_encoding()?;
-        if let PoseConfig::Nmea(n) = &self.pose {
-            n.validate()
-                .map_err(|e| ConfigError::Invalid(e.to_string()))?;
+        match &self.pose {
+            PoseConfig::Nmea(n) => n
+                .validate()
+                .map_err(|e| ConfigError::Invalid(e.to_string()))?,
+            PoseConfig::Vo(v) => v
+                .validate()
+                .map_err(|e| ConfigError::Invalid(e.to_string()))?,
+            _ => {}
         }
         self.altitude.validate()?;
         Ok(())

@@ -3,7 +3,8 @@
 //! Pipeline: a [`source`] thread captures frames into a single-slot mailbox (newest wins, drops
 //! counted); the inference loop letterboxes ([`preprocess`]), runs the [`model`], decodes and
 //! suppresses ([`decode`]), and [`run`] publishes `DetectionFrame`s plus the camera model and
-//! robot pose ([`pose`], with the known-size altitude of [`altitude`]) through `sarmap_bus`.
+//! robot pose ([`pose`], with the known-size altitude of [`altitude`], or the visual odometry of
+//! [`vo`]) through `sarmap_bus`.
 
 mod altitude;
 pub use altitude::{
@@ -32,6 +33,10 @@ pub use source::{
     Capture, Frame, FrameClock, Mailbox, SourceConfig, SourceError, decode_image, find_image,
     list_images, probe, start,
 };
+pub use vo::{
+    GpsSample, Half, SharedHeight, VoMode, VoPoseConfig, VoPoseState, VoStats, body_from_camera,
+    camera_from_body, camera_to_body_iso, left_half, rig_from_camera, to_gray,
+};
 mod config;
 mod decode;
 mod model;
@@ -40,3 +45,4 @@ mod pose;
 mod preprocess;
 mod run;
 mod source;
+mod vo;

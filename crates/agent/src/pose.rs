@@ -62,6 +62,9 @@ pub enum PoseConfig {
     /// NMEA 0183 sentences from a log file or a serial device (set the baud rate beforehand,
     /// e.g. `stty -F /dev/ttyUSB0 115200 raw`), with dropout handling (see [`NmeaPoseConfig`]).
     Nmea(NmeaPoseConfig),
+    /// Visual odometry on the agent's own camera frames, optionally anchored to an NMEA GPS
+    /// (see [`crate::vo::VoPoseConfig`]).
+    Vo(Box<crate::vo::VoPoseConfig>),
 }
 
 /// The `[pose]` table for `kind = "nmea"`: the receiver, fix acceptance, the covariance model

@@ -15,6 +15,9 @@ use crate::model::Model;
 use crate::pipeline::{Pipeline, PipelineConfig, Timings};
 use crate::pose::{self, NmeaPoseState, PoseConfig, PoseUpdate};
 use crate::source;
+use crate::vo::{
+    GpsSample, SharedHeight, VoMode, VoPoseConfig, VoPoseState, VoStats, VoThread, left_half,
+};
 
 /// What a run did.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -44,6 +47,9 @@ pub struct RunStats {
     pub altitude: crate::altitude::AltitudeStats,
     /// NMEA pose: poses from fixes, held poses in dropouts, withheld (no estimate) and so on.
     pub pose: crate::pose::PoseStats,
+    /// Visual odometry pose (`pose.kind = "vo"`): frames tracked, lost, re-initialised, GPS
+    /// fixes applied and refused.
+    pub vo: crate::vo::VoStats,
 }
 
 impl RunStats {
@@ -99,7 +105,8 @@ fn spawn_pose(
 ) -> anyhow::Result<Option<NmeaShared>> {
     let robot = cfg.robot.clone();
     match &cfg.pose {
-        PoseConfig::None => {}
+        // Started with the frames (see `spawn_vo`).
+        PoseConfig::None | PoseConfig::Vo(_) => {}
         PoseConfig::Static { .. } => {
             let p = pose::static_pose(&cfg.pose, &robot, sarmap_bus::now_ns())?;
             let _ = tx.send(p);
@@ -159,6 +166,76 @@ fn spawn_pose(
     Ok(None)
 }
 
+/// The odometry thread's handles: frames go into `frames`, poses come out of `poses`.
+struct VoRun {
+    frames: Arc<source::Mailbox>,
+    poses: mpsc::Receiver<RobotPose>,
+    height: Option<Arc<std::sync::Mutex<SharedHeight>>>,
+    thread: std::thread::JoinHandle<VoStats>,
+}
+
+/// Starts the `vo` pose source: the odometry on its own thread (never on the executor), fed
+/// by the inference thread through a single-slot mailbox, and for `gps` the NMEA thread whose
+/// fresh fixes go to the odometry instead of out as poses.
+fn spawn_vo(
+    cfg: &AgentConfig,
+    v: &VoPoseConfig,
+    clock: Instant,
+    altitude: bool,
+) -> anyhow::Result<VoRun> {
+    let state = VoPoseState::new(v, &cfg.robot, &cfg.camera_model.camera_to_body)?;
+    let gps = match &v.gps {
+        None => None,
+        Some(n) => {
+            let reader = pose::open_nmea(&n.path)?;
+            let pace = n.pace.unwrap_or_else(|| n.path.is_file());
+            let st = std::sync::Mutex::new(NmeaPoseState::new(n, &cfg.robot, pace));
+            let (tx, rx) = std::sync::mpsc::channel();
+            std::thread::Builder::new()
+                .name("sarmap-nmea".into())
+                .spawn(move || {
+                    pose::run_nmea(
+                        reader,
+                        &st,
+                        pace,
+                        || clock.elapsed().as_secs_f64(),
+                        |p| match GpsSample::from_pose(&p) {
+                            Some(s) => tx.send(s).is_ok(),
+                            None => true,
+                        },
+                    );
+                })?;
+            Some(rx)
+        }
+    };
+    let height = (altitude && v.known_size_height).then(|| {
+        let a = &cfg.altitude;
+        Arc::new(std::sync::Mutex::new(SharedHeight::new(
+            a.filter_config(),
+            a.max_age_s,
+        )))
+    });
+    let frames = source::Mailbox::new();
+    let (tx, poses) = mpsc::channel(16);
+    let job = VoThread {
+        state,
+        camera: cfg.camera_model.clone(),
+        height: height.clone(),
+        gps,
+        clock,
+    };
+    let mb = frames.clone();
+    let thread = std::thread::Builder::new()
+        .name("sarmap-vo".into())
+        .spawn(move || job.run(&mb, tx))?;
+    Ok(VoRun {
+        frames,
+        poses,
+        height,
+        thread,
+    })
+}
+
 /// Runs the agent until the source ends or `shutdown` resolves.
 pub async fn run(
     cfg: AgentConfig,
@@ -208,9 +285,9 @@ pub async fn run(
         if !wanted.is_empty() && !vehicles.iter().any(|v| wanted.contains(v)) {
             tracing::warn!(?vehicles, detect_classes = ?wanted, "known-size altitude is on but detect.classes drops every vehicle class: it will see no cars");
         }
-        if !matches!(cfg.pose, PoseConfig::Nmea(_)) {
+        if !matches!(cfg.pose, PoseConfig::Nmea(_) | PoseConfig::Vo(_)) {
             tracing::warn!(
-                "known-size altitude is on but pose.kind is not nmea: estimates are counted, not published (only the NMEA pose fuses them)"
+                "known-size altitude is on but pose.kind is neither nmea nor vo: estimates are counted, not published (only those pose sources use them)"
             );
         }
         tracing::info!(?vehicles, "known-size altitude on");
@@ -219,6 +296,14 @@ pub async fn run(
     let clock = Instant::now();
     let (pose_tx, mut pose_rx) = watch::channel(None);
     let nmea = spawn_pose(&cfg, &session, pose_tx, clock, altitude_on)?;
+    let mut vo = match &cfg.pose {
+        PoseConfig::Vo(v) => Some(spawn_vo(&cfg, v, clock, altitude_on)?),
+        _ => None,
+    };
+    let vo_frames = vo
+        .as_ref()
+        .map(|v| (v.frames.clone(), cfg.source.lossless()));
+    let stereo = matches!(&cfg.pose, PoseConfig::Vo(v) if v.mode == VoMode::Stereo);
     let hold_period = match &cfg.pose {
         PoseConfig::Nmea(n) => n.hold_period_s,
         _ => 3600.0,
@@ -238,30 +323,44 @@ pub async fn run(
     let infer = std::thread::Builder::new()
         .name("sarmap-infer".into())
         .spawn(move || -> anyhow::Result<()> {
-            let mut pipe = Pipeline::new(model, pcfg);
-            let mut size = None;
-            while let Some(frame) = mailbox.take() {
-                if size != Some((frame.width, frame.height)) {
-                    size = Some((frame.width, frame.height));
-                    let cam = config::camera_model(&cam_cfg, frame.width, frame.height)?;
-                    let mut pc = pipe_cfg(&pipe);
-                    pc.undistort = if cam_cfg.undistort_points { cam } else { None };
-                    pipe = Pipeline::new(pipe.model, pc);
-                    let _ = cam_tx.blocking_send((frame.width, frame.height));
-                }
-                match pipe.process(&frame) {
-                    Ok(r) => {
-                        if tx.blocking_send(r).is_err() {
-                            break;
+            let r = (|| -> anyhow::Result<()> {
+                let mut pipe = Pipeline::new(model, pcfg);
+                let mut size = None;
+                while let Some(frame) = mailbox.take() {
+                    // The odometry gets every frame inference gets (waiting for it on a lossless
+                    // source), before inference so both run at once.
+                    if let Some((v, lossless)) = &vo_frames {
+                        v.put(frame.clone(), *lossless);
+                    }
+                    // Side-by-side stereo: detections and the camera model are the left camera's.
+                    let frame = if stereo { left_half(&frame) } else { frame };
+                    if size != Some((frame.width, frame.height)) {
+                        size = Some((frame.width, frame.height));
+                        let cam = config::camera_model(&cam_cfg, frame.width, frame.height)?;
+                        let mut pc = pipe_cfg(&pipe);
+                        pc.undistort = if cam_cfg.undistort_points { cam } else { None };
+                        pipe = Pipeline::new(pipe.model, pc);
+                        let _ = cam_tx.blocking_send((frame.width, frame.height));
+                    }
+                    match pipe.process(&frame) {
+                        Ok(r) => {
+                            if tx.blocking_send(r).is_err() {
+                                break;
+                            }
+                        }
+                        Err(e) => {
+                            fe.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                            tracing::warn!(frame = frame.index, error = %e, "frame failed");
                         }
                     }
-                    Err(e) => {
-                        fe.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                        tracing::warn!(frame = frame.index, error = %e, "frame failed");
-                    }
                 }
+                Ok(())
+            })();
+            // However inference ends, the odometry sees the end of the stream.
+            if let Some((v, _)) = &vo_frames {
+                v.close();
             }
-            Ok(())
+            r
         })?;
 
     let mut stats = RunStats::default();
@@ -270,6 +369,7 @@ pub async fn run(
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     tokio::pin!(shutdown);
     let mut pose_open = true;
+    let mut vo_open = vo.is_some();
     let mut first_out: Option<Instant> = None;
     loop {
         tokio::select! {
@@ -297,11 +397,14 @@ pub async fn run(
                         (None, Some(p)) => p.orientation,
                         (None, None) => [0.0, 0.0, 0.0, 1.0],
                     };
-                    if let Some(e) = k.estimate(&df, cam, q)
-                        && let Some(n) = &nmea
-                        && let Ok(mut s) = n.lock()
-                    {
-                        s.push_altitude(clock.elapsed().as_secs_f64(), &e);
+                    if let Some(e) = k.estimate(&df, cam, q) {
+                        let now_s = clock.elapsed().as_secs_f64();
+                        if let Some(n) = &nmea && let Ok(mut s) = n.lock() {
+                            s.push_altitude(now_s, &e);
+                        }
+                        if let Some(h) = vo.as_ref().and_then(|v| v.height.as_ref()) && let Ok(mut h) = h.lock() {
+                            h.push(now_s, &e);
+                        }
                     }
                 }
                 let t0 = Instant::now();
@@ -311,6 +414,15 @@ pub async fn run(
                 t.publish_ns = t0.elapsed().as_nanos() as u64;
                 stats.processed += 1;
                 add(&mut stats.total, &t);
+            }
+            p = recv_vo(&mut vo), if vo_open => {
+                match p {
+                    Some(p) => {
+                        publish(&publisher, &Message::Pose(p.clone()), &mut stats).await;
+                        latest_pose = Some(p);
+                    }
+                    None => vo_open = false,
+                }
             }
             c = pose_rx.changed(), if pose_open => {
                 if c.is_err() { pose_open = false; continue; }
@@ -348,6 +460,15 @@ pub async fn run(
     stats.dropped = capture.mailbox.dropped();
     stats.undecodable = capture.mailbox.undecodable();
     drop(rx);
+    // The odometry's last poses (it finishes once inference has closed its mailbox).
+    if let Some(mut v) = vo.take() {
+        while let Some(p) = v.poses.recv().await {
+            publish(&publisher, &Message::Pose(p), &mut stats).await;
+        }
+        stats.vo = tokio::task::spawn_blocking(move || v.thread.join())
+            .await?
+            .map_err(|_| anyhow::anyhow!("visual odometry thread panicked"))?;
+    }
     let cap = capture.join();
     let inf = infer
         .join()
@@ -383,6 +504,13 @@ async fn wait_for_link(session: &sarmap_bus::zenoh::Session, key: &str, max: Dur
         Err(e) => {
             tracing::warn!(error = %e, "cannot tell whether a base station is subscribed; publishing anyway")
         }
+    }
+}
+
+async fn recv_vo(vo: &mut Option<VoRun>) -> Option<RobotPose> {
+    match vo {
+        Some(v) => v.poses.recv().await,
+        None => std::future::pending().await,
     }
 }
 

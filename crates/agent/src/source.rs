@@ -201,6 +201,18 @@ pub enum SourceConfig {
     },
 }
 
+impl SourceConfig {
+    /// Whether the source waits for its consumer rather than dropping frames (recordings
+    /// played as fast as they are processed), so every frame reaches inference.
+    pub fn lossless(&self) -> bool {
+        match self {
+            SourceConfig::Directory { realtime, .. } => !realtime,
+            SourceConfig::Ffmpeg { url, realtime, .. } => !realtime && Path::new(url).is_file(),
+            SourceConfig::Mcap { .. } => true,
+        }
+    }
+}
+
 fn now_ns() -> i64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)

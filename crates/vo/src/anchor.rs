@@ -101,7 +101,8 @@ impl GpsAnchor {
         let r: [f64; 3] = std::array::from_fn(|k| sigma_m[k] * sigma_m[k]);
         let first = self.var_at_fix.is_none();
         let gated = !first && last.state == TrackingState::Tracking;
-        if gated && (0..3).any(|k| (position[k] - p[k]).powi(2) > GATE_SIGMA.powi(2) * (var[k] + r[k]))
+        if gated
+            && (0..3).any(|k| (position[k] - p[k]).powi(2) > GATE_SIGMA.powi(2) * (var[k] + r[k]))
         {
             return Ok(false);
         }
