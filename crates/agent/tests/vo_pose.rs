@@ -349,14 +349,14 @@ fn gps_anchors_the_odometry_and_vo_bridges_a_dropout() {
     eprintln!("vo+gps: worst position error {worst:.3} m");
     assert!(worst < 0.3, "worst error {worst} m");
     let var = |i: usize| poses[i].covariance.as_ref().unwrap()[0];
-    // Through the dropout (last fix at frame 10, next at 40) the variance grows; the fix at
-    // 40 brings it down again.
+    // Through the dropout (last fix after frame 10, next after frame 40) the variance grows
+    // by what the odometry admits; the next fix brings it down from frame 41 on.
     assert!(
-        var(14) < var(25) && var(25) < var(39),
+        var(14) < var(25) && var(25) < var(40),
         "{} {} {}",
         var(14),
         var(25),
-        var(39)
+        var(40)
     );
-    assert!(var(40) < var(39), "{} then {}", var(39), var(40));
+    assert!(var(41) < 0.8 * var(40), "{} then {}", var(40), var(41));
 }
