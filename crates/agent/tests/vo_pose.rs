@@ -13,7 +13,7 @@ use std::time::Duration;
 
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use sarmap_agent::{AgentConfig, GpsSample, VoMode, VoPoseConfig, VoPoseState};
-use sarmap_protocol::{GeoPoint, Message, PoseQuality, PoseSource, RobotPose, Transform};
+use sarmap_protocol::{GeoPoint, Message, PoseQuality, PoseSource, RobotPose, Transform, Validate};
 use sarmap_vo::{GrayImage, SequenceKind, StereoRig};
 use serde_json::json;
 
@@ -208,6 +208,8 @@ fn vo_poses_follow_the_flight_and_a_cut_is_flagged_lost() {
     assert_eq!(idx, (0..n).collect::<Vec<_>>());
     let mut worst: f64 = 0.0;
     for (p, i) in poses.iter().zip(&idx) {
+        // What the server checks on ingest: the new source and flag are accepted.
+        p.validate().unwrap();
         assert_eq!(p.source, PoseSource::Vo);
         assert_eq!(p.quality, Some(PoseQuality::Good), "frame {i}");
         let want = body_truth(&truth[*i]);
@@ -250,6 +252,7 @@ fn vo_poses_follow_the_flight_and_a_cut_is_flagged_lost() {
         "{:?}",
         stats.vo
     );
+    poses.iter().for_each(|p| p.validate().unwrap());
     let q: Vec<_> = poses.iter().map(|p| p.quality.unwrap()).collect();
     assert!(q[..cut].iter().all(|q| *q == PoseQuality::Good), "{q:?}");
     assert_eq!(q[cut], PoseQuality::Lost, "{q:?}");
@@ -330,6 +333,7 @@ fn gps_anchors_the_odometry_and_vo_bridges_a_dropout() {
     let mut prev: Option<Vector3<f64>> = None;
     let mut worst: f64 = 0.0;
     for (i, p) in poses.iter().enumerate().skip(1) {
+        p.validate().unwrap();
         assert_eq!(p.source, PoseSource::VoGps, "frame {i}");
         assert_eq!(p.quality, Some(PoseQuality::Good));
         let g = p.geodetic.expect("anchored poses are WGS84");
@@ -359,4 +363,59 @@ fn gps_anchors_the_odometry_and_vo_bridges_a_dropout() {
         var(40)
     );
     assert!(var(41) < 0.8 * var(40), "{} then {}", var(40), var(41));
+}
+
+/// Side-by-side stereo without Zenoh: the ground robot's rendered rectified pairs (baseline
+/// 0.11 m) joined into one frame, the camera model the left camera's; with an identity mount
+/// the body poses are the camera's, and they follow the truth.
+#[test]
+fn side_by_side_stereo_frames_track() {
+    let n = 12;
+    let seq = sarmap_vo::sequence(SequenceKind::GroundRobot, true, W, n, FPS).unwrap();
+    let r = seq.rig;
+    let cam = sarmap_geometry::PinholeCamera::ideal(
+        r.width as u32,
+        r.height as u32,
+        r.fx,
+        r.fy,
+        r.cx + 0.5,
+        r.cy + 0.5,
+    )
+    .unwrap();
+    let mut cfg = VoPoseConfig::new(VoMode::Stereo);
+    cfg.baseline_m = Some(r.baseline);
+    cfg.position_enu = seq.poses[0].1.translation.vector.into();
+    cfg.orientation = quat(&seq.poses[0].1.rotation);
+    let mut st = VoPoseState::new(&cfg, "ugv1", &Transform::default()).unwrap();
+    let mut worst: f64 = 0.0;
+    for i in 0..n {
+        let (l, rt) = seq.render(i).unwrap();
+        let rt = rt.unwrap();
+        let mut rgb = Vec::with_capacity(2 * r.width * r.height * 3);
+        for y in 0..r.height {
+            for img in [&l, &rt] {
+                for v in &img.data()[y * r.width..(y + 1) * r.width] {
+                    rgb.extend_from_slice(&[*v, *v, *v]);
+                }
+            }
+        }
+        let frame = sarmap_agent::Frame {
+            index: i as u64,
+            stamp_ns: (i as f64 * 1e9 / FPS) as i64,
+            width: 2 * r.width as u32,
+            height: r.height as u32,
+            rgb,
+            decode_ns: 0,
+        };
+        let p = st.on_frame(&frame, Some(&cam), None).unwrap();
+        p.validate().unwrap();
+        assert_eq!(p.quality, Some(PoseQuality::Good), "frame {i}");
+        let err = (position(&p) - seq.poses[i].1.translation.vector).norm();
+        worst = worst.max(err);
+    }
+    let moved = (seq.poses[n - 1].1.translation.vector - seq.poses[0].1.translation.vector).norm();
+    eprintln!("stereo: worst position error {worst:.3} m over {moved:.2} m");
+    assert!(moved > 0.3, "{moved}");
+    assert!(worst < 0.05, "worst error {worst} m");
+    assert_eq!(st.stats().tracked, n as u64);
 }
