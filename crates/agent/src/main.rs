@@ -41,5 +41,20 @@ fn main() -> anyhow::Result<()> {
         stats.processed as f64 / stats.wall.as_secs_f64().max(1e-9),
         stats.steady_fps()
     );
+    if stats.vo.frames > 0 {
+        let v = stats.vo;
+        tracing::info!(
+            frames = v.frames,
+            tracked = v.tracked,
+            lost = v.lost,
+            reinitialised = v.reinitialised,
+            errors = v.errors,
+            dropped = v.dropped,
+            poses = v.published,
+            gps_applied = v.gps_applied,
+            gps_refused = v.gps_refused,
+            "visual odometry pose"
+        );
+    }
     Ok(())
 }
