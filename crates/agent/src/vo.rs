@@ -892,6 +892,25 @@ mod tests {
     }
 
     #[test]
+    fn known_size_height_is_used_only_while_fresh() {
+        let mut h = SharedHeight::new(AltitudeFilterConfig::default(), 3.0);
+        assert_eq!(h.height(0.0), None);
+        let est = AltitudeEstimate {
+            height_m: 30.0,
+            sigma_m: 0.5,
+            used: 3,
+            rejected: 0,
+            filtered: 0,
+            tilt_from_nadir_deg: None,
+            tilt_sigma_deg: None,
+        };
+        h.push(1.0, &est);
+        let now = h.height(2.0).unwrap();
+        assert!((now - 30.0).abs() < 1e-6, "{now}");
+        assert_eq!(h.height(4.5), None, "older than max_age_s");
+    }
+
+    #[test]
     fn a_frame_without_camera_model_is_counted_not_published() {
         let cfg = VoPoseConfig::new(VoMode::MonoPlanar);
         let mut st = VoPoseState::new(&cfg, "d1", &down_mount()).unwrap();

@@ -179,6 +179,25 @@ mod tests {
     }
 
     #[test]
+    fn per_axis_sigmas_weigh_each_axis() {
+        let mut a = GpsAnchor::new();
+        a.on_vo(&est(0.0, 0.0, TrackingState::Tracking));
+        assert!(a.on_gps(Vector3::new(0.0, 0.0, 1.0), 0.5).expect("fix"));
+        a.on_vo(&est(10.0, 10.0, TrackingState::Tracking));
+        // 0.3 m off in x and z alike; z's fix is ten times less certain, so it pulls less.
+        assert!(
+            a.on_gps_axes(Vector3::new(9.7, 0.0, 0.7), [0.5, 0.5, 5.0])
+                .expect("fix")
+        );
+        let p = a.on_vo(&est(10.0, 10.0, TrackingState::Tracking));
+        let dx = 10.0 - p.pose.translation.x;
+        let dz = 1.0 - p.pose.translation.z;
+        assert!(dx > 0.05 && dz > 0.0 && dz < 0.1 * dx, "dx {dx} dz {dz}");
+        assert!(p.covariance[(2, 2)] > p.covariance[(0, 0)]);
+        assert!(a.on_gps_axes(Vector3::zeros(), [0.5, 0.0, 1.0]).is_err());
+    }
+
+    #[test]
     fn bad_fixes_are_refused() {
         let mut a = GpsAnchor::new();
         assert!(a.on_gps(Vector3::zeros(), 1.0).is_err(), "no odometry yet");
