@@ -723,11 +723,6 @@ impl VoThread {
     ) -> VoStats {
         let mut cam: Option<(u32, u32, Option<PinholeCamera>)> = None;
         while let Some(frame) = frames.take() {
-            if let Some(rx) = &self.gps {
-                while let Ok(fix) = rx.try_recv() {
-                    self.state.on_gps(&fix);
-                }
-            }
             let (w, h) = match self.state.cfg.mode {
                 VoMode::MonoPlanar => (frame.width, frame.height),
                 VoMode::Stereo => (frame.width / 2, frame.height),
@@ -752,7 +747,15 @@ impl VoThread {
                 VoMode::Stereo => None,
             };
             let model = cam.as_ref().and_then(|c| c.2.as_ref());
-            if let Some(p) = self.state.on_frame(&frame, model, height)
+            let pose = self.state.on_frame(&frame, model, height);
+            // Fixes apply at the frame just tracked: one that came before the first frame
+            // (a receiver that started first) anchors it instead of being refused.
+            if let Some(rx) = &self.gps {
+                while let Ok(fix) = rx.try_recv() {
+                    self.state.on_gps(&fix);
+                }
+            }
+            if let Some(p) = pose
                 && out.blocking_send(p).is_err()
             {
                 break;

@@ -80,13 +80,36 @@ fn quat(q: &UnitQuaternion<f64>) -> [f64; 4] {
     [q.i, q.j, q.k, q.w]
 }
 
+/// What one agent run published.
+struct Run {
+    stats: sarmap_agent::RunStats,
+    poses: Vec<RobotPose>,
+    /// Widths of the published camera models.
+    camera_widths: Vec<u32>,
+}
+
+/// `[pose]` lines for a planar monocular start at `body` with a fixed 4 m height reading.
+fn mono_pose(body: &Isometry3<f64>) -> String {
+    let p = body.translation.vector;
+    format!(
+        "kind = \"vo\"\nmode = \"mono_planar\"\nposition_enu = [{}, {}, {}]\norientation = {:?}\nheight_m = 4.0\n",
+        p.x,
+        p.y,
+        p.z,
+        quat(&body.rotation)
+    )
+}
+
+/// Runs the agent on `frames` (PNG files, 20 fps stamps, lossless) with `mount` as
+/// `camera_to_body` and `pose` as the `[pose]` table body.
 fn run_agent(
     lib: &std::path::Path,
     py: &std::path::Path,
     dir: &std::path::Path,
-    frames: &[GrayImage],
-    initial_body: &Isometry3<f64>,
-) -> (sarmap_agent::RunStats, Vec<RobotPose>) {
+    frames: &[image::GrayImage],
+    mount: &Transform,
+    pose: &str,
+) -> Run {
     let model = common::spec_model(
         py,
         dir,
@@ -96,14 +119,9 @@ fn run_agent(
     let img_dir = dir.join("frames");
     std::fs::create_dir_all(&img_dir).unwrap();
     for (i, f) in frames.iter().enumerate() {
-        image::GrayImage::from_raw(W as u32, H as u32, f.data().to_vec())
-            .unwrap()
-            .save(img_dir.join(format!("{i:03}.png")))
-            .unwrap();
+        f.save(img_dir.join(format!("{i:03}.png"))).unwrap();
     }
     let (sub_port, agent_port) = (common::free_port(), common::free_port());
-    let (t, _) = mount();
-    let p = initial_body.translation.vector;
     let cfg_text = format!(
         r#"
 robot = "drone1"
@@ -125,21 +143,13 @@ kind = "directory"
 path = "{imgs}"
 fps = {FPS}
 [pose]
-kind = "vo"
-mode = "mono_planar"
-position_enu = [{x}, {y}, {z}]
-orientation = {q:?}
-height_m = 4.0
+{pose}
 "#,
         model = model.display(),
         lib = lib.display(),
         imgs = img_dir.display(),
-        tr = t.translation,
-        rot = t.rotation,
-        x = p.x,
-        y = p.y,
-        z = p.z,
-        q = quat(&initial_body.rotation),
+        tr = mount.translation,
+        rot = mount.rotation,
     );
     let cfg = AgentConfig::from_toml(&cfg_text, "test").unwrap();
     let rt = tokio::runtime::Runtime::new().unwrap();
@@ -155,18 +165,30 @@ height_m = 4.0
             .await
             .unwrap();
         let mut poses = Vec::new();
+        let mut camera_widths = Vec::new();
         let deadline = tokio::time::Instant::now() + Duration::from_secs(2);
         while let Ok(Some(s)) = tokio::time::timeout_at(deadline, sub.rx.recv()).await {
             let (_, m) = sarmap_protocol::decode_message(&s.key, &s.payload, s.encoding).unwrap();
-            if let Message::Pose(p) = m {
-                poses.push(p);
+            match m {
+                Message::Pose(p) => poses.push(p),
+                Message::Camera(c) => camera_widths.push(c.width),
+                _ => {}
             }
         }
         poses.sort_by_key(|p| p.stamp_ns);
         // The agent re-sends its latest pose on the republish period: same stamp, dropped.
         poses.dedup_by_key(|p| p.stamp_ns);
-        (stats, poses)
+        Run {
+            stats,
+            poses,
+            camera_widths,
+        }
     })
+}
+
+fn png(img: &GrayImage) -> image::GrayImage {
+    image::GrayImage::from_raw(img.width() as u32, img.height() as u32, img.data().to_vec())
+        .unwrap()
 }
 
 /// Frame index of each pose, from its stamp (frames are `1 / FPS` apart).
@@ -199,7 +221,9 @@ fn vo_poses_follow_the_flight_and_a_cut_is_flagged_lost() {
 
     // 1. Clean footage: a pose per frame, close to the truth, covariance growing.
     let dir = tempfile::tempdir().unwrap();
-    let (stats, poses) = run_agent(&lib, &py, dir.path(), &frames, &body0);
+    let pngs: Vec<_> = frames.iter().map(png).collect();
+    let Run { stats, poses, .. } =
+        run_agent(&lib, &py, dir.path(), &pngs, &mount().0, &mono_pose(&body0));
     assert_eq!(stats.vo.frames, n as u64, "{:?}", stats.vo);
     assert_eq!(stats.vo.lost, 0, "{:?}", stats.vo);
     assert_eq!(stats.vo.with_height, n as u64);
@@ -245,7 +269,9 @@ fn vo_poses_follow_the_flight_and_a_cut_is_flagged_lost() {
     let mut cut_frames = frames.clone();
     cut_frames[cut] = GrayImage::new(W, H, vec![0; W * H]).unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let (stats, poses) = run_agent(&lib, &py, dir.path(), &cut_frames, &body0);
+    let pngs: Vec<_> = cut_frames.iter().map(png).collect();
+    let Run { stats, poses, .. } =
+        run_agent(&lib, &py, dir.path(), &pngs, &mount().0, &mono_pose(&body0));
     assert_eq!(poses.len(), n, "{:?}", stats.vo);
     assert!(
         stats.vo.lost >= 1 && stats.vo.reinitialised >= 1,
@@ -418,4 +444,111 @@ fn side_by_side_stereo_frames_track() {
     assert!(moved > 0.3, "{moved}");
     assert!(worst < 0.05, "worst error {worst} m");
     assert_eq!(st.stats().tracked, n as u64);
+}
+
+fn gga(t: &str) -> String {
+    let body = format!("GPGGA,{t},4807.038,N,01131.000,E,1,08,1.0,545.4,M,46.9,M,,");
+    format!(
+        "${body}*{:02X}",
+        sarmap_navigation::checksum(body.as_bytes())
+    )
+}
+
+/// Through the agent: an NMEA log read at once (not paced) anchors the odometry from the
+/// frame after the fixes arrive: `vo_gps` poses in WGS84 starting at the fix, none after
+/// that falls back to `vo`.
+#[test]
+fn agent_gps_fixes_anchor_the_vo_poses() {
+    let Some((lib, py)) = common::externals() else {
+        return;
+    };
+    let n = 20;
+    let (truth, frames) = flight(n);
+    let body0 = body_truth(&truth[0]);
+    let dir = tempfile::tempdir().unwrap();
+    let log: String = (0..4)
+        .map(|k| gga(&format!("1200{k:02}.00")) + "\n")
+        .collect();
+    let nmea = dir.path().join("gps.nmea");
+    std::fs::write(&nmea, log).unwrap();
+    let pose = format!(
+        "{}[pose.gps]\npath = \"{}\"\npace = false\n",
+        mono_pose(&body0),
+        nmea.display()
+    );
+    let pngs: Vec<_> = frames.iter().map(png).collect();
+    let Run { stats, poses, .. } = run_agent(&lib, &py, dir.path(), &pngs, &mount().0, &pose);
+    assert_eq!(poses.len(), n, "{:?}", stats.vo);
+    assert!(stats.vo.gps_applied >= 1, "{:?}", stats.vo);
+    let first = poses
+        .iter()
+        .position(|p| p.source == PoseSource::VoGps)
+        .unwrap_or_else(|| panic!("no vo_gps pose: {:?}", stats.vo));
+    assert!(first <= 3, "anchored from frame {first}");
+    assert!(poses[first..].iter().all(|p| p.source == PoseSource::VoGps));
+    assert!(poses[..first].iter().all(|p| p.source == PoseSource::Vo));
+    // The fix: 48°07.038' N, 11°31.000' E, 545.4 m MSL + 46.9 m geoid = 592.3 m ellipsoidal.
+    let fix =
+        sarmap_geometry::Geodetic::new(48.0 + 7.038 / 60.0, 11.0 + 31.0 / 60.0, 592.3).unwrap();
+    let local = sarmap_geometry::EnuFrame::new(fix);
+    let g = poses[first].geodetic.unwrap();
+    let enu = local.to_enu(&sarmap_geometry::Geodetic::new(g.lat_deg, g.lon_deg, g.alt_m).unwrap());
+    assert!(enu.norm() < 0.2, "first anchored pose {enu} m from the fix");
+    for p in &poses {
+        p.validate().unwrap();
+    }
+}
+
+/// Through the agent: side-by-side stereo frames (left camera in the left half) of the
+/// ground robot's room; detections and the camera model are the left half's, and the poses
+/// follow the truth (identity mount: body = camera).
+#[test]
+fn agent_side_by_side_stereo() {
+    let Some((lib, py)) = common::externals() else {
+        return;
+    };
+    let n = 12;
+    let seq = sarmap_vo::sequence(SequenceKind::GroundRobot, true, W, n, FPS).unwrap();
+    let rig = StereoRig {
+        baseline: 0.11,
+        ..rig()
+    };
+    let mut pngs = Vec::new();
+    for (i, (_, pose)) in seq.poses.iter().enumerate() {
+        let l = sarmap_vo::render_frame(&seq.scene, &rig, pose, 2 * i as u64 + 1).unwrap();
+        let rp = pose * Translation3::new(rig.baseline, 0.0, 0.0);
+        let r = sarmap_vo::render_frame(&seq.scene, &rig, &rp, 2 * i as u64 + 2).unwrap();
+        pngs.push(image::GrayImage::from_fn(2 * W as u32, H as u32, |x, y| {
+            let (img, x) = if (x as usize) < W {
+                (&l, x as usize)
+            } else {
+                (&r, x as usize - W)
+            };
+            image::Luma([img.data()[y as usize * W + x]])
+        }));
+    }
+    let p0 = seq.poses[0].1;
+    let t = p0.translation.vector;
+    let pose = format!(
+        "kind = \"vo\"\nmode = \"stereo\"\nbaseline_m = 0.11\nposition_enu = [{}, {}, {}]\norientation = {:?}\n",
+        t.x,
+        t.y,
+        t.z,
+        quat(&p0.rotation)
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let run = run_agent(&lib, &py, dir.path(), &pngs, &Transform::default(), &pose);
+    assert!(
+        !run.camera_widths.is_empty() && run.camera_widths.iter().all(|w| *w == W as u32),
+        "camera model of the left half: {:?}",
+        run.camera_widths
+    );
+    assert_eq!(run.poses.len(), n, "{:?}", run.stats.vo);
+    let mut worst: f64 = 0.0;
+    for (p, (_, truth)) in run.poses.iter().zip(&seq.poses) {
+        assert_eq!(p.quality, Some(PoseQuality::Good));
+        worst = worst.max((position(p) - truth.translation.vector).norm());
+    }
+    eprintln!("agent stereo: worst position error {worst:.3} m");
+    assert!(worst < 0.05, "{worst}");
 }
