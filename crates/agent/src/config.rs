@@ -328,6 +328,44 @@ mod tests {
     }
 
     #[test]
+    fn example_vo_block_parses_when_uncommented() {
+        let text = include_str!("../../../config/agent.example.toml");
+        let start = text.find("# kind = \"vo\"").unwrap();
+        let end = text[start..].find("\n\n").unwrap() + start;
+        // The block is a mono_planar example; its stereo-only key stays commented.
+        let vo: String = text[start..end]
+            .lines()
+            .filter(|l| l.starts_with("# ") && !l.contains("stereo only"))
+            .map(|l| format!("{}\n", &l[2..]))
+            .collect();
+        let a = text.find("\n[pose]\n").unwrap();
+        let b = text.find("\n[altitude]").unwrap();
+        let cfg = format!("{}\n[pose]\n{vo}{}", &text[..a], &text[b..]);
+        let c = AgentConfig::from_toml(&cfg, "example vo").unwrap();
+        let PoseConfig::Vo(v) = &c.pose else {
+            panic!("{:?}", c.pose)
+        };
+        assert_eq!(v.mode, crate::vo::VoMode::MonoPlanar);
+        assert_eq!(v.height_m, Some(4.0));
+        assert_eq!(v.gps.as_ref().unwrap().path, Path::new("/dev/ttyUSB0"));
+        // Every other key is at its default.
+        let mut d = crate::vo::VoPoseConfig::new(crate::vo::VoMode::MonoPlanar);
+        d.position_enu = v.position_enu;
+        d.height_m = v.height_m;
+        d.gps = v.gps.clone();
+        assert_eq!(**v, d);
+        let bad = cfg.replace("features = 1000", "features = 3");
+        let e = AgentConfig::from_toml(&bad, "x").unwrap_err().to_string();
+        assert!(e.contains("pose.features") && e.contains('3'), "{e}");
+        let bad = cfg.replace("mode = \"mono_planar\"", "mode = \"stereo\"");
+        let e = AgentConfig::from_toml(&bad, "x").unwrap_err().to_string();
+        assert!(e.contains("baseline_m"), "{e}");
+        let bad = cfg.replace("features = 1000", "feature = 1000");
+        let e = AgentConfig::from_toml(&bad, "x").unwrap_err().to_string();
+        assert!(e.contains("feature"), "unknown keys are refused: {e}");
+    }
+
+    #[test]
     fn bad_values_are_rejected_with_the_value() {
         let text =
             include_str!("../../../config/agent.example.toml").replace("conf = 0.5", "conf = 1.5");
