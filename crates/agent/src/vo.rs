@@ -368,7 +368,7 @@ pub struct VoStats {
     pub dropped: u64,
     /// Frames that had a height reading (mono_planar).
     pub with_height: u64,
-    /// Poses published.
+    /// Poses handed to the publisher (one per tracked or lost frame).
     pub published: u64,
     /// GPS fixes that corrected the trajectory.
     pub gps_applied: u64,
@@ -721,6 +721,15 @@ impl VoThread {
         frames: &crate::source::Mailbox,
         out: tokio::sync::mpsc::Sender<RobotPose>,
     ) -> VoStats {
+        /// Closes the mailbox however the thread ends (a panic included), so an inference
+        /// thread waiting to hand over a frame is released.
+        struct Close<'a>(&'a crate::source::Mailbox);
+        impl Drop for Close<'_> {
+            fn drop(&mut self) {
+                self.0.close();
+            }
+        }
+        let _close = Close(frames);
         let mut cam: Option<(u32, u32, Option<PinholeCamera>)> = None;
         while let Some(frame) = frames.take() {
             let (w, h) = match self.state.cfg.mode {
@@ -761,7 +770,6 @@ impl VoThread {
                 break;
             }
         }
-        frames.close();
         self.state.note_dropped(frames.dropped());
         self.state.stats()
     }
