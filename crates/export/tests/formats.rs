@@ -83,6 +83,7 @@ fn map() -> (VictimsSnapshot, RobotsSnapshot, EnuFrame) {
             orientation: None,
             heading_deg: Some(-90.0),
             pose_source: None,
+            pose_quality: None,
             last_seen_ns: Some(T0),
             accepted: 1,
             rejected: 0,

@@ -771,6 +771,7 @@ impl Fusion {
                     orientation: lp.map(|p| p.orientation),
                     heading_deg,
                     pose_source: lp.map(|p| p.source),
+                    pose_quality: lp.and_then(|p| p.quality),
                     last_seen_ns: r.last_seen_ns,
                     accepted: self.counters.accepted(id),
                     rejected: self.counters.rejected(id),

@@ -3,7 +3,7 @@
 //! These types are also the HTTP API's JSON bodies, so the browser UI, exports and other base
 //! stations all read one shape.
 
-use crate::messages::{GeoPoint, PoseSource};
+use crate::messages::{GeoPoint, PoseQuality, PoseSource};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -152,6 +152,10 @@ pub struct RobotState {
     /// Source of the latest pose.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub pose_source: Option<PoseSource>,
+    /// Tracking quality of the latest pose (visual odometry: `lost` = frozen at the last good
+    /// pose, `reinitialised` = tracked again after a loss); absent when the source reports none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose_quality: Option<PoseQuality>,
     /// Last message of any kind.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub last_seen_ns: Option<i64>,

@@ -249,6 +249,7 @@ pub(crate) fn snapshot_robots(cfg: &ServerConfig, metrics: &Metrics, f: &Fusion)
                 orientation: None,
                 heading_deg: None,
                 pose_source: None,
+                pose_quality: None,
                 last_seen_ns: None,
                 accepted: 0,
                 rejected: metrics.rejected_by(&rc.id),
