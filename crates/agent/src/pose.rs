@@ -62,6 +62,9 @@ pub enum PoseConfig {
     /// NMEA 0183 sentences from a log file or a serial device (set the baud rate beforehand,
     /// e.g. `stty -F /dev/ttyUSB0 115200 raw`), with dropout handling (see [`NmeaPoseConfig`]).
     Nmea(NmeaPoseConfig),
+    /// Visual odometry on the agent's own camera frames, optionally anchored to an NMEA GPS
+    /// (see [`crate::vo::VoPoseConfig`]).
+    Vo(Box<crate::vo::VoPoseConfig>),
 }
 
 /// The `[pose]` table for `kind = "nmea"`: the receiver, fix acceptance, the covariance model
@@ -251,6 +254,7 @@ pub fn static_pose(
         covariance: None,
         source: PoseSource::Static,
         fix: None,
+        quality: None,
     }))
 }
 
@@ -278,6 +282,7 @@ pub fn fix_to_pose(
         covariance: None,
         source: PoseSource::Gps,
         fix: Some(wire_fix(fix)),
+        quality: None,
     })
 }
 
@@ -604,6 +609,7 @@ impl NmeaPoseState {
             covariance: None,
             source: PoseSource::Gps,
             fix: None,
+            quality: None,
         }
     }
 
