@@ -328,6 +328,7 @@ mod tests {
             covariance: Some(c),
             source: sarmap_protocol::PoseSource::Gps,
             fix: None,
+            quality: None,
         };
         let d = from_pose(&p);
         assert_eq!(d.len(), 2);

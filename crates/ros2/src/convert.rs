@@ -177,6 +177,8 @@ pub fn pose(p: &PoseReading, robot: &str, source: PoseSource) -> RobotPose {
             .map(|c| c.to_vec()),
         source,
         fix: None,
+        // ROS carries no tracking state in a pose message; the covariance says how good it is.
+        quality: None,
     }
 }
 
@@ -216,6 +218,7 @@ pub fn navsat(f: &NavSatFix, robot: &str, orientation: [f64; 4]) -> Option<Robot
         // NavSatStatus has no satellite count or HDOP, which sarmap's fix details need; the
         // covariance carries the receiver's accuracy instead.
         fix: None,
+        quality: None,
     })
 }
 
