@@ -35,6 +35,9 @@ VISION_MSGS = {
     "vision_msgs/msg/ObjectHypothesisWithPose": "vision_msgs/ObjectHypothesis hypothesis\ngeometry_msgs/PoseWithCovariance pose\n",
     "vision_msgs/msg/Detection2D": "std_msgs/Header header\nvision_msgs/ObjectHypothesisWithPose[] results\nvision_msgs/BoundingBox2D bbox\nstring id\n",
     "vision_msgs/msg/Detection2DArray": "std_msgs/Header header\nvision_msgs/Detection2D[] detections\n",
+    # hri_msgs (ROS4HRI, REP 155): one body's OpenPose COCO-18 keypoints, normalised (constants left out).
+    "hri_msgs/msg/NormalizedPointOfInterest2D": "float32 x\nfloat32 y\nfloat32 c\n",
+    "hri_msgs/msg/Skeleton2D": "std_msgs/Header header\nhri_msgs/NormalizedPointOfInterest2D[18] skeleton\n",
 }
 
 
@@ -157,6 +160,33 @@ def navsat(ts, t_ns, status):
     )
 
 
+def skeleton(ts, t_ns, points):
+    """points: 18 (x_px, y_px, c) in a 640 x 480 image, OpenPose COCO-18 order."""
+    T = ts.types
+    P = T["hri_msgs/msg/NormalizedPointOfInterest2D"]
+    return T["hri_msgs/msg/Skeleton2D"](
+        header=header(ts, t_ns, "front_optical"),
+        skeleton=[P(x=x / 640.0, y=y / 480.0, c=c) for x, y, c in points],
+    )
+
+
+def standing_person(cx=320.0, top=120.0, bottom=290.0):
+    """OpenPose COCO-18 keypoints (px) of a person standing facing the camera: fractions of the
+    height from the crown and offsets from the midline; the person's right is the image left."""
+    h = bottom - top
+    at = lambda dx, fy: (cx + dx, top + fy * h, 0.9)
+    return [
+        at(0, 0.07),     # nose
+        at(0, 0.15),     # neck
+        at(-20, 0.18), at(-22, 0.38), at(-22, 0.52),  # right shoulder, elbow, wrist
+        at(20, 0.18), at(22, 0.38), at(22, 0.52),     # left shoulder, elbow, wrist
+        at(-12, 0.52), at(-12, 0.73), at(-12, 0.95),  # right hip, knee, ankle
+        at(12, 0.52), at(12, 0.73), at(12, 0.95),     # left hip, knee, ankle
+        at(5, 0.05), at(-5, 0.05),                    # left eye, right eye
+        at(9, 0.06), at(-9, 0.06),                    # left ear, right ear
+    ]
+
+
 def cdr(ts, msg, name):
     return bytes(ts.serialize_cdr(msg, name))
 
@@ -174,6 +204,12 @@ def vectors():
         "odometry": cdr(ts, odometry(ts, t, (1.0, 2.0, 0.1), (0, 0, 0.3826834, 0.9238795)), "nav_msgs/msg/Odometry").hex(),
         "pose_stamped": cdr(ts, pose_stamped(ts, t, (1.0, 2.0, 0.1), (0, 0, 0.3826834, 0.9238795)), "geometry_msgs/msg/PoseStamped").hex(),
         "navsat": cdr(ts, navsat(ts, t, 2), "sensor_msgs/msg/NavSatFix").hex(),
+        # Point i at x = 100 + 10 i, y = 120 + 5 i; the left ear (16) unseen.
+        "skeleton": cdr(
+            ts,
+            skeleton(ts, t, [(100.0 + 10 * i, 120.0 + 5 * i, 0.0 if i == 16 else 0.8) for i in range(18)]),
+            "hri_msgs/msg/Skeleton2D",
+        ).hex(),
         "navsat_big_endian": bytes(
             ts.serialize_cdr(navsat(ts, t, 0), "sensor_msgs/msg/NavSatFix", little_endian=False)
         ).hex(),
@@ -234,6 +270,7 @@ def run(a):
     k_cam = key(ts, 0, "/ugv/camera_info", "sensor_msgs/msg/CameraInfo")
     k_det = key(ts, 0, "/ugv/detections", "vision_msgs/msg/Detection2DArray")
     k_odom = key(ts, 0, "/ugv/odom", "nav_msgs/msg/Odometry")
+    k_skel = key(ts, 0, "/humans/bodies/b1/skeleton2d", "hri_msgs/msg/Skeleton2D")
     gid = bytes(range(16))
     seq = 0
     t_end = time.time() + a.seconds
@@ -245,6 +282,9 @@ def run(a):
         for k, msg, name in [
             (k_cam, camera_info(ts, t), "sensor_msgs/msg/CameraInfo"),
             (k_odom, odometry(ts, t, (0.0, 0.0, 0.0), (0, 0, 0, 1)), "nav_msgs/msg/Odometry"),
+            # The pose estimator's skeleton before the detector's boxes of the same image: the
+            # bridge sends each image's boxes at once, with the skeletons that came before.
+            (k_skel, skeleton(ts, t, standing_person()), "hri_msgs/msg/Skeleton2D"),
             (k_det, detections(ts, t, [("person", 0.9, 320.0, 205.0, 50.0, 170.0, 0.0)]), "vision_msgs/msg/Detection2DArray"),
         ]:
             seq += 1

@@ -73,6 +73,9 @@ pub struct Topics {
     pub odometry: String,
     /// `sensor_msgs/msg/NavSatFix` in.
     pub navsat: String,
+    /// `hri_msgs/msg/Skeleton2D` in (REP 155): the prefix of the per-body topics
+    /// `<prefix>/<body_id>/skeleton2d`, e.g. `/humans/bodies`.
+    pub skeletons: String,
     /// What produced `pose` / `odometry` (`vo`, `fused`, `mocap`, …).
     pub pose_source: PoseSource,
     /// `visualization_msgs/msg/MarkerArray` out.
@@ -91,6 +94,7 @@ impl Default for Topics {
             pose: String::new(),
             odometry: String::new(),
             navsat: String::new(),
+            skeletons: String::new(),
             pose_source: PoseSource::Fused,
             markers: "/sarmap/victims".into(),
             marker_frame: "map".into(),
@@ -106,6 +110,7 @@ enum In {
     Pose,
     Odometry,
     NavSat,
+    Skeleton,
 }
 
 impl In {
@@ -116,6 +121,7 @@ impl In {
             In::Pose => "geometry_msgs/msg/PoseStamped",
             In::Odometry => "nav_msgs/msg/Odometry",
             In::NavSat => "sensor_msgs/msg/NavSatFix",
+            In::Skeleton => "hri_msgs/msg/Skeleton2D",
         }
     }
 }
@@ -137,7 +143,7 @@ impl Tally {
     fn add(&mut self, what: &'static str, outcome: &'static str, detail: &str) {
         let n = self.counts.entry((what, outcome)).or_default();
         *n += 1;
-        if *n == 1 && !matches!(outcome, "bridged" | "published" | "unchanged") {
+        if *n == 1 && !matches!(outcome, "converted" | "published" | "unchanged") {
             tracing::warn!("ros2-bridge: {what}: {outcome}: {detail} (counted; logged once)");
         }
     }
@@ -149,13 +155,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let t = &cfg.topics;
     let mut selectors = Vec::new();
     for (kind, topic) in inputs(&cfg) {
-        let sel = sarmap_ros2::topic_selector(cfg.domain_id, topic, kind.ros_type())
-            .with_context(|| format!("[topics] {kind:?}"))?;
+        let sel = match kind {
+            In::Skeleton => sarmap_ros2::skeleton_selector(cfg.domain_id, topic),
+            _ => sarmap_ros2::topic_selector(cfg.domain_id, topic, kind.ros_type()),
+        }
+        .with_context(|| format!("[topics] {kind:?}"))?;
         selectors.push((kind, sel));
     }
     anyhow::ensure!(
-        t.detections.is_empty() == t.camera_info.is_empty(),
-        "[topics] detections needs camera_info (the image size and intrinsics) and back"
+        (t.detections.is_empty() && t.skeletons.is_empty()) == t.camera_info.is_empty(),
+        "[topics] detections and skeletons need camera_info (the image size and intrinsics) and back"
     );
     let out_markers = match t.markers.as_str() {
         "" => None,
@@ -181,20 +190,33 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let session = sarmap_bus::open(&args.bus.config()).await?;
         let publisher = sarmap_bus::Publisher::new(session.clone(), &cfg.mission, Encoding::Cbor);
         let (tx, mut rx) = tokio::sync::mpsc::channel::<(In, sarmap_bus::RawSample)>(4096);
+        // One queue fed straight from Zenoh's callbacks, so samples keep their arrival order
+        // across topics (a skeleton sent before its image's boxes must be seen before them);
+        // a full queue drops the sample and counts it, never blocking Zenoh's threads.
+        let full = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
         let mut subs = Vec::new();
         for (kind, sel) in &selectors {
-            let sub = sarmap_bus::subscribe(&session, sel, 1024).await?;
             let tx = tx.clone();
             let kind = *kind;
-            subs.push(tokio::spawn(async move {
-                // The whole subscription moves in: dropping it would undeclare the subscriber.
-                let mut sub = sub;
-                while let Some(s) = sub.rx.recv().await {
-                    if tx.send((kind, s)).await.is_err() {
-                        break;
+            let full = full.clone();
+            let sub = session
+                .declare_subscriber(sel.as_str())
+                .callback(move |sample| {
+                    let raw = sarmap_bus::RawSample {
+                        key: sample.key_expr().as_str().to_string(),
+                        payload: sample.payload().to_bytes().into_owned(),
+                        encoding: None,
+                        recv_ns: sarmap_bus::now_ns(),
+                    };
+                    if tx.try_send((kind, raw)).is_err()
+                        && full.fetch_add(1, std::sync::atomic::Ordering::Relaxed) == 0
+                    {
+                        tracing::warn!("ros2-bridge: queue full, ROS samples dropped (counted; logged once)");
                     }
-                }
-            }));
+                })
+                .await
+                .map_err(|e| anyhow::anyhow!("subscribing to {sel}: {e}"))?;
+            subs.push(sub);
         }
         drop(tx);
         let victims_key =
@@ -214,6 +236,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let stop = tokio::signal::ctrl_c();
         tokio::pin!(stop);
         let mut tally = Tally::default();
+        // Gathered detections wait at most 100 ms for the other messages of their image.
+        let mut tick = tokio::time::interval(std::time::Duration::from_millis(50));
         let mut seq = 0i64;
         // The GID of this bridge's publishers: stable per robot so a ROS tool sees one source.
         let gid = {
@@ -232,12 +256,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     let r = conv.convert(kind, &s.payload, sarmap_bus::now_ns());
                     count(&mut tally, kind, &r, &format!("key {}", s.key));
                     if let Ok((out, _)) = r {
+                        tally.add(kind.ros_type(), "converted", "");
                         for m in out {
-                            match publisher.publish(&m).await {
-                                Ok(()) => tally.add(kind.ros_type(), "bridged", ""),
-                                Err(e) => tally.add(kind.ros_type(), "publish_failed", &e.to_string()),
-                            }
+                            publish(&publisher, &m, &mut tally).await;
                         }
+                    }
+                }
+                _ = tick.tick() => {
+                    if let Some(m) = conv.release_older(sarmap_bus::now_ns(), 100_000_000) {
+                        publish(&publisher, &m, &mut tally).await;
                     }
                 }
                 Some(v) = victims.rx.recv() => {
@@ -266,14 +293,33 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 }
             }
         }
-        for s in subs {
-            s.abort();
+        drop(subs);
+        let n = full.load(std::sync::atomic::Ordering::Relaxed);
+        if n > 0 {
+            tally.counts.insert(("ros", "queue_full"), n);
         }
         let summary = tally.lines();
         eprintln!("ros2-bridge: {}", if summary.is_empty() { "nothing bridged".into() } else { summary.join("; ") });
         let _ = tokio::time::timeout(std::time::Duration::from_secs(5), session.close()).await;
         anyhow::Ok(())
     })
+}
+
+/// The tally name of a sarmap message the bridge makes.
+fn output_name(m: &Message) -> &'static str {
+    match m {
+        Message::Camera(_) => "sarmap CameraInfo",
+        Message::Pose(_) => "sarmap RobotPose",
+        Message::Detections(_) => "sarmap DetectionFrame",
+        _ => "sarmap message",
+    }
+}
+
+async fn publish(publisher: &sarmap_bus::Publisher, m: &Message, tally: &mut Tally) {
+    match publisher.publish(m).await {
+        Ok(()) => tally.add(output_name(m), "published", ""),
+        Err(e) => tally.add(output_name(m), "publish_failed", &e.to_string()),
+    }
 }
 
 async fn put(
@@ -300,6 +346,8 @@ pub struct Converter {
     camera_sent_ns: i64,
     orientation: Option<[f64; 4]>,
     frame: u64,
+    // With skeletons configured, the messages of one image are gathered into one frame.
+    merger: Option<sarmap_ros2::FrameMerger>,
 }
 
 impl Converter {
@@ -317,6 +365,40 @@ impl Converter {
             camera_sent_ns: i64::MIN,
             orientation: None,
             frame: 0,
+            merger: (!cfg.topics.skeletons.is_empty())
+                .then(|| sarmap_ros2::FrameMerger::new(!cfg.topics.detections.is_empty())),
+        }
+    }
+
+    /// Gathered detections of an image opened more than `age_ns` before `now_ns` (the bridge's
+    /// timer; nothing without skeletons configured).
+    pub fn release_older(&mut self, now_ns: i64, age_ns: i64) -> Option<Message> {
+        let m = self.merger.as_mut()?;
+        m.release_older(now_ns, age_ns).map(Message::Detections)
+    }
+
+    /// Whatever detections are still gathered (the end of a bag).
+    pub fn release(&mut self) -> Option<Message> {
+        self.merger.as_mut()?.release().map(Message::Detections)
+    }
+
+    /// A detection frame made of one message: straight out, or into the merger.
+    fn frame_out(
+        &mut self,
+        f: sarmap_protocol::DetectionFrame,
+        from_box: bool,
+        dropped: usize,
+        now_ns: i64,
+    ) -> (Vec<Message>, usize) {
+        match self.merger.as_mut() {
+            None => (vec![Message::Detections(f)], dropped),
+            Some(m) => {
+                let (out, late) = m.push(f, from_box, now_ns);
+                (
+                    out.into_iter().map(Message::Detections).collect(),
+                    dropped + late,
+                )
+            }
         }
     }
 
@@ -359,7 +441,29 @@ impl Converter {
                     (c.width, c.height),
                     &self.class_names,
                 );
-                (vec![Message::Detections(f)], dropped)
+                self.frame_out(f, true, dropped, now_ns)
+            }
+            In::Skeleton => {
+                let sk = msgs::Skeleton2D::decode(payload)?;
+                let Some(c) = self.camera.as_ref() else {
+                    return Ok((vec![], 0));
+                };
+                let Some(d) = sarmap_ros2::skeleton_detection(&sk, (c.width, c.height)) else {
+                    return Ok((vec![], 1));
+                };
+                // REP 155 publishes each body on its own topic: the merger gathers them.
+                self.frame += 1;
+                let f = sarmap_protocol::DetectionFrame {
+                    v: sarmap_protocol::PROTOCOL_VERSION,
+                    robot: b.robot.clone(),
+                    camera: b.camera.clone(),
+                    stamp_ns: sk.header.stamp_ns(),
+                    frame: self.frame,
+                    image_width: c.width,
+                    image_height: c.height,
+                    detections: vec![d],
+                };
+                self.frame_out(f, false, 0, now_ns)
             }
             In::Pose | In::Odometry => {
                 let p = if kind == In::Pose {
@@ -405,13 +509,14 @@ fn count(
                 tally.add(
                     what,
                     "detection_dropped",
-                    "a box with no area inside the image or no scored hypothesis",
+                    "a box with no area inside the image, no scored hypothesis, a skeleton with fewer than two visible keypoints, or a skeleton after its image's boxes (publish skeletons first) or of an image already sent",
                 );
             }
-            if out.is_empty() {
+            // Skeletons wait for their image's boxes: no output then is not a refusal.
+            if out.is_empty() && *dropped == 0 && kind != In::Skeleton {
                 let (outcome, why) = match kind {
                     In::CameraInfo => ("unchanged", "re-sent only when it changes or every 5 s"),
-                    In::Detections => (
+                    In::Detections | In::Skeleton => (
                         "no_camera_info",
                         "detections before the first CameraInfo (image size unknown): dropped",
                     ),
@@ -455,6 +560,7 @@ fn inputs(cfg: &BridgeConfig) -> Vec<(In, &str)> {
         (In::Pose, &t.pose),
         (In::Odometry, &t.odometry),
         (In::NavSat, &t.navsat),
+        (In::Skeleton, &t.skeletons),
     ]
     .into_iter()
     .filter(|(_, topic)| !topic.is_empty())
@@ -478,7 +584,11 @@ pub fn bag_records(
     let mut out = Vec::new();
     for m in &msgs {
         let name = m.topic.trim_matches('/');
-        let Some((kind, _)) = topics.iter().find(|(_, t)| t.trim_matches('/') == name) else {
+        let found = topics.iter().find(|(k, t)| match k {
+            In::Skeleton => sarmap_ros2::is_skeleton_topic(t, &m.topic),
+            _ => t.trim_matches('/') == name,
+        });
+        let Some((kind, _)) = found else {
             tally.add(
                 "bag",
                 "not_configured",
@@ -501,8 +611,9 @@ pub fn bag_records(
         let r = conv.convert(*kind, &m.data, m.log_ns);
         count(&mut tally, *kind, &r, &m.topic);
         if let Ok((made, _)) = r {
+            tally.add(what, "converted", "");
             for msg in made {
-                tally.add(what, "bridged", "");
+                tally.add(output_name(&msg), "published", "");
                 out.push(sarmap_record::Record::from_message(
                     &cfg.mission,
                     &msg,
@@ -511,6 +622,16 @@ pub fn bag_records(
                 )?);
             }
         }
+    }
+    if let Some(msg) = conv.release() {
+        tally.add(output_name(&msg), "published", "");
+        let stamp = msg.stamp_ns();
+        out.push(sarmap_record::Record::from_message(
+            &cfg.mission,
+            &msg,
+            Encoding::Cbor,
+            msgs.last().map_or(stamp, |m| m.log_ns),
+        )?);
     }
     Ok((out, tally.lines()))
 }

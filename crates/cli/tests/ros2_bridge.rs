@@ -85,6 +85,7 @@ camera_to_body = { translation = [0.0, 0.0, 0.5], rotation = [-0.5, 0.5, -0.5, 0
 detections = "/ugv/detections"
 camera_info = "/ugv/camera_info"
 odometry = "/ugv/odom"
+skeletons = "/humans/bodies"
 pose_source = "vo"
 "#,
     )
@@ -128,6 +129,8 @@ pose_source = "vo"
         "victim at ({x}, {y})"
     );
     assert_eq!(victims[0]["seen_by"][0], "ugv");
+    // The REP 155 skeletons' keypoints reached the fusion: the victim has a posture.
+    assert_eq!(victims[0]["posture"]["class"], "standing", "{v:#}");
     let r = get(http, "/api/v1/robots");
     let ugv = r["robots"]
         .as_array()
@@ -186,8 +189,20 @@ pose_source = "vo"
     );
     let sent = got["frames_sent"].as_u64().unwrap();
     assert!(
-        err.contains(&format!("vision_msgs/msg/Detection2DArray bridged: {sent}")),
-        "every good frame bridged ({sent}): {err}"
+        err.contains(&format!("hri_msgs/msg/Skeleton2D converted: {sent}")),
+        "every skeleton converted ({sent}): {err}"
+    );
+    assert!(
+        err.contains(&format!(
+            "vision_msgs/msg/Detection2DArray converted: {sent}"
+        )),
+        "every good frame converted ({sent}): {err}"
+    );
+    // One frame per image: each skeleton joined its image's boxes (the tracker takes one scan
+    // per robot, camera and instant).
+    assert!(
+        err.contains(&format!("sarmap DetectionFrame published: {sent}")),
+        "{err}"
     );
 
     // The same robot as a ROS 2 bag (MCAP storage, written by rosbags): `sarmap eval` maps it
@@ -221,9 +236,10 @@ pose_source = "vo"
     let p = &offline[0]["position_enu"];
     assert!((p[0].as_f64().unwrap() - 5.0).abs() < 0.5 && p[1].as_f64().unwrap().abs() < 0.5);
     assert!(
-        err.contains("vision_msgs/msg/Detection2DArray bridged: 80"),
+        err.contains("vision_msgs/msg/Detection2DArray converted: 80"),
         "{err}"
     );
+    assert!(err.contains("sarmap DetectionFrame published: 80"), "{err}");
     assert!(
         err.contains("bag not_configured: 80"),
         "the bag's /ugv/fix: {err}"

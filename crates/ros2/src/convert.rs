@@ -5,8 +5,8 @@
 //! transform before the bridge), body frame FLU (REP 103 `base_link`), stamps from the headers.
 
 use sarmap_protocol::{
-    BBox, CameraInfo, Detection, DetectionFrame, Distortion, GeoPoint, Intrinsics, OrientedBox,
-    PROTOCOL_VERSION, PoseSource, RobotPose, Transform, VictimStatus, VictimsSnapshot,
+    BBox, CameraInfo, Detection, DetectionFrame, Distortion, GeoPoint, Intrinsics, Keypoint,
+    OrientedBox, PROTOCOL_VERSION, PoseSource, RobotPose, Transform, VictimStatus, VictimsSnapshot,
 };
 
 use crate::Ros2Error;
@@ -158,6 +158,57 @@ pub fn detections(
         },
         dropped,
     )
+}
+
+/// OpenPose COCO-18 index (REP 155 `Skeleton2D`) of each COCO-17 keypoint sarmap uses: the
+/// neck (18's index 1) has no COCO-17 counterpart.
+const COCO17_FROM_OPENPOSE18: [usize; 17] =
+    [0, 14, 15, 16, 17, 5, 2, 6, 3, 7, 4, 11, 8, 12, 9, 13, 10];
+
+/// One body's `hri_msgs/Skeleton2D` in an image `width` × `height` → a person detection with
+/// its COCO-17 keypoints. The box is the visible keypoints' extent widened by 15 % of it on each
+/// side, 10 % above (the crown is above the eyes) and 5 % below (the soles below the ankles),
+/// clipped to the image; the score is the visible keypoints' mean confidence. `None` with fewer
+/// than two visible keypoints (confidence > 0, inside the image).
+pub fn skeleton_detection(s: &msgs::Skeleton2D, (width, height): (u32, u32)) -> Option<Detection> {
+    let (w, h) = (width as f64, height as f64);
+    let kps: Vec<Option<Keypoint>> = COCO17_FROM_OPENPOSE18
+        .iter()
+        .map(|&i| {
+            let (x, y, c) = s.points[i];
+            let (x, y, c) = (x as f64, y as f64, c as f64);
+            let ok =
+                c > 0.0 && c.is_finite() && (0.0..=1.0).contains(&x) && (0.0..=1.0).contains(&y);
+            ok.then(|| Keypoint(x * w, y * h, c.min(1.0)))
+        })
+        .collect();
+    let seen: Vec<&Keypoint> = kps.iter().flatten().collect();
+    if seen.len() < 2 {
+        return None;
+    }
+    let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+    for k in &seen {
+        x0 = x0.min(k.0);
+        x1 = x1.max(k.0);
+        y0 = y0.min(k.1);
+        y1 = y1.max(k.1);
+    }
+    let (bw, bh) = ((x1 - x0).max(1.0), (y1 - y0).max(1.0));
+    let bbox = BBox {
+        x_min: (x0 - 0.15 * bw).max(0.0),
+        y_min: (y0 - 0.10 * bh).max(0.0),
+        x_max: (x1 + 0.15 * bw).min(w),
+        y_max: (y1 + 0.05 * bh).min(h),
+    };
+    let score = seen.iter().map(|k| k.2).sum::<f64>() / seen.len() as f64;
+    Some(Detection {
+        class: "person".into(),
+        class_id: Some(0),
+        score,
+        bbox,
+        obb: None,
+        keypoints: Some(kps),
+    })
 }
 
 /// `geometry_msgs/PoseStamped` or `nav_msgs/Odometry` → the robot's pose in the mission frame.
@@ -323,4 +374,252 @@ pub fn victim_fixes(v: &VictimsSnapshot) -> Vec<NavSatFix> {
             })
         })
         .collect()
+}
+
+/// Gathers the detections of one image that arrive as several messages (a detector's
+/// `Detection2DArray` and one REP 155 `Skeleton2D` per body) into one frame: the tracker takes
+/// one scan per robot, camera and instant and refuses a second as a duplicate.
+///
+/// A detector's frame is never held back (waiting would make it late for the tracker): it leaves
+/// at once with the skeletons of its image that arrived before it, each joined to the person
+/// box that holds most (at least 60 %) of its visible keypoints (the detector's box and score
+/// kept; without one, a detection of its own). A skeleton arriving after its image's boxes left
+/// is dropped and counted. Without a detector (`with_boxes` false) the skeletons of one image
+/// are gathered until a message of a later image, [`Self::release_older`] (the bridge's timer)
+/// or [`Self::release`] (end of a bag).
+#[derive(Debug, Default)]
+pub struct FrameMerger {
+    with_boxes: bool,
+    // Skeletons (or, without a detector, the gathered frame) of one image, and when it opened.
+    pending: Option<(DetectionFrame, i64)>,
+    // Stamp of the newest frame sent: skeletons of it or older come too late.
+    sent_stamp: i64,
+    frame: u64,
+}
+
+fn inside_share(kps: &[Option<Keypoint>], b: &BBox) -> f64 {
+    let seen: Vec<&Keypoint> = kps.iter().flatten().collect();
+    if seen.is_empty() {
+        return 0.0;
+    }
+    let n = seen
+        .iter()
+        .filter(|k| k.0 >= b.x_min && k.0 <= b.x_max && k.1 >= b.y_min && k.1 <= b.y_max)
+        .count();
+    n as f64 / seen.len() as f64
+}
+
+impl FrameMerger {
+    /// A merger; `with_boxes`: a detector's frames come too (skeletons join them).
+    pub fn new(with_boxes: bool) -> Self {
+        FrameMerger {
+            with_boxes,
+            pending: None,
+            sent_stamp: i64::MIN,
+            frame: 0,
+        }
+    }
+
+    /// Adds a frame received at `now_ns`: all boxes of a detector's message (`from_box`), or one
+    /// skeleton's detection. Returns the frames to send and how many skeletons were dropped
+    /// (their image's boxes had left, or never came before a later image).
+    pub fn push(
+        &mut self,
+        mut frame: DetectionFrame,
+        from_box: bool,
+        now_ns: i64,
+    ) -> (Vec<DetectionFrame>, usize) {
+        let mut dropped = 0;
+        if from_box {
+            if let Some((p, _)) = self.pending.take() {
+                if p.stamp_ns == frame.stamp_ns {
+                    for d in p.detections {
+                        join(&mut frame, d);
+                    }
+                } else if p.stamp_ns > frame.stamp_ns {
+                    self.pending = Some((p, now_ns));
+                } else {
+                    dropped += p.detections.len();
+                }
+            }
+            return (vec![self.send(frame)], dropped);
+        }
+        if frame.stamp_ns <= self.sent_stamp {
+            return (vec![], frame.detections.len());
+        }
+        let mut out = Vec::new();
+        match self.pending.take() {
+            Some((mut p, opened)) if p.stamp_ns == frame.stamp_ns => {
+                p.detections.extend(frame.detections);
+                self.pending = Some((p, opened));
+            }
+            Some((p, _)) if p.stamp_ns > frame.stamp_ns => {
+                dropped += frame.detections.len();
+                self.pending = Some((p, now_ns));
+            }
+            older => {
+                if let Some((p, _)) = older {
+                    if self.with_boxes {
+                        dropped += p.detections.len();
+                    } else {
+                        out.push(self.send(p));
+                    }
+                }
+                self.pending = Some((frame, now_ns));
+            }
+        }
+        (out, dropped)
+    }
+
+    /// Without a detector: the gathered skeletons if opened more than `age_ns` before `now_ns`
+    /// (with one, skeletons only wait for their boxes: nothing is released here).
+    pub fn release_older(&mut self, now_ns: i64, age_ns: i64) -> Option<DetectionFrame> {
+        match &self.pending {
+            Some((_, opened)) if !self.with_boxes && now_ns.saturating_sub(*opened) > age_ns => {
+                self.release()
+            }
+            _ => None,
+        }
+    }
+
+    /// Without a detector: the gathered skeletons, whatever their age (the end of a bag).
+    pub fn release(&mut self) -> Option<DetectionFrame> {
+        if self.with_boxes {
+            return None;
+        }
+        let (f, _) = self.pending.take()?;
+        Some(self.send(f))
+    }
+
+    fn send(&mut self, mut f: DetectionFrame) -> DetectionFrame {
+        self.frame += 1;
+        f.frame = self.frame;
+        self.sent_stamp = self.sent_stamp.max(f.stamp_ns);
+        f
+    }
+}
+
+/// Joins skeleton detection `d` to the person box of `f` that holds most of its keypoints.
+fn join(f: &mut DetectionFrame, d: Detection) {
+    let kps = d.keypoints.as_deref().unwrap_or(&[]);
+    let best = f
+        .detections
+        .iter()
+        .enumerate()
+        .filter(|(_, x)| x.keypoints.is_none() && x.class == "person")
+        .map(|(i, x)| (i, inside_share(kps, &x.bbox)))
+        .filter(|(_, s)| *s >= 0.6)
+        .max_by(|a, b| a.1.total_cmp(&b.1));
+    match best {
+        Some((i, _)) => f.detections[i].keypoints = d.keypoints,
+        None => f.detections.push(d),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn frame(stamp: i64, dets: Vec<Detection>) -> DetectionFrame {
+        DetectionFrame {
+            v: 1,
+            robot: "ugv".into(),
+            camera: "front".into(),
+            stamp_ns: stamp,
+            frame: 0,
+            image_width: 640,
+            image_height: 480,
+            detections: dets,
+        }
+    }
+
+    fn person_box(x0: f64) -> Detection {
+        Detection {
+            class: "person".into(),
+            class_id: None,
+            score: 0.9,
+            bbox: BBox {
+                x_min: x0,
+                y_min: 100.0,
+                x_max: x0 + 60.0,
+                y_max: 300.0,
+            },
+            obb: None,
+            keypoints: None,
+        }
+    }
+
+    fn skeleton_at(x: f64) -> Detection {
+        let mut pts = [(0.0f32, 0.0f32, 0.0f32); 18];
+        for (i, p) in pts.iter_mut().enumerate() {
+            *p = (
+                (x as f32 + (i % 3) as f32 * 5.0) / 640.0,
+                (120.0 + 9.0 * i as f32) / 480.0,
+                0.8,
+            );
+        }
+        let s = msgs::Skeleton2D {
+            header: Header::default(),
+            points: pts,
+        };
+        skeleton_detection(&s, (640, 480)).unwrap()
+    }
+
+    #[test]
+    fn skeletons_join_the_boxes_that_follow_them_and_late_ones_are_counted() {
+        let mut m = FrameMerger::new(true);
+        let sk = |t, x| frame(t, vec![skeleton_at(x)]);
+        // Skeletons first, then the boxes of the same image: one frame, sent with the boxes.
+        for (x, t) in [(420.0, 10), (110.0, 10), (250.0, 10)] {
+            assert_eq!(m.push(sk(t, x), false, 0), (vec![], 0));
+        }
+        let (out, dropped) = m.push(
+            frame(10, vec![person_box(100.0), person_box(400.0)]),
+            true,
+            0,
+        );
+        assert_eq!(dropped, 0);
+        let f = &out[0];
+        assert_eq!((f.stamp_ns, f.frame), (10, 1));
+        assert_eq!(
+            f.detections.len(),
+            3,
+            "two boxes with their skeletons and a lone skeleton"
+        );
+        let at = |x: f64| f.detections.iter().find(|d| d.bbox.x_min == x).unwrap();
+        assert!(at(100.0).keypoints.is_some() && at(400.0).keypoints.is_some());
+        assert_eq!(
+            at(100.0).score,
+            0.9,
+            "the detector's box and score are kept"
+        );
+        // A skeleton after its image's boxes left is dropped; boxes never wait.
+        assert_eq!(m.push(sk(10, 110.0), false, 0), (vec![], 1));
+        let (out, _) = m.push(frame(11, vec![person_box(100.0)]), true, 0);
+        assert_eq!((out.len(), out[0].frame), (1, 2));
+        // Skeletons whose boxes never came are dropped when a later image's boxes arrive.
+        m.push(sk(12, 110.0), false, 0);
+        assert_eq!(m.push(frame(13, vec![]), true, 0).1, 1);
+        assert!(m.release().is_none() && m.release_older(i64::MAX, 0).is_none());
+
+        // Without a detector the skeletons of one image are gathered into one frame.
+        let mut m = FrameMerger::new(false);
+        m.push(sk(5, 110.0), false, 1_000);
+        m.push(sk(5, 400.0), false, 1_010);
+        assert!(m.release_older(1_050, 100).is_none());
+        let f = m.release_older(1_200, 100).unwrap();
+        assert_eq!((f.detections.len(), f.frame), (2, 1));
+        m.push(sk(6, 110.0), false, 2_000);
+        let (out, _) = m.push(sk(7, 110.0), false, 2_100);
+        assert_eq!(
+            out[0].stamp_ns, 6,
+            "a later image releases the gathered one"
+        );
+        assert_eq!(
+            m.push(sk(6, 1.0), false, 2_200).1,
+            1,
+            "an image already sent is late"
+        );
+        assert_eq!(m.release().unwrap().stamp_ns, 7);
+    }
 }

@@ -75,6 +75,27 @@ pub fn topic_selector(domain: u32, topic: &str, ros_type: &str) -> Result<String
     ))
 }
 
+/// What a subscriber to every body's `hri_msgs/Skeleton2D` under `prefix` listens on: REP 155
+/// publishes one topic per body, `<prefix>/<body_id>/skeleton2d` (prefix `/humans/bodies`).
+pub fn skeleton_selector(domain: u32, prefix: &str) -> Result<String, Ros2Error> {
+    Ok(format!(
+        "{domain}/{}/*/skeleton2d/{}/*",
+        topic_chunks(prefix)?,
+        dds_type_name("hri_msgs/msg/Skeleton2D")?
+    ))
+}
+
+/// Whether `topic` is a body's skeleton topic under `prefix` (`<prefix>/<body_id>/skeleton2d`).
+pub fn is_skeleton_topic(prefix: &str, topic: &str) -> bool {
+    let p = prefix.trim_matches('/');
+    topic
+        .trim_matches('/')
+        .strip_prefix(p)
+        .and_then(|r| r.strip_prefix('/'))
+        .and_then(|r| r.strip_suffix("/skeleton2d"))
+        .is_some_and(|id| !id.is_empty() && !id.contains('/'))
+}
+
 /// rmw_zenoh's sample attachment: sequence number, source timestamp (ns), publisher GID, in
 /// zenoh-ext serialization (two little-endian `i64`, then the 16 GID bytes of a fixed array).
 pub fn attachment(sequence: i64, stamp_ns: i64, gid: [u8; 16]) -> Vec<u8> {
@@ -112,6 +133,22 @@ mod tests {
         }
         assert!(dds_type_name("sensor_msgs/CameraInfo").is_err());
         assert!(topic_key(0, "/a", "std_msgs/msg/String", "x/y").is_err());
+        assert_eq!(
+            skeleton_selector(0, "/humans/bodies").unwrap(),
+            "0/humans/bodies/*/skeleton2d/hri_msgs::msg::dds_::Skeleton2D_/*"
+        );
+        assert!(is_skeleton_topic(
+            "/humans/bodies",
+            "/humans/bodies/b7/skeleton2d"
+        ));
+        assert!(!is_skeleton_topic(
+            "/humans/bodies",
+            "/humans/bodies/skeleton2d"
+        ));
+        assert!(!is_skeleton_topic(
+            "/humans/bodies",
+            "/humans/bodies/a/b/skeleton2d"
+        ));
         let a = attachment(3, -1, [9; 16]);
         assert_eq!(a.len(), 32);
         assert_eq!(&a[..8], &3i64.to_le_bytes());

@@ -10,11 +10,12 @@ mod keys;
 pub mod msgs;
 
 pub use convert::{
-    CameraBinding, camera_info, detections, navsat, pose, victim_fixes, victim_markers,
+    CameraBinding, FrameMerger, camera_info, detections, navsat, pose, skeleton_detection,
+    victim_fixes, victim_markers,
 };
 pub use keys::{
-    MARKER_ARRAY_HASH, NAVSATFIX_HASH, attachment, dds_type_name, topic_chunks, topic_key,
-    topic_selector,
+    MARKER_ARRAY_HASH, NAVSATFIX_HASH, attachment, dds_type_name, is_skeleton_topic,
+    skeleton_selector, topic_chunks, topic_key, topic_selector,
 };
 
 /// Why a ROS 2 payload or name was refused.
@@ -89,6 +90,7 @@ mod tests {
                 let _ = PoseReading::decode_pose_stamped(p);
                 let _ = PoseReading::decode_odometry(p);
                 let _ = NavSatFix::decode(p);
+                let _ = Skeleton2D::decode(p);
             }
         }
     }

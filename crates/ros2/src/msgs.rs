@@ -268,6 +268,29 @@ impl Detection2DArray {
     }
 }
 
+/// `hri_msgs/Skeleton2D` (ROS4HRI, REP 155): one body's 18 OpenPose-COCO keypoints, image
+/// coordinates normalised to [0, 1] with a confidence each.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Skeleton2D {
+    /// Header (the image's acquisition time).
+    pub header: Header,
+    /// `(x, y, c)` per keypoint, OpenPose COCO-18 order (nose, neck, right shoulder, …).
+    pub points: [(f32, f32, f32); 18],
+}
+
+impl Skeleton2D {
+    /// Decodes a CDR payload (`NormalizedPointOfInterest2D[18]`: a fixed array, no count).
+    pub fn decode(payload: &[u8]) -> Result<Self, Ros2Error> {
+        let r = &mut Reader::new(payload)?;
+        let header = Header::read(r)?;
+        let mut points = [(0.0, 0.0, 0.0); 18];
+        for p in &mut points {
+            *p = (r.f32()?, r.f32()?, r.f32()?);
+        }
+        Ok(Skeleton2D { header, points })
+    }
+}
+
 /// `visualization_msgs/Marker` as sarmap sends it (no points, texture or mesh).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Marker {

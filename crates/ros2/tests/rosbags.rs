@@ -119,6 +119,49 @@ fn rosbags_messages_decode_field_by_field() {
     assert_eq!(g.geodetic.unwrap().lat_deg, 51.99);
     assert_eq!(g.covariance.as_ref().unwrap()[14], 9.0);
 
+    // REP 155 skeleton: OpenPose COCO-18 → COCO-17, normalised → pixels, unseen → None.
+    let sk = sarmap_ros2::msgs::Skeleton2D::decode(&hex(&v["skeleton"])).unwrap();
+    assert_eq!(sk.header.stamp_ns(), T);
+    assert!((sk.points[3].0 - 130.0 / 640.0).abs() < 1e-6);
+    let d = sarmap_ros2::skeleton_detection(&sk, (640, 480)).unwrap();
+    let k = d.keypoints.as_ref().unwrap();
+    let from18 = [0, 14, 15, 16, 17, 5, 2, 6, 3, 7, 4, 11, 8, 12, 9, 13, 10];
+    for (coco, op) in from18.iter().enumerate() {
+        match k[coco] {
+            None => assert_eq!(*op, 16, "only the left ear is unseen"),
+            Some(p) => {
+                assert!(
+                    (p.0 - (100.0 + 10.0 * *op as f64)).abs() < 1e-3,
+                    "x of COCO {coco}"
+                );
+                assert!(
+                    (p.1 - (120.0 + 5.0 * *op as f64)).abs() < 1e-3,
+                    "y of COCO {coco}"
+                );
+            }
+        }
+    }
+    assert_eq!((d.class.as_str(), d.class_id), ("person", Some(0)));
+    assert!((d.score - 0.8).abs() < 1e-6);
+    // The box holds every keypoint, with margins.
+    assert!(
+        d.bbox.x_min < 100.0
+            && d.bbox.x_max > 270.0
+            && d.bbox.y_min < 120.0
+            && d.bbox.y_max > 205.0
+    );
+    let frame = sarmap_protocol::DetectionFrame {
+        v: 1,
+        robot: "ugv".into(),
+        camera: "front".into(),
+        stamp_ns: T,
+        frame: 1,
+        image_width: 640,
+        image_height: 480,
+        detections: vec![d],
+    };
+    sarmap_protocol::Validate::validate(&frame).unwrap();
+
     // Truncated or lying payloads are refused with a reason, never a panic or a huge allocation.
     let full = hex(&v["detections"]);
     for cut in [0, 3, 4, 9, 40, full.len() - 1] {
