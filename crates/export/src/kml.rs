@@ -39,7 +39,7 @@ pub fn kml(m: &MapView) -> Result<String, ExportError> {
             s,
             "<Style id=\"status-{}\"><IconStyle><color>{}</color><scale>1.2</scale></IconStyle><LabelStyle><scale>1.0</scale></LabelStyle></Style>",
             status_label(st),
-            kml_color(status_color(st))
+            kml_color(&status_color(st))
         );
     }
     s.push_str("<Style id=\"robot\"><IconStyle><color>ffd67e1c</color></IconStyle></Style>\n");

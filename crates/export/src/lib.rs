@@ -151,15 +151,10 @@ pub fn status_label(s: VictimStatus) -> &'static str {
     }
 }
 
-/// Display colour per status (`#rrggbb`), chosen to stay distinct in sunlight and for the common
-/// red-green colour deficiencies: red-orange, blue, green-teal, grey. Shared with the web UI.
-pub fn status_color(s: VictimStatus) -> &'static str {
-    match s {
-        VictimStatus::Detected => "#e8590c",
-        VictimStatus::Confirmed => "#c92a2a",
-        VictimStatus::Rescued => "#2b8a3e",
-        VictimStatus::FalseAlarm => "#868e96",
-    }
+/// Display colour of a status as `#rrggbb` ([`VictimStatus::rgb`], the palette the web UI shares).
+pub fn status_color(s: VictimStatus) -> String {
+    let [r, g, b] = s.rgb();
+    format!("#{r:02x}{g:02x}{b:02x}")
 }
 
 /// RFC 3339 UTC time with millisecond precision, as CoT and KML want it.

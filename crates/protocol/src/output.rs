@@ -23,6 +23,20 @@ pub enum VictimStatus {
     FalseAlarm,
 }
 
+impl VictimStatus {
+    /// Display colour, RGB: red-orange, red, green-teal, grey, distinct in sunlight and for the
+    /// common red-green colour deficiencies (they differ in lightness as well as hue). The one
+    /// palette of the crew UI (web/app.js), the exports, Foxglove and RViz markers and Rerun.
+    pub const fn rgb(self) -> [u8; 3] {
+        match self {
+            VictimStatus::Detected => [0xe8, 0x59, 0x0c],
+            VictimStatus::Confirmed => [0xc9, 0x2a, 0x2a],
+            VictimStatus::Rescued => [0x2b, 0x8a, 0x3e],
+            VictimStatus::FalseAlarm => [0x86, 0x8e, 0x96],
+        }
+    }
+}
+
 /// Evacuation precedence, in the words crews use (CASEVAC/MEDEVAC precedence).
 #[derive(
     Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, JsonSchema,

@@ -101,13 +101,8 @@ pub fn from_pose(p: &RobotPose) -> Vec<Derived> {
 }
 
 fn status_rgba(s: VictimStatus) -> Value {
-    // The crew UI's status colours (docs/exports.md), opaque enough to see the ground through.
-    let (r, g, b) = match s {
-        VictimStatus::Detected => (0xe8, 0x59, 0x0c),
-        VictimStatus::Confirmed => (0xc9, 0x2a, 0x2a),
-        VictimStatus::Rescued => (0x2b, 0x8a, 0x3e),
-        VictimStatus::FalseAlarm => (0x86, 0x8e, 0x96),
-    };
+    // Opaque enough to see the ground through.
+    let [r, g, b] = s.rgb();
     json!({"r": r as f64 / 255.0, "g": g as f64 / 255.0, "b": b as f64 / 255.0, "a": 0.8})
 }
 

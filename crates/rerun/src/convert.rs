@@ -113,12 +113,8 @@ pub fn ellipse_points(
 
 /// Colour of a victim status, RGBA; the same colours as the browser UI (web/app.js).
 pub fn status_color(status: VictimStatus) -> [u8; 4] {
-    match status {
-        VictimStatus::Detected => [0xe8, 0x59, 0x0c, 0xff],
-        VictimStatus::Confirmed => [0xc9, 0x2a, 0x2a, 0xff],
-        VictimStatus::Rescued => [0x2b, 0x8a, 0x3e, 0xff],
-        VictimStatus::FalseAlarm => [0x86, 0x8e, 0x96, 0xff],
-    }
+    let [r, g, b] = status.rgb();
+    [r, g, b, 0xff]
 }
 
 /// Wire name of a status (`detected`, `false_alarm`, …).

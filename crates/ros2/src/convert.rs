@@ -274,13 +274,7 @@ pub fn navsat(f: &NavSatFix, robot: &str, orientation: [f64; 4]) -> Option<Robot
 }
 
 fn status_color(s: VictimStatus) -> [f32; 4] {
-    // The crew UI's status colours (docs/exports.md).
-    let (r, g, b) = match s {
-        VictimStatus::Detected => (0xe8, 0x59, 0x0c),
-        VictimStatus::Confirmed => (0xc9, 0x2a, 0x2a),
-        VictimStatus::Rescued => (0x2b, 0x8a, 0x3e),
-        VictimStatus::FalseAlarm => (0x86, 0x8e, 0x96),
-    };
+    let [r, g, b] = s.rgb();
     [r as f32 / 255.0, g as f32 / 255.0, b as f32 / 255.0, 0.9]
 }
 
