@@ -494,14 +494,7 @@ pub fn read_any(bytes: &[u8]) -> Result<Vec<AnyMessage>, RecordError> {
                 schemas.insert(id, f.string()?);
             }
             OP_CHANNEL => {
-                let mut f = Fields {
-                    rest: data,
-                    record: "channel",
-                };
-                let id = f.u16()?;
-                let schema = f.u16()?;
-                let topic = f.string()?;
-                let encoding = f.string()?;
+                let (id, topic, encoding, schema) = parse_channel(data)?;
                 channels.insert(id, (topic, encoding, schema));
             }
             OP_MESSAGE => {
@@ -585,16 +578,16 @@ impl<'a> Fields<'a> {
 /// A channel record's id, topic and message encoding. Parsed here, not by `mcap`: its parser
 /// allocates whatever a string's length prefix claims before checking the record holds it
 /// (3.8 GB for a 100-byte record, found by `fuzz/record_bytes`).
-fn parse_channel(data: &[u8]) -> Result<(u16, String, String), RecordError> {
+fn parse_channel(data: &[u8]) -> Result<(u16, String, String, u16), RecordError> {
     let mut f = Fields {
         rest: data,
         record: "channel",
     };
     let id = f.u16()?;
-    let _schema = f.u16()?;
+    let schema = f.u16()?;
     let topic = f.string()?;
     let encoding = f.string()?;
-    Ok((id, topic, encoding))
+    Ok((id, topic, encoding, schema))
 }
 
 fn parse_message(data: &[u8]) -> Result<RawMessage<'_>, RecordError> {
@@ -661,7 +654,7 @@ mod tests {
             rec.extend(s.as_bytes());
         }
         rec.extend(0u32.to_le_bytes());
-        let (id, topic, enc) = parse_channel(&rec).unwrap();
+        let (id, topic, enc, _) = parse_channel(&rec).unwrap();
         assert_eq!(
             (id, topic.as_str(), enc.as_str()),
             (7, "sarmap/@v1/m/ugv/pose", "cbor")

@@ -9,29 +9,11 @@ use sarmap_ros2::msgs::{
     CameraInfo, Detection2DArray, NavSatFix, PoseReading, encode_marker_array,
 };
 use sarmap_ros2::{CameraBinding, Ros2Error};
-use std::path::Path;
 use std::process::Command;
 
-fn python() -> Option<String> {
-    let py = std::env::var("SARMAP_PYTHON").ok().or_else(|| {
-        let venv = concat!(env!("CARGO_MANIFEST_DIR"), "/../../.venv/bin/python");
-        Path::new(venv).exists().then(|| venv.to_string())
-    });
-    if let Some(p) = &py
-        && Command::new(p)
-            .args(["-c", "import rosbags"])
-            .status()
-            .is_ok_and(|s| s.success())
-    {
-        return py;
-    }
-    assert!(
-        std::env::var_os("SARMAP_REQUIRE_EXTERNAL").is_none(),
-        "no Python with rosbags: run deploy/test-all.sh or set SARMAP_PYTHON"
-    );
-    eprintln!("SKIP: no Python with rosbags");
-    None
-}
+#[path = "../../../tests/rust/python.rs"]
+mod python;
+use python::python_with;
 
 const SCRIPT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../tests/ros2/ros_robot.py");
 
@@ -53,7 +35,9 @@ const T: i64 = 1_700_000_000_123_456_789;
 
 #[test]
 fn rosbags_messages_decode_field_by_field() {
-    let Some(py) = python() else { return };
+    let Some(py) = python_with("rosbags") else {
+        return;
+    };
     let v = script(&py, &["vectors"]);
 
     let c = CameraInfo::decode(&hex(&v["camera_info"])).unwrap();
@@ -181,7 +165,9 @@ fn rosbags_messages_decode_field_by_field() {
 
 #[test]
 fn rosbags_reads_the_victim_markers_and_the_hashes_are_rosbags() {
-    let Some(py) = python() else { return };
+    let Some(py) = python_with("rosbags") else {
+        return;
+    };
     let h = script(&py, &["hashes"]);
     assert_eq!(h["MarkerArray"], sarmap_ros2::MARKER_ARRAY_HASH);
     assert_eq!(h["NavSatFix"], sarmap_ros2::NAVSATFIX_HASH);
