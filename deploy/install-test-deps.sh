@@ -3,7 +3,8 @@
 # system packages (Chromium for the browser tests, ffmpeg for the agent's video input, openssl
 # for the Zenoh TLS tests' certificates),
 # a Python virtual environment with the pinned test packages (ONNX Runtime, onnx, eclipse-zenoh,
-# rerun-sdk, ...), the Ultralytics sample photos, and the Node packages of the browser tests.
+# rerun-sdk, ...), the Ultralytics sample photos, the Node packages of the browser tests, and the
+# Zenoh router zenohd (built from crates.io, deploy/install-zenohd.sh).
 # Idempotent: a second run only checks.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -50,4 +51,7 @@ if [ -f tests/web/package.json ]; then
   echo "==> npm install (tests/web)"
   (cd tests/web && if [ -f package-lock.json ]; then npm ci --silent --no-audit --no-fund; else npm install --silent --no-audit --no-fund; fi)
 fi
+# The Zenoh router for the multi-station tests (crates/cli/tests/mesh.rs), built once and kept
+# under .tools/.
+bash deploy/install-zenohd.sh >/dev/null
 echo "==> test dependencies ready"

@@ -376,15 +376,6 @@ pub async fn subscribe(
     })
 }
 
-/// A live subscription feeding a [`FairQueue`]; dropping it undeclares the subscriber.
-pub struct FairSubscription {
-    /// The queue Zenoh's callback fills.
-    pub queue: Arc<FairQueue>,
-    /// Queue counters (`dropped` counts every shed sample).
-    pub stats: Arc<QueueStats>,
-    _sub: zenoh::pubsub::Subscriber<()>,
-}
-
 impl Drop for FairSubscription {
     fn drop(&mut self) {
         self.queue.close();
@@ -400,28 +391,52 @@ pub async fn subscribe_fair(
     limits: FairLimits,
     on_shed: ShedHook,
 ) -> Result<FairSubscription, BusError> {
+    subscribe_fair_many(session, &[selector.to_string()], limits, on_shed).await
+}
+
+/// [`subscribe_fair`] to several selectors into one queue (a base station of a mesh subscribes
+/// to its own robots only, so the routers forward it nothing else).
+pub async fn subscribe_fair_many(
+    session: &zenoh::Session,
+    selectors: &[String],
+    limits: FairLimits,
+    on_shed: ShedHook,
+) -> Result<FairSubscription, BusError> {
     let stats = Arc::new(QueueStats::default());
     let queue = Arc::new(FairQueue::new(limits, stats.clone(), on_shed));
-    let q = queue.clone();
-    let sub = session
-        .declare_subscriber(selector)
-        .callback(move |sample| {
-            q.push(RawSample {
-                key: sample.key_expr().as_str().to_string(),
-                payload: sample.payload().to_bytes().into_owned(),
-                encoding: Encoding::from_mime(&sample.encoding().to_string()),
-                recv_ns: now_ns(),
-            });
-        })
-        .await
-        .map_err(|e| BusError::Zenoh {
-            op: "declare_subscriber",
-            key: selector.to_string(),
-            detail: e.to_string(),
-        })?;
+    let mut subs = Vec::with_capacity(selectors.len());
+    for selector in selectors {
+        let q = queue.clone();
+        let sub = session
+            .declare_subscriber(selector)
+            .callback(move |sample| {
+                q.push(RawSample {
+                    key: sample.key_expr().as_str().to_string(),
+                    payload: sample.payload().to_bytes().into_owned(),
+                    encoding: Encoding::from_mime(&sample.encoding().to_string()),
+                    recv_ns: now_ns(),
+                });
+            })
+            .await
+            .map_err(|e| BusError::Zenoh {
+                op: "declare_subscriber",
+                key: selector.to_string(),
+                detail: e.to_string(),
+            })?;
+        subs.push(sub);
+    }
     Ok(FairSubscription {
         queue,
         stats,
-        _sub: sub,
+        _subs: subs,
     })
+}
+
+/// A [`FairQueue`] fed by Zenoh subscriptions; dropping it undeclares them and closes the queue.
+pub struct FairSubscription {
+    /// The queue Zenoh's callback fills.
+    pub queue: Arc<FairQueue>,
+    /// Queue counters (`dropped` counts every shed sample).
+    pub stats: Arc<QueueStats>,
+    _subs: Vec<zenoh::pubsub::Subscriber<()>>,
 }

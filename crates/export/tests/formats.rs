@@ -46,6 +46,7 @@ fn victim(id: u64, x: f64, y: f64, status: VictimStatus, cov: [f64; 4]) -> Victi
         } else {
             None
         },
+        stations: Vec::new(),
     }
 }
 

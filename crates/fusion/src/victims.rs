@@ -410,6 +410,7 @@ impl Fusion {
             posture: None,
             skeleton: None,
             note: None,
+            stations: Vec::new(),
         };
         let v = match &entry.earlier {
             // Reacquired or merged: the victim's record spans all its tracks.

@@ -132,6 +132,23 @@ pub struct Victim {
     /// Latest crew note.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub note: Option<String>,
+    /// The base stations' own tracks this victim joins, with the robots of each (a mission
+    /// shared by several stations, see docs/deployment.md); empty on a single station.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub stations: Vec<StationTrack>,
+}
+
+/// One base station's track of a victim (provenance on a mission shared by several stations).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct StationTrack {
+    /// Station id (`[station] id` of its server).
+    pub station: String,
+    /// The victim's id on that station's own map.
+    pub track: u64,
+    /// The station's robots that saw it.
+    pub seen_by: Vec<String>,
+    /// That station's latest observation of it.
+    pub last_seen_ns: i64,
 }
 
 /// The victim list as published on Zenoh.

@@ -108,6 +108,7 @@ fn victim(id: u64, pos: [f64; 3], cov: [f64; 4], status: VictimStatus) -> Victim
         posture: None,
         skeleton: None,
         note: None,
+        stations: Vec::new(),
     }
 }
 

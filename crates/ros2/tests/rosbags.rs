@@ -189,6 +189,7 @@ fn rosbags_reads_the_victim_markers_and_the_hashes_are_rosbags() {
         posture: None,
         skeleton: None,
         note: None,
+        stations: Vec::new(),
     };
     let snap = VictimsSnapshot {
         v: 1,

@@ -37,6 +37,16 @@ pub enum ConfigError {
         /// What is wrong.
         reason: &'static str,
     },
+    /// A `[station]` value is out of range.
+    #[error("config key `{key}` = {value}: {reason}")]
+    Station {
+        /// Key.
+        key: &'static str,
+        /// Value.
+        value: String,
+        /// What is wrong.
+        reason: String,
+    },
     /// A setting written where the server does not read it (each setting has one place).
     #[error("config key `{key}` is not read there: set `{instead}` instead")]
     Misplaced {
@@ -266,6 +276,10 @@ pub struct ServerConfig {
     /// Live Cursor-on-Target feed to TAK (off unless outputs are given).
     #[serde(default)]
     pub tak: crate::tak::TakConfig,
+    /// One base station of a mission shared by several over Zenoh (docs/deployment.md); absent
+    /// for a single station.
+    #[serde(default)]
+    pub station: Option<crate::mesh::StationConfig>,
 }
 
 impl Default for ServerConfig {
@@ -284,6 +298,7 @@ impl Default for ServerConfig {
             auth: crate::auth::AuthConfig::default(),
             map: crate::tiles::MapConfig::default(),
             tak: crate::tak::TakConfig::default(),
+            station: None,
         }
     }
 }
@@ -389,6 +404,17 @@ impl ServerConfig {
         }
         self.zenoh.check()?;
         self.tak.check(self.origin.is_some())?;
+        if let Some(st) = &self.station {
+            st.check()
+                .map_err(|(key, value, reason)| ConfigError::Station { key, value, reason })?;
+            if self.zenoh.access_control.enabled {
+                return Err(ConfigError::Invalid {
+                    key: "zenoh.access_control.enabled",
+                    value: "true".into(),
+                    reason: "the generated rules admit robots and @server only, and would refuse                              the other stations' @station traffic; on a mesh, authenticate the                              links with TLS and enforce access at the routers                              (docs/deployment.md)",
+                });
+            }
+        }
         if self.zenoh.access_control.enabled && self.ingest.accept_unknown_robots {
             return Err(ConfigError::Invalid {
                 key: "ingest.accept_unknown_robots",

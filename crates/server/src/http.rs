@@ -37,6 +37,7 @@ pub fn router(shared: AppState) -> Router {
         .route("/map.geojson", get(map_geojson))
         .route("/map.kml", get(map_kml))
         .route("/timeline", get(timeline))
+        .route("/stations", get(stations))
         .route("/live", get(live_ws))
         .route("/events", get(live_sse))
         .route("/openapi.json", get(openapi))
@@ -187,6 +188,11 @@ pub(crate) async fn victims(State(s): State<AppState>) -> impl IntoResponse {
     Json(s.victims_snapshot())
 }
 
+#[utoipa::path(get, path = "/api/v1/stations", tag = "map", responses((status = 200, description = "The base stations of a mission shared by several: each one's number, when its map was last heard, whether it is reachable, its victims; and the crew decisions held. A single station answers with `station: null` and no stations", body = crate::mesh::StationsSnapshot)))]
+pub(crate) async fn stations(State(s): State<AppState>) -> impl IntoResponse {
+    Json(s.stations_snapshot())
+}
+
 /// One point of a victim's filtered track.
 #[derive(Debug, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct TrackPoint {
@@ -214,6 +220,9 @@ pub(crate) async fn victim(
     id: Result<Path<u64>, axum::extract::rejection::PathRejection>,
 ) -> Result<Json<VictimDetail>, ApiError> {
     let id = victim_id(id)?;
+    if let Some(m) = &s.mesh {
+        return mesh_victim(&s, m, id);
+    }
     let f = s.fusion();
     let v = f
         .victim(id)
@@ -230,6 +239,42 @@ pub(crate) async fn victim(
     Ok(Json(VictimDetail {
         victim: v,
         live: f.is_live(id).unwrap_or(false),
+        history,
+    }))
+}
+
+/// A victim of the mission map: this station's track history where it has a track of it.
+fn mesh_victim(
+    s: &crate::Shared,
+    m: &crate::mesh::Mesh,
+    id: u64,
+) -> Result<Json<VictimDetail>, ApiError> {
+    let v = s
+        .victims_snapshot()
+        .victims
+        .into_iter()
+        .find(|v| v.id == id)
+        .ok_or_else(|| ApiError::new(StatusCode::NOT_FOUND, format!("no victim with id {id}")))?;
+    let own = v
+        .stations
+        .iter()
+        .find(|t| t.station == m.cfg.id)
+        .map(|t| t.track);
+    let f = s.fusion();
+    let history = own
+        .and_then(|t| f.victim_history(t))
+        .unwrap_or_default()
+        .into_iter()
+        .map(|(stamp_ns, position_enu)| TrackPoint {
+            stamp_ns,
+            position_enu,
+        })
+        .collect();
+    // Another station's track is live as far as this station knows: it is on that station's map.
+    let live = own.is_none_or(|t| f.is_live(t).unwrap_or(false));
+    Ok(Json(VictimDetail {
+        victim: v,
+        live,
         history,
     }))
 }
@@ -598,6 +643,9 @@ pub(crate) async fn metrics(State(s): State<AppState>) -> impl IntoResponse {
         t.render_metrics(&mut body);
     }
     s.tak.render(&mut body);
+    if let Some(m) = &s.mesh {
+        m.render(&mut body);
+    }
     (
         [(
             header::CONTENT_TYPE,

@@ -16,6 +16,7 @@ mod config;
 mod demo;
 mod geojson;
 mod http;
+mod mesh;
 mod metrics;
 mod openapi;
 mod snapshot;
@@ -37,6 +38,7 @@ pub use http::{
     ActionRequest, ApiError, LoginRequest, MissionInfo, SessionInfo, TrackPoint, VictimDetail,
     router,
 };
+pub use mesh::{Mesh, STATION_CHUNK, StationConfig, StationInfo, StationsSnapshot, station_key};
 pub use metrics::{Histogram, MAX_UNCONFIGURED_LABELS, Metrics, OTHER_ROBOTS, render_fusion};
 pub use openapi::document;
 pub use snapshot::SNAPSHOT_FORMAT;
@@ -126,6 +128,11 @@ enum Command {
         action: CrewAction,
         reply: oneshot::Sender<Result<Victim, ActionError>>,
     },
+    /// A decision of another station (mesh); the reply says whether it was new.
+    Mesh {
+        action: sarmap_federation::MeshAction,
+        reply: oneshot::Sender<bool>,
+    },
 }
 
 /// One push of the live map.
@@ -164,6 +171,8 @@ pub struct Shared {
     pub tiles: Option<Arc<tiles::Tiles>>,
     /// The live TAK feed's counters.
     pub tak: tak::TakStats,
+    /// This station's part of a mission shared by several (`[station]`).
+    pub mesh: Option<Arc<mesh::Mesh>>,
 }
 
 impl Shared {
@@ -186,10 +195,38 @@ impl Shared {
             .clone()
     }
 
-    /// Current victim list.
+    /// Current victim list: the mission map (every station's victims, one per person) when
+    /// this server is one station of several, else its own map.
     pub fn victims_snapshot(&self) -> VictimsSnapshot {
         let f = self.fusion();
-        snapshot_victims(&self.cfg.mission, &f)
+        let own = snapshot_victims(&self.cfg.mission, &f);
+        drop(f);
+        match &self.mesh {
+            None => own,
+            Some(m) => {
+                let stamp_ns = own.stamp_ns;
+                let map = m.own_map(own.victims);
+                VictimsSnapshot {
+                    v: PROTOCOL_VERSION,
+                    mission: self.cfg.mission.clone(),
+                    stamp_ns,
+                    victims: m.mission_victims(&map, self.cfg.origin),
+                }
+            }
+        }
+    }
+
+    /// The stations of the mission (`None` for a single station).
+    pub fn stations_snapshot(&self) -> StationsSnapshot {
+        match &self.mesh {
+            Some(m) => m.stations(self.fusion().victims().len()),
+            None => StationsSnapshot {
+                mission: self.cfg.mission.clone(),
+                station: None,
+                stations: Vec::new(),
+                decisions: 0,
+            },
+        }
     }
 
     /// Current robot list, with the server's own rejections (undecodable messages) included and
@@ -634,6 +671,9 @@ impl Core {
                 sarmap_fusion::MAX_NOTE_BYTES
             )));
         }
+        if let Some(mesh) = self.shared.mesh.clone() {
+            return self.process_crew_mesh(&mesh, action);
+        }
         if self.shared.fusion().victim(action.victim).is_none() {
             return Err(ActionError::UnknownVictim(action.victim));
         }
@@ -666,6 +706,89 @@ impl Core {
     }
 }
 
+impl Core {
+    /// A crew action at this station of a mesh: on the mission victim `action.victim`, kept
+    /// under the station tracks it joins, recorded, applied, then sent to the other stations.
+    fn process_crew_mesh(
+        &mut self,
+        mesh: &mesh::Mesh,
+        action: CrewAction,
+    ) -> Result<Victim, ActionError> {
+        let id = action.victim;
+        let map = self.shared.victims_snapshot().victims;
+        let targets =
+            sarmap_federation::targets_of(&map, id).ok_or(ActionError::UnknownVictim(id))?;
+        let (seq, hlc) = {
+            let log = mesh.log();
+            (log.next_seq(&mesh.cfg.id), log.next_hlc(action.stamp_ns))
+        };
+        let a = sarmap_federation::MeshAction {
+            origin: mesh.cfg.id.clone(),
+            seq,
+            hlc,
+            targets,
+            action,
+        };
+        let json = serde_json::to_string(&mesh::MeshEntry { mesh: a.clone() })
+            .map_err(|e| ActionError::Bad(e.to_string()))?;
+        let entry = Entry::CrewAction {
+            recv_ns: sarmap_bus::now_ns(),
+            json,
+        };
+        if !self.commit(&[entry]) {
+            return Err(ActionError::Store(format!(
+                "not writable, nothing changed: {}",
+                self.shared
+                    .record_error()
+                    .unwrap_or_else(|| "append failed; see the server log".into())
+            )));
+        }
+        self.shared
+            .metrics
+            .crew_actions
+            .fetch_add(1, Ordering::Relaxed);
+        {
+            let mut log = mesh.log();
+            log.insert(a.clone());
+            let mut f = self.shared.fusion();
+            mesh::apply_own(&mut f, &log, &mesh.cfg.id, &a);
+        }
+        mesh.publish_action(a);
+        self.shared
+            .victims_snapshot()
+            .victims
+            .into_iter()
+            .find(|v| v.id == id)
+            .ok_or(ActionError::UnknownVictim(id))
+    }
+
+    /// Records and applies another station's decision; false when it was already held (or the
+    /// record refused it: the next sync brings it again).
+    fn process_mesh(&mut self, a: sarmap_federation::MeshAction) -> bool {
+        let Some(mesh) = self.shared.mesh.clone() else {
+            return false;
+        };
+        if mesh.log().contains(&a.origin, a.seq) {
+            return false;
+        }
+        let Ok(json) = serde_json::to_string(&mesh::MeshEntry { mesh: a.clone() }) else {
+            return false;
+        };
+        let entry = Entry::CrewAction {
+            recv_ns: sarmap_bus::now_ns(),
+            json,
+        };
+        if !self.commit(&[entry]) {
+            return false;
+        }
+        let mut log = mesh.log();
+        log.insert(a.clone());
+        let mut f = self.shared.fusion();
+        mesh::apply_own(&mut f, &log, &mesh.cfg.id, &a);
+        true
+    }
+}
+
 /// Rebuilds the map from the record: the same calls, in the same order, as when it was live.
 /// With `until_ns`, entries after that instant (receive time, crew-action stamp, tick time) are
 /// left out, which gives the map as it stood then (the UI timeline, `sarmap export --at-ns`).
@@ -678,7 +801,25 @@ pub fn replay_record(
     until_ns: Option<i64>,
     on_accept: impl FnMut(&str, &'static str),
 ) -> Result<u64, ServerError> {
-    Ok(replay_from(store, fusion, 0, until_ns, on_accept, |_, _, _| {})?.0)
+    Ok(replay_from(store, fusion, 0, until_ns, None, on_accept, |_, _, _| {})?.0)
+}
+
+/// The mesh decisions a replay rebuilds: this station's id and the log they go into.
+pub(crate) type MeshReplay<'a> = Option<(&'a str, &'a mut sarmap_federation::ActionLog)>;
+
+/// The mesh decisions of the record up to `seq` into `log` (a start from a snapshot: the
+/// snapshot holds their effect on the station's own fusion, not the log itself).
+pub(crate) fn mesh_log_upto(
+    store: &Store,
+    seq: i64,
+    log: &mut sarmap_federation::ActionLog,
+) -> Result<(), ServerError> {
+    for (_, json) in store.crew_actions_upto(seq)? {
+        if let Some(a) = mesh::MeshEntry::parse(&json) {
+            log.insert(a);
+        }
+    }
+    Ok(())
 }
 
 /// [`replay_record`] of the entries after `after_seq` only (`fusion` holds the map up to it);
@@ -689,6 +830,7 @@ fn replay_from(
     fusion: &mut Fusion,
     after_seq: i64,
     until_ns: Option<i64>,
+    mut mesh: MeshReplay<'_>,
     mut on_accept: impl FnMut(&str, &'static str),
     mut after_entry: impl FnMut(&Fusion, i64, i64),
 ) -> Result<(u64, i64), ServerError> {
@@ -715,6 +857,26 @@ fn replay_from(
                             seq = rec.seq,
                             "recorded observation refused on replay: {detail}"
                         );
+                    }
+                }
+            }
+            Entry::CrewAction { json, .. } if json.trim_start().starts_with("{\"mesh\"") => {
+                match mesh::MeshEntry::parse(&json) {
+                    Some(a) if after(a.action.stamp_ns) => {}
+                    Some(a) => {
+                        if let Some((me, log)) = mesh.as_mut() {
+                            log.insert(a.clone());
+                            mesh::apply_own(fusion, log, me, &a);
+                        } else {
+                            tracing::debug!(
+                                seq = rec.seq,
+                                "mesh decision in a record read without [station]: skipped"
+                            );
+                        }
+                    }
+                    None => {
+                        problems += 1;
+                        tracing::warn!(seq = rec.seq, "recorded mesh decision unreadable");
                     }
                 }
             }
@@ -794,11 +956,17 @@ pub fn rebuild_with(
         Some(r) => (r.fusion, Some(r.seq)),
         None => (pipeline(cfg)?, None),
     };
+    let mut log = sarmap_federation::ActionLog::default();
+    if cfg.station.is_some() {
+        mesh_log_upto(&store, from.unwrap_or(0), &mut log)?;
+    }
+    let mesh = cfg.station.as_ref().map(|s| (s.id.as_str(), &mut log));
     let (n, _) = replay_from(
         &store,
         &mut fusion,
         from.unwrap_or(0),
         until_ns,
+        mesh,
         |_, _| {},
         |_, _, _| {},
     )?;
@@ -928,11 +1096,17 @@ impl Server {
                 _ => Some(Store::open(&store_cfg.path, store_cfg.durability)?),
             };
             let mut since = 0u64;
+            let mut log = sarmap_federation::ActionLog::default();
+            if pcfg.station.is_some() {
+                mesh_log_upto(&store, from, &mut log)?;
+            }
+            let mesh_replay = pcfg.station.as_ref().map(|s| (s.id.as_str(), &mut log));
             let (n, latest) = replay_from(
                 &store,
                 &mut fusion,
                 from,
                 None,
+                mesh_replay,
                 |robot, kind| metrics.accept(robot, kind),
                 |f, seq, latest| {
                     since += 1;
@@ -965,11 +1139,15 @@ impl Server {
                 "mission record replayed from {}",
                 store_cfg.path.display()
             );
-            Ok((store, fusion, metrics, n, stats, (from, until, since)))
+            Ok((store, fusion, metrics, n, stats, (from, until, since), log))
         })
         .await
         .map_err(|e| ServerError::Demo(format!("replay task: {e}")))??;
-        let (store, fusion, metrics, replayed, stats, (from, until, since)) = opened;
+        let (store, fusion, metrics, replayed, stats, (from, until, since), log) = opened;
+        let mesh = cfg
+            .station
+            .clone()
+            .map(|sc| mesh::Mesh::new(sc, &cfg.mission, log));
         metrics.replayed.store(replayed, Ordering::Relaxed);
         metrics
             .restored_seq
@@ -991,6 +1169,7 @@ impl Server {
             auth,
             tiles,
             tak: tak::TakStats::default(),
+            mesh: mesh.clone(),
         });
 
         // The robots' access on Zenoh comes from the same list the fusion admits (`[[robots]]`);
@@ -1016,9 +1195,19 @@ impl Server {
             };
             sh.metrics.shed(robot, reason);
         });
-        let sub = sarmap_bus::subscribe_fair(
+        // A station of a mesh subscribes to its own robots only: the routers then forward it
+        // nothing of the other stations' robots (traffic per link grows with its own robots).
+        let selectors = match &cfg.station {
+            Some(_) if !cfg.ingest.accept_unknown_robots => cfg
+                .robots
+                .iter()
+                .map(|r| format!("sarmap/@v1/{}/{}/**", cfg.mission, r.id))
+                .collect(),
+            _ => vec![sarmap_protocol::mission_selector(&cfg.mission)],
+        };
+        let sub = sarmap_bus::subscribe_fair_many(
             &session,
-            &sarmap_protocol::mission_selector(&cfg.mission),
+            &selectors,
             sarmap_bus::FairLimits {
                 capacity: cfg.ingest.queue_capacity,
                 lane_capacity: cfg.ingest.lane_capacity,
@@ -1096,6 +1285,24 @@ impl Server {
             }
         }));
         tasks.extend(tak::spawn(shared.clone(), shutdown_rx.clone())?);
+        if let Some(m) = &mesh {
+            tasks.extend(
+                mesh::spawn(
+                    shared.clone(),
+                    m.clone(),
+                    session.clone(),
+                    shutdown_rx.clone(),
+                )
+                .await?,
+            );
+            tracing::info!(
+                station = %m.cfg.id,
+                number = m.cfg.number,
+                decisions = m.log().len(),
+                "one station of a shared mission: sharing its map under {}",
+                mesh::station_key(&cfg.mission, &m.cfg.id, "map")
+            );
+        }
         if let Some(run) = demo_run {
             tasks.push(demo::spawn(&cfg, run, session.clone(), shutdown_rx.clone()));
         }
@@ -1221,15 +1428,28 @@ async fn sequencer(
             biased;
             _ = stopped(&mut shutdown) => return,
             Some(cmd) = cmds.recv() => {
-                let Command::Crew { action, reply } = cmd;
-                let Some((c, r)) = blocking(core, move |c| {
-                    let r = c.process_crew(action);
-                    c.maybe_snapshot();
-                    r
-                })
-                .await else { return };
-                core = c;
-                let _ = reply.send(r);
+                match cmd {
+                    Command::Crew { action, reply } => {
+                        let Some((c, r)) = blocking(core, move |c| {
+                            let r = c.process_crew(action);
+                            c.maybe_snapshot();
+                            r
+                        })
+                        .await else { return };
+                        core = c;
+                        let _ = reply.send(r);
+                    }
+                    Command::Mesh { action, reply } => {
+                        let Some((c, r)) = blocking(core, move |c| {
+                            let r = c.process_mesh(action);
+                            c.maybe_snapshot();
+                            r
+                        })
+                        .await else { return };
+                        core = c;
+                        let _ = reply.send(r);
+                    }
+                }
                 generation += 1;
                 let _ = dirty.send(generation);
             }
@@ -1289,6 +1509,12 @@ async fn publisher(
     let interval = Duration::from_millis(shared.cfg.ingest.publish_interval_ms.max(1));
     let mut last_terrain: Option<i64> = None;
     loop {
+        let mesh_changed = async {
+            match &shared.mesh {
+                Some(m) => m.changed.notified().await,
+                None => std::future::pending().await,
+            }
+        };
         tokio::select! {
             _ = stopped(&mut shutdown) => return,
             changed = dirty.changed() => {
@@ -1296,11 +1522,12 @@ async fn publisher(
                     return;
                 }
             }
+            _ = mesh_changed => {}
         }
         let sh = shared.clone();
         let Ok((victims, robots, terrain)) = tokio::task::spawn_blocking(move || {
+            let v = sh.victims_snapshot();
             let f = sh.fusion();
-            let v = snapshot_victims(&sh.cfg.mission, &f);
             let r = snapshot_robots(&sh.cfg, &sh.metrics, &f);
             (v, r, f.terrain())
         })

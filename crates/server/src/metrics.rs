@@ -183,7 +183,7 @@ const KINDS: [&str; 6] = [
     "marker_range",
 ];
 
-fn esc(s: &str) -> String {
+pub(crate) fn esc(s: &str) -> String {
     s.replace('\\', "\\\\")
         .replace('"', "\\\"")
         .replace('\n', "\\n")

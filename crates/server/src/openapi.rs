@@ -56,6 +56,7 @@ protocol_schema!(GeoJsonDoc, "FeatureCollection");
         crate::http::map_geojson,
         crate::http::map_kml,
         crate::http::timeline,
+        crate::http::stations,
         crate::http::live_ws,
         crate::http::live_sse,
         crate::http::healthz,
@@ -77,7 +78,9 @@ protocol_schema!(GeoJsonDoc, "FeatureCollection");
         crate::http::Health,
         crate::auth::Role,
         crate::tiles::TileInfo,
-        crate::tiles::TileFormat
+        crate::tiles::TileFormat,
+        crate::mesh::StationsSnapshot,
+        crate::mesh::StationInfo
     ))
 )]
 struct Doc;

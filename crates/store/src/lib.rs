@@ -688,6 +688,32 @@ impl Store {
         }
     }
 
+    /// The JSON of every crew action with `seq <= upto_seq`, in order, as `(seq, json)`: the crew
+    /// decisions a snapshot covers (a few per minute of mission, so held whole), read without
+    /// replaying the observations between them.
+    pub fn crew_actions_upto(&self, upto_seq: i64) -> Result<Vec<(i64, String)>, StoreError> {
+        let mut stmt = self
+            .conn
+            .prepare_cached(
+                "SELECT seq, json FROM record WHERE entry = 'crew_action' AND seq <= ?1 \
+                 ORDER BY seq",
+            )
+            .map_err(self.err("prepare crew actions"))?;
+        let rows = stmt
+            .query_map(params![upto_seq], |r| {
+                Ok((r.get::<_, i64>(0)?, r.get::<_, Option<String>>(1)?))
+            })
+            .map_err(self.err("read crew actions"))?;
+        let mut out = Vec::new();
+        for r in rows {
+            let (seq, json) = r.map_err(self.err("read crew actions"))?;
+            if let Some(j) = json {
+                out.push((seq, j));
+            }
+        }
+        Ok(out)
+    }
+
     /// Stores a snapshot (replacing one at the same `seq`) and thins the table to at most
     /// `keep` snapshots (see [`thin`]), in one transaction.
     pub fn put_snapshot(&mut self, snap: &Snapshot, keep: usize) -> Result<(), StoreError> {

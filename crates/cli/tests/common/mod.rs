@@ -86,6 +86,11 @@ pub fn wait_until(what: &str, secs: u64, mut f: impl FnMut() -> bool) {
     panic!("timed out after {secs} s waiting for {what}");
 }
 
+#[path = "../../../../tests/rust/scenes.rs"]
+mod scenes;
+#[allow(unused_imports)]
+pub use scenes::{fixed_camera, people_frame};
+
 #[path = "../../../../tests/rust/python.rs"]
 mod python;
 // Not every test binary that includes this module runs Python.

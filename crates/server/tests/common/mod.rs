@@ -3,7 +3,7 @@
 #![allow(dead_code, clippy::unwrap_used)]
 
 use sarmap_bus::{BusConfig, Publisher};
-use sarmap_protocol::{BBox, CameraInfo, Detection, DetectionFrame, Encoding, Message};
+use sarmap_protocol::{Encoding, Message};
 use sarmap_server::{RobotConfig, RobotKind};
 use sarmap_server::{Server, ServerConfig};
 use sarmap_sim::{RealtimeOptions, publish_realtime};
@@ -351,65 +351,6 @@ pub async fn live_socket_with(
         })
 }
 
-/// The CyberZoo ground camera (calibrated homography), moved `dx` metres east, for `robot`.
-pub fn fixed_camera(robot: &str, dx: f64) -> CameraInfo {
-    let mut sc = sarmap_sim::Scenario::builtin("cyberzoo-1.0").unwrap();
-    sc.duration_s = 1.0;
-    let run = sc.generate(1).unwrap();
-    let mut c = run
-        .messages
-        .iter()
-        .find_map(|(_, m)| match m {
-            Message::Camera(c) if c.ground_homography.is_some() => Some(c.clone()),
-            _ => None,
-        })
-        .unwrap();
-    c.robot = robot.into();
-    c.stamp_ns = sarmap_bus::now_ns();
-    if let Some(h) = c.ground_homography.as_mut() {
-        // Pre-multiplying by a translation moves the whole ground plane: x' = x + dx.
-        let last = h[2];
-        for (x, w) in h[0].iter_mut().zip(last) {
-            *x += dx * w;
-        }
-    }
-    c
-}
-
-/// Frame `n` of `robot`: three people standing in a row across the image, stamped `stamp_ns`.
-pub fn people_frame(robot: &str, cam: &CameraInfo, n: u64, stamp_ns: i64) -> Message {
-    let (w, h) = (cam.width as f64, cam.height as f64);
-    let detections = (0..3)
-        .map(|j| {
-            let cx = w * (0.2 + 0.3 * j as f64);
-            let bh = h * 0.25;
-            Detection {
-                class: "person".into(),
-                class_id: Some(0),
-                score: 0.9,
-                bbox: BBox {
-                    x_min: cx - bh * 0.15,
-                    y_min: h * 0.6 - bh,
-                    x_max: cx + bh * 0.15,
-                    y_max: h * 0.6,
-                },
-                obb: None,
-                keypoints: None,
-            }
-        })
-        .collect();
-    Message::Detections(DetectionFrame {
-        v: 1,
-        robot: robot.into(),
-        camera: cam.camera.clone(),
-        stamp_ns,
-        frame: n,
-        image_width: cam.width,
-        image_height: cam.height,
-        detections,
-    })
-}
-
 /// One robot's entry of `/api/v1/robots`.
 pub fn robot_entry<'a>(robots: &'a serde_json::Value, id: &str) -> &'a serde_json::Value {
     robots["robots"]
@@ -441,6 +382,11 @@ pub fn fixed_robots(ids: &[&str]) -> Vec<RobotConfig> {
         })
         .collect()
 }
+
+#[path = "../../../../tests/rust/scenes.rs"]
+mod scenes;
+#[allow(unused_imports)]
+pub use scenes::{fixed_camera, people_frame};
 
 #[path = "../../../../tests/rust/python.rs"]
 mod python;
