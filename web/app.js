@@ -43,6 +43,12 @@ window.__sarmap = { state: st, worldToScreen, screenToWorld, render, lonlat, gri
 const $ = (id) => document.getElementById(id);
 const svg = $('map');
 const esc = (s) => String(s ?? '').replace(/[&<>"']/g, (c) => ({ '&': '&amp;', '<': '&lt;', '>': '&gt;', '"': '&quot;', "'": '&#39;' }[c]));
+// A victim's label: `V3` on a single station; on a mission shared by several stations ids are
+// number × 10⁹ + the station's own track id (docs/deployment.md), shown as `V<number>-<track>`.
+const ID_STRIDE = 1e9;
+const vlabel = (v) => (v.id >= ID_STRIDE ? `V${Math.floor(v.id / ID_STRIDE)}-${v.id % ID_STRIDE}` : `V${v.id}`);
+// Which stations' tracks a victim joins (empty on a single station).
+const stationsOf = (v) => (v.stations || []).map((t) => `${t.station} #${t.track} (${t.seen_by.join(', ')})`).join('; ');
 
 // The transform uses the map size of the last draw, not the live one: when the layout changes
 // (the header rewraps, the window turns) the drawing and its inverse stay consistent until the
@@ -376,7 +382,7 @@ function renderMap() {
     const glyph = el('text', { x: px, y: py + 5.5, 'text-anchor': 'middle', 'font-size': 15, 'font-weight': 800, fill: '#fff' }, gv);
     glyph.textContent = v.posture ? POSTURE_GLYPH[v.posture.class] || '?' : (v.class === 'person' ? 'P' : '•');
     const lab = el('text', { x: px + 20, y: py - 12, 'font-size': 16, 'font-weight': 800, stroke: '#fff', 'stroke-width': 4, 'paint-order': 'stroke' }, gv);
-    lab.textContent = `V${v.id}` + (v.priority ? ` ${v.priority.toUpperCase()}` : '');
+    lab.textContent = vlabel(v) + (v.priority ? ` ${v.priority.toUpperCase()}` : '');
   }
   // scale bar
   const sb = el('g', { transform: `translate(70,${H - 60})` }, svg);
@@ -554,7 +560,7 @@ function renderList() {
     li.classList.toggle('sel', st.selected === v.id);
     const posture = v.posture ? `${v.posture.class} ${(v.posture.confidence * 100).toFixed(0)}%` : v.class;
     const vl = victimLL(v), refs = vl && gridRefs(vl.lat_deg, vl.lon_deg);
-    setHtml(li, `<span class="vid">V${v.id}</span><span class="st" style="color:${STATUS_COLOR[v.status]}">${STATUS_WORD[v.status]}</span>` +
+    setHtml(li, `<span class="vid">${vlabel(v)}</span><span class="st" style="color:${STATUS_COLOR[v.status]}">${STATUS_WORD[v.status]}</span>` +
       `<span>${v.priority ? `<span class="badge ${v.priority}">${v.priority.toUpperCase()}</span>` : ''}</span>` +
       `<span class="meta">${esc(posture)} · ${refs ? `<span class="mgrs">${refs.mgrs}</span> · ` : ''}E ${v.position_enu[0].toFixed(1)} N ${v.position_enu[1].toFixed(1)} m · ±${fmtM(2 * ellipse(v.covariance_xy)[0])} m · ${ago(v.last_seen_ns)} · ${esc(v.seen_by.join(', '))} · score ${v.score.toFixed(2)}</span>`);
     return li;
@@ -643,7 +649,7 @@ function renderDetail(error) {
   const [a] = ellipse(v.covariance_xy);
   const ll = v.geodetic ? [v.geodetic.lat_deg, v.geodetic.lon_deg] : lonlat(v.position_enu[0], v.position_enu[1]);
   const ro = !!st.scrubbed || !isOperator();
-  setHtml($('dettitle'), `V${v.id} · <span style="color:${STATUS_COLOR[v.status]}">${STATUS_WORD[v.status]}</span>`);
+  setHtml($('dettitle'), `${vlabel(v)} · <span style="color:${STATUS_COLOR[v.status]}">${STATUS_WORD[v.status]}</span>`);
   setHtml($('detinfo'), `
       <dt>Position</dt><dd>E ${v.position_enu[0].toFixed(2)} m, N ${v.position_enu[1].toFixed(2)} m (±${fmtM(2 * a)} m, 2σ)</dd>
       ${ll ? `<dt>Lat/Lon</dt><dd>${fmtDeg(ll)}</dd>` : ''}
@@ -652,6 +658,7 @@ function renderDetail(error) {
       <dt>Last seen</dt><dd>${fmtTime(v.last_seen_ns)} (${ago(v.last_seen_ns)})</dd>
       <dt>First seen</dt><dd>${fmtTime(v.first_seen_ns)}</dd>
       <dt>Seen by</dt><dd>${esc(v.seen_by.join(', '))} · ${v.observations} obs · score ${v.score.toFixed(2)}</dd>
+      ${v.stations && v.stations.length ? `<dt>Stations</dt><dd class="stations">${esc(stationsOf(v))}</dd>` : ''}
       <dt>Track</dt><dd>${d.history ? d.history.length : 0} points${d.live === false ? ' · lost' : ''}</dd>
       ${v.note ? `<dt>Note</dt><dd>${esc(v.note)}</dd>` : ''}`);
   renderGridRefs(v);

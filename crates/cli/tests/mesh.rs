@@ -361,8 +361,15 @@ fn converge(stations: &[&Station], n: usize, what: &str, secs: u64) -> Duration 
     let mut last = String::new();
     while t0.elapsed() < Duration::from_secs(secs) {
         let views: Vec<View> = stations.iter().map(|s| view(s)).collect();
+        // The same decisions too: a view can agree before them (another station's own map
+        // already carries the decisions applied to its tracks).
+        let decisions: Vec<Value> = stations
+            .iter()
+            .map(|s| stations_of(s)["decisions"].clone())
+            .collect();
         if views[0].len() == n
             && views.iter().all(|v| *v == views[0])
+            && decisions.iter().all(|d| *d == decisions[0])
             && stations.windows(2).all(|w| positions_agree(w[0], w[1]))
         {
             return t0.elapsed();

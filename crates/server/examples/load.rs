@@ -6,7 +6,10 @@
 //! unsynchronised, robot i capturing at i/N of the frame period; `sync`: all robots capture at
 //! once; `keypoints`: every person carries 17 COCO keypoints, half of them with the legs hidden
 //! and the other half with one arm hidden, so every detection goes through keypoint completion;
-//! `completer=`: the fusion's `keypoint_completer`). Reports sustained detections/s, publish-to-applied latency
+//! `completer=`: the fusion's `keypoint_completer`; `mesh=<zenohd>`: the same load through a mesh
+//! of three stations, north and east on one `zenohd` router and south on a second one connected
+//! to it, each station fusing a third of the robots, which publish through their station's
+//! router, as in docs/deployment.md). Reports sustained detections/s, publish-to-applied latency
 //! (p50/p99/max: the message's `stamp_ns` is its publish time, read back when the batch holding
 //! it is durable and in the map), CPU time, peak memory and queue drops.
 
@@ -76,6 +79,71 @@ const STANDING: [(f64, f64); 17] = [
     (0.38, 0.97),
 ];
 
+/// One station's figures: what it applied, its latencies and stages, its map.
+fn report(name: &str, server: &Server, wall: f64) {
+    let m = &server.shared.metrics;
+    let metrics_text = m.render();
+    let drops = metrics_text
+        .lines()
+        .find_map(|l| l.strip_prefix("sarmap_queue_dropped_total "))
+        .unwrap_or("0")
+        .to_string();
+    let ms = |q: f64| m.stamp_to_applied.quantile_s(q).unwrap_or(f64::NAN) * 1e3;
+    let vis = |q: f64| m.stamp_to_visible.quantile_s(q).unwrap_or(f64::NAN) * 1e3;
+    let stage = |h: &sarmap_server::Histogram| {
+        format!(
+            "p50 {:.2} ms p99 {:.2} ms max {:.2} ms",
+            h.quantile_s(0.5).unwrap_or(0.0) * 1e3,
+            h.quantile_s(0.99).unwrap_or(0.0) * 1e3,
+            h.max_s() * 1e3
+        )
+    };
+    let det = m.detections.load(Ordering::Relaxed);
+    println!(
+        "[{name}] applied {:.0} detections/s (queue drops {drops})",
+        det as f64 / wall
+    );
+    println!(
+        "[{name}] latency publish->applied p50 {:.2} ms  p99 {:.2} ms  max {:.2} ms  ({} messages)",
+        ms(0.5),
+        ms(0.99),
+        m.stamp_to_applied.max_s() * 1e3,
+        m.stamp_to_applied.count()
+    );
+    println!(
+        "[{name}] latency publish->visible p50 {:.2} ms  p99 {:.2} ms  max {:.2} ms  ({} scans)",
+        vis(0.5),
+        vis(0.99),
+        m.stamp_to_visible.max_s() * 1e3,
+        m.stamp_to_visible.count()
+    );
+    println!(
+        "[{name}] latency receive->applied {} (the rest of publish->applied is the transport)",
+        stage(&m.recv_to_applied)
+    );
+    let batches = m.batches.load(Ordering::Relaxed).max(1);
+    println!(
+        "[{name}] batches {batches} (mean {:.1} messages)",
+        m.stamp_to_applied.count() as f64 / batches as f64
+    );
+    println!("[{name}] per batch: decode {}", stage(&m.decode));
+    println!("[{name}] per batch: commit {}", stage(&m.store_commit));
+    println!("[{name}] per batch: fusion {}", stage(&m.fusion));
+    let v = server.shared.victims_snapshot().victims;
+    let shared = v.iter().filter(|v| v.stations.len() > 1).count();
+    println!(
+        "[{name}] victims {} on its map ({} own), {shared} joined across stations",
+        v.len(),
+        server.shared.fusion().victims().len()
+    );
+    let rejected: Vec<&str> = metrics_text
+        .lines()
+        .filter(|l| l.starts_with("sarmap_messages_rejected_total{"))
+        .take(5)
+        .collect();
+    println!("[{name}] rejections (first 5 series): {rejected:?}");
+}
+
 #[tokio::main(flavor = "multi_thread", worker_threads = 1)]
 async fn main() {
     let a: Vec<String> = std::env::args().skip(1).collect();
@@ -89,6 +157,7 @@ async fn main() {
     let words = || a.iter().skip(4);
     let sync = words().any(|x| x == "sync");
     let with_keypoints = words().any(|x| x == "keypoints");
+    let mesh: Option<String> = words().find_map(|x| x.strip_prefix("mesh=").map(str::to_string));
     let completer = match words().find_map(|x| x.strip_prefix("completer=")) {
         Some("affine_rules") => sarmap_fusion::KeypointCompleter::AffineRules,
         Some("gaussian") | None => sarmap_fusion::KeypointCompleter::Gaussian,
@@ -108,23 +177,48 @@ async fn main() {
         .unwrap();
 
     let dir = std::env::temp_dir().join(format!("sarmap-load-{}", std::process::id()));
-    let port = sarmap_bus::free_loopback_port().unwrap();
-    let mut cfg = ServerConfig {
-        mission: "load".into(),
-        ..ServerConfig::default()
+    let free = || sarmap_bus::free_loopback_port().unwrap();
+    let client = |port: u16| BusConfig {
+        mode: "client".into(),
+        listen: vec![],
+        connect: vec![format!("tcp/127.0.0.1:{port}")],
+        ..BusConfig::default()
     };
-    cfg.zenoh = BusConfig::loopback(port, &[]);
-    cfg.fusion.keypoint_completer = completer;
-    cfg.http.bind = "127.0.0.1:0".into();
-    cfg.store.path = dir.join("load.db");
-    cfg.robots = (0..robots)
-        .map(|i| RobotConfig {
-            id: format!("r{i}"),
-            kind: RobotKind::Fixed,
-            cameras: vec![],
-            noise: None,
-        })
-        .collect();
+    // (name, the Zenoh settings of the station, the settings its robots' publisher uses).
+    let mut routers: Vec<std::process::Child> = Vec::new();
+    let layout: Vec<(&str, BusConfig, BusConfig)> = match &mesh {
+        None => {
+            let port = free();
+            vec![(
+                "station",
+                BusConfig::loopback(port, &[]),
+                BusConfig::loopback(free(), &[port]),
+            )]
+        }
+        Some(zenohd) => {
+            let (r1, r2) = (free(), free());
+            for (listen, connect) in [(r1, None), (r2, Some(r1))] {
+                let mut c = std::process::Command::new(zenohd);
+                c.args([
+                    "--no-multicast-scouting",
+                    "-l",
+                    &format!("tcp/127.0.0.1:{listen}"),
+                ])
+                .env("RUST_LOG", "error");
+                if let Some(to) = connect {
+                    c.args(["-e", &format!("tcp/127.0.0.1:{to}")]);
+                }
+                routers.push(c.spawn().expect("starting zenohd"));
+            }
+            std::thread::sleep(Duration::from_millis(1500));
+            vec![
+                ("north", client(r1), client(r1)),
+                ("east", client(r1), client(r1)),
+                ("south", client(r2), client(r2)),
+            ]
+        }
+    };
+    let n_st = layout.len();
     // The server gets a runtime of its own, as in `sarmap serve`: the generator's publishing
     // loop must not occupy the server's workers (it would measure the generator, not the server).
     let server_rt = tokio::runtime::Builder::new_multi_thread()
@@ -133,24 +227,56 @@ async fn main() {
         .enable_all()
         .build()
         .unwrap();
-    let server = server_rt.spawn(Server::start(cfg)).await.unwrap().unwrap();
-
-    let session = sarmap_bus::open(&BusConfig::loopback(
-        sarmap_bus::free_loopback_port().unwrap(),
-        &[port],
-    ))
-    .await
-    .unwrap();
+    let mut servers = Vec::new();
+    let mut pubs = Vec::new();
+    for (k, (name, zenoh, robot_side)) in layout.iter().enumerate() {
+        let mut cfg = ServerConfig {
+            mission: "load".into(),
+            ..ServerConfig::default()
+        };
+        cfg.zenoh = zenoh.clone();
+        cfg.fusion.keypoint_completer = completer;
+        cfg.http.bind = "127.0.0.1:0".into();
+        cfg.store.path = dir.join(format!("{name}.db"));
+        // Robot i belongs to station i mod n.
+        cfg.robots = (0..robots)
+            .filter(|i| i % n_st == k)
+            .map(|i| RobotConfig {
+                id: format!("r{i}"),
+                kind: RobotKind::Fixed,
+                cameras: vec![],
+                noise: None,
+            })
+            .collect();
+        if mesh.is_some() {
+            cfg.station = Some(sarmap_server::StationConfig {
+                id: (*name).into(),
+                number: k as u32 + 1,
+                ..sarmap_server::StationConfig::default()
+            });
+        }
+        servers.push((
+            *name,
+            server_rt.spawn(Server::start(cfg)).await.unwrap().unwrap(),
+        ));
+        let session = sarmap_bus::open(robot_side).await.unwrap();
+        pubs.push(Publisher::new(session, "load", Encoding::Cbor));
+    }
     tokio::time::sleep(Duration::from_millis(800)).await;
-    let p = Publisher::new(session, "load", Encoding::Cbor);
+    let publisher = |i: usize| &pubs[i % n_st];
     for i in 0..robots {
         let c = camera(&format!("r{i}"), &template, 50.0 * i as f64);
-        p.publish(&Message::Camera(c)).await.unwrap();
+        publisher(i).publish(&Message::Camera(c)).await.unwrap();
     }
     tokio::time::sleep(Duration::from_millis(500)).await;
 
-    let m = &server.shared.metrics;
-    let det0 = m.detections.load(Ordering::Relaxed);
+    let detections = || -> u64 {
+        servers
+            .iter()
+            .map(|(_, s)| s.shared.metrics.detections.load(Ordering::Relaxed))
+            .sum()
+    };
+    let det0 = detections();
     let cpu0 = cpu_s();
     let t0 = Instant::now();
     let period = 1.0 / fps;
@@ -234,32 +360,16 @@ async fn main() {
                 image_height: template.height,
                 detections,
             };
-            p.publish(&Message::Detections(f)).await.unwrap();
+            publisher(i).publish(&Message::Detections(f)).await.unwrap();
             sent += k as u64;
         }
     }
     let wall = t0.elapsed().as_secs_f64();
     tokio::time::sleep(Duration::from_millis(500)).await;
     let cpu = cpu_s() - cpu0;
-    let det = m.detections.load(Ordering::Relaxed) - det0;
-    let metrics_text = m.render();
-    let drops = metrics_text
-        .lines()
-        .find_map(|l| l.strip_prefix("sarmap_queue_dropped_total "))
-        .unwrap_or("0")
-        .to_string();
-    let ms = |q: f64| m.stamp_to_applied.quantile_s(q).unwrap_or(f64::NAN) * 1e3;
-    let vis = |q: f64| m.stamp_to_visible.quantile_s(q).unwrap_or(f64::NAN) * 1e3;
-    let stage = |h: &sarmap_server::Histogram| {
-        format!(
-            "p50 {:.2} ms p99 {:.2} ms max {:.2} ms",
-            h.quantile_s(0.5).unwrap_or(0.0) * 1e3,
-            h.quantile_s(0.99).unwrap_or(0.0) * 1e3,
-            h.max_s() * 1e3
-        )
-    };
+    let det = detections() - det0;
     println!(
-        "robots {robots} x {fps} fps x {k} detections for {wall:.1} s ({}; {})",
+        "robots {robots} x {fps} fps x {k} detections for {wall:.1} s ({}; {}; {})",
         if sync {
             "synchronised cameras"
         } else {
@@ -269,6 +379,11 @@ async fn main() {
             format!("17 keypoints per person, 4 or 2 hidden, completer {completer:?}")
         } else {
             "boxes only".to_string()
+        },
+        match &mesh {
+            None => "one station".to_string(),
+            Some(_) =>
+                format!("{n_st} stations over 2 zenohd routers, robot i at station i mod {n_st}"),
         }
     );
     println!(
@@ -276,37 +391,14 @@ async fn main() {
         sent as f64 / wall
     );
     println!(
-        "applied   {:.0} detections/s ({det} applied, queue drops {drops})",
+        "applied   {:.0} detections/s ({det} applied, all stations)",
         det as f64 / wall
     );
+    for (name, server) in &servers {
+        report(name, server, wall);
+    }
     println!(
-        "latency publish->applied p50 {:.2} ms  p99 {:.2} ms  max {:.2} ms  ({} messages)",
-        ms(0.5),
-        ms(0.99),
-        m.stamp_to_applied.max_s() * 1e3,
-        m.stamp_to_applied.count()
-    );
-    println!(
-        "latency publish->visible p50 {:.2} ms  p99 {:.2} ms  max {:.2} ms  ({} scans)",
-        vis(0.5),
-        vis(0.99),
-        m.stamp_to_visible.max_s() * 1e3,
-        m.stamp_to_visible.count()
-    );
-    println!(
-        "latency receive->applied {} (the rest of publish->applied is the transport)",
-        stage(&m.recv_to_applied)
-    );
-    let batches = m.batches.load(Ordering::Relaxed).max(1);
-    println!(
-        "batches {batches} (mean {:.1} messages)",
-        m.stamp_to_applied.count() as f64 / batches as f64
-    );
-    println!("per batch: decode {}", stage(&m.decode));
-    println!("per batch: commit {}", stage(&m.store_commit));
-    println!("per batch: fusion {}", stage(&m.fusion));
-    println!(
-        "cpu {:.1} s over {wall:.1} s ({:.0} % of one core, publisher included)",
+        "cpu {:.1} s over {wall:.1} s ({:.0} % of one core, publisher and every station included)",
         cpu,
         100.0 * cpu / wall
     );
@@ -332,17 +424,16 @@ async fn main() {
             (b.1 as f64 - a.1 as f64) / 1024.0 / ((b.0 - a.0) / 60.0)
         );
     }
-    println!("victims {}", server.shared.victims_snapshot().victims.len());
-    let rejected: Vec<&str> = metrics_text
-        .lines()
-        .filter(|l| l.starts_with("sarmap_messages_rejected_total{"))
-        .take(5)
-        .collect();
-    println!("rejections (first 5 series): {rejected:?}");
-    server_rt
-        .spawn(async move { server.shutdown().await })
-        .await
-        .unwrap();
+    for (_, server) in servers {
+        server_rt
+            .spawn(async move { server.shutdown().await })
+            .await
+            .unwrap();
+    }
     server_rt.shutdown_background();
+    for mut r in routers {
+        let _ = r.kill();
+        let _ = r.wait();
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }

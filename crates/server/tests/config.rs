@@ -352,3 +352,53 @@ fn write_secret(path: &Path, text: &str) {
     std::fs::write(path, text).unwrap();
     std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600)).unwrap();
 }
+
+/// deploy/mesh's station examples load and pass the check, with distinct ids and numbers and the
+/// same mission and origin; a `[station]` table with a bad value is refused naming its key.
+#[test]
+fn the_deploy_mesh_stations_are_valid_configs_and_station_values_are_checked() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let load = |name: &str| {
+        let p = root.join("deploy/mesh").join(name);
+        ServerConfig::from_toml(&std::fs::read_to_string(&p).unwrap(), &p).unwrap()
+    };
+    let (n, s) = (load("station-north.toml"), load("station-south.toml"));
+    let (sn, ss) = (n.station.clone().unwrap(), s.station.clone().unwrap());
+    assert_ne!(sn.id, ss.id);
+    assert_ne!(sn.number, ss.number);
+    assert_eq!(
+        (n.mission.as_str(), n.origin),
+        (s.mission.as_str(), s.origin)
+    );
+    assert_eq!(n.zenoh.mode, "client");
+    let robots = |c: &ServerConfig| c.robots.iter().map(|r| r.id.clone()).collect::<Vec<_>>();
+    assert!(
+        robots(&n).iter().all(|r| !robots(&s).contains(r)),
+        "each robot at one station"
+    );
+
+    let base = "mission = \"m\"\n[station]\n";
+    for (table, key) in [
+        ("id = \"a/b\"\nnumber = 1\n", "station.id"),
+        ("id = \"a\"\nnumber = 0\n", "station.number"),
+        ("id = \"a\"\nnumber = 1000000\n", "station.number"),
+        (
+            "id = \"a\"\nnumber = 1\nheartbeat_ms = 0\n",
+            "station.heartbeat_ms",
+        ),
+        (
+            "id = \"a\"\nnumber = 1\n[station.association]\ngate_m = 9.0\nmax_gate_m = 2.0\n",
+            "station.association",
+        ),
+    ] {
+        let e = ServerConfig::from_toml(&format!("{base}{table}"), Path::new("x.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(key), "{table}: {e}");
+    }
+    let acl = "mission = \"m\"\n[zenoh.access_control]\nenabled = true\n[station]\nid = \"a\"\nnumber = 1\n";
+    let e = ServerConfig::from_toml(acl, Path::new("x.toml"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("zenoh.access_control.enabled"), "{e}");
+}
