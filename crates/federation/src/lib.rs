@@ -78,6 +78,15 @@ pub struct StationMap {
     pub victims: Vec<Victim>,
 }
 
+/// A victim as a station shares it with the others: without its skeleton, two thirds of its
+/// size (the crews who need the skeleton are at the station whose robots see the person).
+pub fn shareable(v: &Victim) -> Victim {
+    Victim {
+        skeleton: None,
+        ..v.clone()
+    }
+}
+
 /// Why a station map or an action from another station was refused.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Refusal {
@@ -623,8 +632,14 @@ fn join(g: &[&Member<'_>], log: &ActionLog) -> Victim {
             .collect::<BTreeSet<_>>()
             .into_iter()
             .collect();
+        // Other stations share no skeleton: the freshest member that has one.
+        let drawn = g
+            .iter()
+            .filter(|m| m.victim.skeleton.is_some())
+            .max_by_key(|m| m.victim.last_seen_ns)
+            .unwrap_or(&freshest);
         v.posture = freshest.victim.posture.clone();
-        v.skeleton = freshest.victim.skeleton.clone();
+        v.skeleton = drawn.victim.skeleton.clone();
         // The stations' own crew states (each applied what reached it), most decided first.
         let decided = g
             .iter()

@@ -279,3 +279,31 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn shared_maps_carry_no_skeleton_and_a_joined_victim_keeps_the_one_its_station_has() {
+    let mut own = victim(1, 0.0, 0.0, 0.01, 0, "r1");
+    own.skeleton = Some(vec![None; 17]);
+    let shared = shareable(&own);
+    assert!(shared.skeleton.is_none());
+    assert_eq!(
+        Victim {
+            skeleton: None,
+            ..own.clone()
+        },
+        shared
+    );
+    // The other station's copy is fresher but has no skeleton: the local one is drawn.
+    let mut other = victim(9, 0.1, 0.0, 0.01, 0, "r2");
+    other.last_seen_ns = own.last_seen_ns + 1_000_000;
+    let a = map("a", 1, vec![own.clone()]);
+    let b = map("b", 2, vec![shareable(&other)]);
+    let m = mission_map(
+        &[&a, &b],
+        &ActionLog::default(),
+        &AssociationConfig::default(),
+    );
+    assert_eq!(m.len(), 1);
+    assert_eq!(m[0].skeleton, own.skeleton);
+    assert_eq!(m[0].last_seen_ns, other.last_seen_ns);
+}

@@ -5,12 +5,12 @@
 //!
 //! `cargo run --release -p sarmap-server --example mesh_scale -- [stations] [robots per
 //! station] [victims per station] [fps] [detections per frame] [heartbeat ms] [sync ms]
-//! [decisions per hour per station] [backbone Mbit/s]` (defaults 10 100 50 15 5 500 3000 120 10).
+//! [decisions per hour per station] [backbone Mbit/s]` (defaults 10 100 50 15 5 1000 3000 120 10).
 
 #![allow(clippy::unwrap_used)]
 
 use sarmap_federation::{
-    ActionLog, AssociationConfig, MeshAction, StationMap, TrackRef, mission_map,
+    ActionLog, AssociationConfig, MeshAction, StationMap, TrackRef, mission_map, shareable,
 };
 use sarmap_fusion::{CrewAction, CrewActionKind};
 use sarmap_protocol::{
@@ -101,7 +101,7 @@ fn main() {
     let victims = arg(3, 50.0) as usize;
     let fps = arg(4, 15.0);
     let dets = arg(5, 5.0) as usize;
-    let heartbeat_s = arg(6, 500.0) / 1000.0;
+    let heartbeat_s = arg(6, 1000.0) / 1000.0;
     let sync_s = arg(7, 3000.0) / 1000.0;
     let decisions_h = arg(8, 120.0);
     let mbit = arg(9, 10.0);
@@ -115,11 +115,11 @@ fn main() {
         sent_ns: 0,
         victims: (0..n)
             .map(|i| {
-                victim(
+                shareable(&victim(
                     i as u64 + 1,
                     dx + (i % 10) as f64 * 7.0,
                     (i / 10) as f64 * 7.0,
-                )
+                ))
             })
             .collect(),
     };
@@ -208,9 +208,9 @@ fn main() {
     // Extrapolation (docs/deployment.md, "At scale").
     let map_bytes = empty + per_victim * victims as f64;
     // Each station's map crosses each backbone link toward the stations beyond it once per
-    // heartbeat, and again in each sync reply; on a full router mesh a link between two sectors
-    // carries the two stations' maps, one each way.
-    let link_bps = map_bytes * (1.0 / heartbeat_s + 1.0 / sync_s);
+    // heartbeat (a sync reply carries it only to a station that lacks a recent copy); on a full
+    // router mesh a link between two sectors carries the two stations' maps, one each way.
+    let link_bps = map_bytes / heartbeat_s;
     // The worst link of a chain (a line of sectors): the middle link carries half the site's maps
     // each way.
     let chain_bps = link_bps * (stations / 2.0).floor().max(1.0);
@@ -222,7 +222,7 @@ fn main() {
 
     println!("measured here (one station)");
     println!(
-        "  map per victim                 {per_victim:>10.0} B   (skeleton, WGS84, note, 3 robots)"
+        "  map per victim                 {per_victim:>10.0} B   (as shared: WGS84, note, 3 robots, no skeleton)"
     );
     println!("  decision                       {decision:>10.0} B");
     println!(
@@ -239,7 +239,7 @@ fn main() {
         map_bytes / 1e3
     );
     println!(
-        "  backbone link, full mesh       {:>10.1} kbit/s each way (maps every {heartbeat_s} s + syncs every {sync_s} s)",
+        "  backbone link, full mesh       {:>10.1} kbit/s each way (a map every {heartbeat_s} s per station)",
         link_bps * 8.0 / 1e3
     );
     println!(

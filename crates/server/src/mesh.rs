@@ -65,7 +65,7 @@ impl Default for StationConfig {
         StationConfig {
             id: String::new(),
             number: 0,
-            heartbeat_ms: 500,
+            heartbeat_ms: 1_000,
             sync_interval_ms: 3_000,
             query_timeout_ms: 2_000,
             unreachable_after_s: 5.0,
@@ -138,13 +138,18 @@ struct SyncRequest {
     station: String,
     /// Per origin, the gapless prefix of decisions the asker holds.
     known: BTreeMap<String, u64>,
+    /// Per station, `sent_ns` of the map the asker holds: a replier whose map the asker has
+    /// (recent by the replier's own clock) leaves it out, the heartbeat carries it.
+    #[serde(default)]
+    heard: BTreeMap<String, i64>,
 }
 
 /// A sync reply.
 #[derive(Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct SyncReply {
-    map: StationMap,
+    station: String,
+    map: Option<StationMap>,
     actions: Vec<MeshAction>,
 }
 
@@ -279,6 +284,11 @@ impl Mesh {
     /// The decision log, locked (short: the sequencer and the map readers wait on it).
     pub(crate) fn log(&self) -> MutexGuard<'_, ActionLog> {
         lock(&self.log)
+    }
+
+    /// This station's own map as it shares it ([`sarmap_federation::shareable`] victims).
+    pub fn shared_map(&self, victims: &[Victim]) -> StationMap {
+        self.own_map(victims.iter().map(sarmap_federation::shareable).collect())
     }
 
     /// This station's own map from its fusion's victims.
@@ -701,9 +711,19 @@ pub(crate) async fn spawn(
                     return;
                 }
             };
-            let own = m.own_map(sh.fusion().victims());
+            let now = sarmap_bus::now_ns();
+            let fresh = (2 * m.cfg.heartbeat_ms as i64).saturating_mul(1_000_000);
+            let has_ours = req
+                .heard
+                .get(&m.cfg.id)
+                .is_some_and(|sent| now.saturating_sub(*sent) <= fresh);
+            let map = (!has_ours).then(|| m.shared_map(&sh.fusion().victims()));
             let actions = m.log().missing_for(&req.known, SYNC_ACTIONS_MAX);
-            let reply = SyncReply { map: own, actions };
+            let reply = SyncReply {
+                station: m.cfg.id.clone(),
+                map,
+                actions,
+            };
             match serde_json::to_vec(&reply) {
                 Ok(payload) => {
                     if let Err(e) = query.reply(reply_key.as_str(), payload).wait() {
@@ -775,7 +795,7 @@ pub(crate) async fn spawn(
                 _ = beat.tick() => {
                     let sh2 = sh.clone();
                     let m2 = m.clone();
-                    let Ok(own) = tokio::task::spawn_blocking(move || m2.own_map(sh2.fusion().victims())).await else { return };
+                    let Ok(own) = tokio::task::spawn_blocking(move || m2.shared_map(&sh2.fusion().victims())).await else { return };
                     match serde_json::to_vec(&own) {
                         Ok(p) => {
                             if session.put(&map_key, p).encoding(sarmap_bus::zenoh::bytes::Encoding::APPLICATION_JSON).await.is_ok() {
@@ -804,9 +824,14 @@ async fn sync_once(
     session: sarmap_bus::zenoh::Session,
     to_sequencer: mpsc::Sender<MeshAction>,
 ) {
+    let heard = lock(&mesh.remote)
+        .iter()
+        .map(|(id, r)| (id.clone(), r.map.sent_ns))
+        .collect();
     let req = SyncRequest {
         station: mesh.cfg.id.clone(),
         known: mesh.log().known(),
+        heard,
     };
     let Ok(payload) = serde_json::to_vec(&req) else {
         return;
@@ -854,11 +879,13 @@ async fn sync_once(
             }
         };
         mesh.stats.sync_replies.fetch_add(1, Ordering::Relaxed);
-        if r.map.station != from {
+        if r.station != from || r.map.as_ref().is_some_and(|m| m.station != from) {
             mesh.refuse(&from, "wrong_key", "sync reply for another station");
             continue;
         }
-        changed |= mesh.take_map(r.map);
+        if let Some(map) = r.map {
+            changed |= mesh.take_map(map);
+        }
         for a in r.actions {
             // Several stations answer with the same decision: one goes to the sequencer.
             if !seen.insert((a.origin.clone(), a.seq)) {
