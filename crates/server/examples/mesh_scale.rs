@@ -217,8 +217,15 @@ fn main() {
     let station_in_bps = link_bps * (stations - 1.0);
     let decisions_bps = decision * decisions_h * stations / 3600.0;
     let record_h = per_frame * robots * fps * 3600.0;
-    let backlog = decision * decisions_h * stations * 12.0 + map_bytes * (stations - 1.0);
-    let catch_up = sync_s + backlog * 8.0 / (mbit * 1e6);
+    // A station back after 12 h lacks 12 h of the site's decisions and the others' maps; each
+    // sync round brings at most SYNC_ACTIONS_MAX (2,000) decisions per reply (the server's
+    // src/mesh.rs), one round per sync interval, the first at once.
+    // Every other station answers with the same missing decisions (the asker takes each once,
+    // but each crosses the link): the bytes are (S - 1) times the log's.
+    let missing = decisions_h * stations * 12.0;
+    let backlog = (decision * missing + map_bytes) * (stations - 1.0);
+    let rounds = (missing / 2000.0).ceil().max(1.0);
+    let catch_up = (rounds - 1.0) * sync_s + backlog * 8.0 / (mbit * 1e6);
 
     println!("measured here (one station)");
     println!(
@@ -260,7 +267,7 @@ fn main() {
         robots * fps
     );
     println!(
-        "  catch-up after 12 h away       {:>10.1} s at {mbit} Mbit/s ({:.1} MB: every decision + {} maps)",
+        "  catch-up after 12 h away       {:>10.1} s at {mbit} Mbit/s ({:.1} MB: {missing:.0} decisions in {rounds:.0} sync rounds, from each of {} stations, with their maps)",
         catch_up,
         backlog / 1e6,
         stations - 1.0
