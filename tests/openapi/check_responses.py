@@ -72,6 +72,7 @@ def main(base, token):
         ("GET", "/api/v1/map.kml", token, None, {}),
         ("GET", f"/api/v1/timeline?at={at}", token, None, {}),
         ("GET", "/api/v1/timeline?at=yesterday", token, None, {}),
+        ("GET", "/api/v1/stations", token, None, {}),
         # No tile file on this server: both base-map routes answer their documented 404; a tile
         # address that is not numbers is a 400 all the same.
         ("GET", "/api/v1/tiles.json", token, None, {}),

@@ -182,7 +182,15 @@ pub async fn open_with_access(
         mode: cfg.mode.clone(),
         listen: cfg.listen.clone(),
         connect: cfg.connect.clone(),
-        detail: e.to_string(),
+        // A Zenoh client refuses to open without its router, where a peer would keep trying.
+        detail: if cfg.mode == "client" {
+            format!(
+                "{e} (a client needs its router running: start zenohd first; under systemd \
+                 order this unit after zenohd.service with Restart=always, deploy/mesh/)"
+            )
+        } else {
+            e.to_string()
+        },
     })
 }
 
