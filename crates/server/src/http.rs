@@ -227,20 +227,23 @@ pub(crate) async fn victim(
     let v = f
         .victim(id)
         .ok_or_else(|| ApiError::new(StatusCode::NOT_FOUND, format!("no victim with id {id}")))?;
-    let history = f
-        .victim_history(id)
-        .unwrap_or_default()
-        .into_iter()
-        .map(|(stamp_ns, position_enu)| TrackPoint {
-            stamp_ns,
-            position_enu,
-        })
-        .collect();
+    let history = track_points(f.victim_history(id));
     Ok(Json(VictimDetail {
         victim: v,
         live: f.is_live(id).unwrap_or(false),
         history,
     }))
+}
+
+/// A victim's filtered history as the API gives it (none: empty).
+fn track_points(h: Option<Vec<(i64, [f64; 3])>>) -> Vec<TrackPoint> {
+    h.unwrap_or_default()
+        .into_iter()
+        .map(|(stamp_ns, position_enu)| TrackPoint {
+            stamp_ns,
+            position_enu,
+        })
+        .collect()
 }
 
 /// A victim of the mission map: this station's track history where it has a track of it.
@@ -261,15 +264,7 @@ fn mesh_victim(
         .find(|t| t.station == m.cfg.id)
         .map(|t| t.track);
     let f = s.fusion();
-    let history = own
-        .and_then(|t| f.victim_history(t))
-        .unwrap_or_default()
-        .into_iter()
-        .map(|(stamp_ns, position_enu)| TrackPoint {
-            stamp_ns,
-            position_enu,
-        })
-        .collect();
+    let history = track_points(own.and_then(|t| f.victim_history(t)));
     // Another station's track is live as far as this station knows: it is on that station's map.
     let live = own.is_none_or(|t| f.is_live(t).unwrap_or(false));
     Ok(Json(VictimDetail {

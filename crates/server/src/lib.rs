@@ -678,6 +678,23 @@ impl Core {
             return Err(ActionError::UnknownVictim(action.victim));
         }
         let json = serde_json::to_string(&action).map_err(|e| ActionError::Bad(e.to_string()))?;
+        self.commit_crew(json)?;
+        let mut f = self.shared.fusion();
+        match f.apply_crew_action(&action) {
+            Ok(()) => f
+                .victim(action.victim)
+                .ok_or(ActionError::UnknownVictim(action.victim)),
+            // Checked above; a failure here is replayed identically, so the map stays consistent.
+            Err(FusionError::UnknownVictim { id }) => Err(ActionError::UnknownVictim(id)),
+            Err(e) => Err(ActionError::Bad(e.to_string())),
+        }
+    }
+}
+
+impl Core {
+    /// Records one crew action (its JSON) and counts it; nothing changes when the record
+    /// refuses it, and the crew is told why.
+    fn commit_crew(&mut self, json: String) -> Result<(), ActionError> {
         let entry = Entry::CrewAction {
             recv_ns: sarmap_bus::now_ns(),
             json,
@@ -694,19 +711,9 @@ impl Core {
             .metrics
             .crew_actions
             .fetch_add(1, Ordering::Relaxed);
-        let mut f = self.shared.fusion();
-        match f.apply_crew_action(&action) {
-            Ok(()) => f
-                .victim(action.victim)
-                .ok_or(ActionError::UnknownVictim(action.victim)),
-            // Checked above; a failure here is replayed identically, so the map stays consistent.
-            Err(FusionError::UnknownVictim { id }) => Err(ActionError::UnknownVictim(id)),
-            Err(e) => Err(ActionError::Bad(e.to_string())),
-        }
+        Ok(())
     }
-}
 
-impl Core {
     /// A crew action at this station of a mesh: on the mission victim `action.victim`, kept
     /// under the station tracks it joins, recorded, applied, then sent to the other stations.
     fn process_crew_mesh(
@@ -731,22 +738,7 @@ impl Core {
         };
         let json = serde_json::to_string(&mesh::MeshEntry { mesh: a.clone() })
             .map_err(|e| ActionError::Bad(e.to_string()))?;
-        let entry = Entry::CrewAction {
-            recv_ns: sarmap_bus::now_ns(),
-            json,
-        };
-        if !self.commit(&[entry]) {
-            return Err(ActionError::Store(format!(
-                "not writable, nothing changed: {}",
-                self.shared
-                    .record_error()
-                    .unwrap_or_else(|| "append failed; see the server log".into())
-            )));
-        }
-        self.shared
-            .metrics
-            .crew_actions
-            .fetch_add(1, Ordering::Relaxed);
+        self.commit_crew(json)?;
         {
             let mut log = mesh.log();
             log.insert(a.clone());
