@@ -432,7 +432,7 @@ fn three_stations_share_one_map_through_cuts_router_restarts_and_late_joins() {
 
     let north = Station::start(&dir, "north", 1, r1p, &["ua"]);
     let east = Station::start(&dir, "east", 2, r1p, &["ub"]);
-    let south = Station::start(&dir, "south", 3, r2p, &["uc", "uc2"]);
+    let south = Station::start(&dir, "south", 3, r2p, &["uc", "uc2", "ur"]);
 
     let rt = tokio::runtime::Runtime::new().unwrap();
     let on = Arc::new(AtomicBool::new(true));
@@ -442,6 +442,9 @@ fn three_stations_share_one_map_through_cuts_router_restarts_and_late_joins() {
     robot(&rt, r2p, "uc", 0.0, on.clone());
     robot(&rt, r1p, "ub", 40.0, on.clone());
     robot(&rt, r2p, "uc2", 80.0, later.clone());
+    // South's robot ur has roamed into north's sector: it publishes through router 1, and its
+    // frames still reach south (and only south) over the backbone.
+    robot(&rt, r1p, "ur", 0.0, on.clone());
     let all = [&north, &east, &south];
 
     // One map: six victims, the three seen from north and south one victim each.
@@ -463,6 +466,25 @@ fn three_stations_share_one_map_through_cuts_router_restarts_and_late_joins() {
         let info = stations_of(s);
         assert_eq!(info["stations"].as_array().unwrap().len(), 3, "{info}");
     }
+    wait_until("the roaming robot's frames at its own station", 60, || {
+        victims(&north).iter().any(|v| {
+            v["stations"].as_array().is_some_and(|a| {
+                a.iter().any(|t| {
+                    t["station"] == "south"
+                        && t["seen_by"].as_array().unwrap().iter().any(|r| r == "ur")
+                })
+            })
+        })
+    });
+    let robots = get(north.http, "/api/v1/robots");
+    assert!(
+        robots["robots"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|r| r["robot"] != "ur"),
+        "north fuses only its own robots: {robots}"
+    );
 
     // A decision at north reaches east and south.
     let v1 = victim_near(&north, 0.0);

@@ -9,7 +9,7 @@
 //! `completer=`: the fusion's `keypoint_completer`; `mesh=<zenohd>`: the same load through a mesh
 //! of three stations, north and east on one `zenohd` router and south on a second one connected
 //! to it, each station fusing a third of the robots, which publish through their station's
-//! router, as in docs/deployment.md). Reports sustained detections/s, publish-to-applied latency
+//! router, as in docs/deployment.md; `snapshots=off`: no periodic snapshots of the map). Reports sustained detections/s, publish-to-applied latency
 //! (p50/p99/max: the message's `stamp_ns` is its publish time, read back when the batch holding
 //! it is durable and in the map), CPU time, peak memory and queue drops.
 
@@ -129,6 +129,11 @@ fn report(name: &str, server: &Server, wall: f64) {
     println!("[{name}] per batch: decode {}", stage(&m.decode));
     println!("[{name}] per batch: commit {}", stage(&m.store_commit));
     println!("[{name}] per batch: fusion {}", stage(&m.fusion));
+    println!(
+        "[{name}] snapshots written {} (capture, which ingest waits for: {})",
+        m.snapshots_written.load(Ordering::Relaxed),
+        stage(&m.snapshot_capture)
+    );
     let v = server.shared.victims_snapshot().victims;
     let shared = v.iter().filter(|v| v.stations.len() > 1).count();
     println!(
@@ -158,6 +163,7 @@ async fn main() {
     let sync = words().any(|x| x == "sync");
     let with_keypoints = words().any(|x| x == "keypoints");
     let mesh: Option<String> = words().find_map(|x| x.strip_prefix("mesh=").map(str::to_string));
+    let no_snapshots = words().any(|x| x == "snapshots=off");
     let completer = match words().find_map(|x| x.strip_prefix("completer=")) {
         Some("affine_rules") => sarmap_fusion::KeypointCompleter::AffineRules,
         Some("gaussian") | None => sarmap_fusion::KeypointCompleter::Gaussian,
@@ -238,6 +244,10 @@ async fn main() {
         cfg.fusion.keypoint_completer = completer;
         cfg.http.bind = "127.0.0.1:0".into();
         cfg.store.path = dir.join(format!("{name}.db"));
+        if no_snapshots {
+            cfg.store.snapshot_every_entries = 0;
+            cfg.store.snapshot_every_s = 0;
+        }
         // Robot i belongs to station i mod n.
         cfg.robots = (0..robots)
             .filter(|i| i % n_st == k)

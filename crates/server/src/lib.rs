@@ -128,10 +128,10 @@ enum Command {
         action: CrewAction,
         reply: oneshot::Sender<Result<Victim, ActionError>>,
     },
-    /// A decision of another station (mesh); the reply says whether it was new.
+    /// A decision of another station (mesh); the reply says what became of it.
     Mesh {
         action: sarmap_federation::MeshAction,
-        reply: oneshot::Sender<bool>,
+        reply: oneshot::Sender<mesh::Taken>,
     },
 }
 
@@ -754,30 +754,35 @@ impl Core {
             .ok_or(ActionError::UnknownVictim(id))
     }
 
-    /// Records and applies another station's decision; false when it was already held (or the
-    /// record refused it: the next sync brings it again).
-    fn process_mesh(&mut self, a: sarmap_federation::MeshAction) -> bool {
+    /// Records and applies another station's decision: what became of it.
+    fn process_mesh(&mut self, a: sarmap_federation::MeshAction) -> mesh::Taken {
         let Some(mesh) = self.shared.mesh.clone() else {
-            return false;
+            return mesh::Taken::Held;
         };
         if mesh.log().contains(&a.origin, a.seq) {
-            return false;
+            return mesh::Taken::Held;
         }
-        let Ok(json) = serde_json::to_string(&mesh::MeshEntry { mesh: a.clone() }) else {
-            return false;
+        let json = match serde_json::to_string(&mesh::MeshEntry { mesh: a.clone() }) {
+            Ok(j) => j,
+            Err(e) => return mesh::Taken::NotRecorded(e.to_string()),
         };
         let entry = Entry::CrewAction {
             recv_ns: sarmap_bus::now_ns(),
             json,
         };
         if !self.commit(&[entry]) {
-            return false;
+            // Not in the log either: the next sync brings it again once the record is writable.
+            return mesh::Taken::NotRecorded(
+                self.shared
+                    .record_error()
+                    .unwrap_or_else(|| "append failed".into()),
+            );
         }
         let mut log = mesh.log();
         log.insert(a.clone());
         let mut f = self.shared.fusion();
         mesh::apply_own(&mut f, &log, &mesh.cfg.id, &a);
-        true
+        mesh::Taken::New
     }
 }
 

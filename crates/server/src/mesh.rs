@@ -197,6 +197,17 @@ pub(crate) fn apply_own(
     }
 }
 
+/// What the sequencer did with another station's decision.
+#[derive(Debug)]
+pub(crate) enum Taken {
+    /// Recorded and applied.
+    New,
+    /// Already held.
+    Held,
+    /// The record refused it (disk full, read-only): not held, so a later sync brings it again.
+    NotRecorded(String),
+}
+
 struct Remote {
     map: StationMap,
     heard_ns: i64,
@@ -469,12 +480,20 @@ impl Mesh {
         Some(a)
     }
 
-    /// Counts a decision the sequencer recorded (new) or found already held.
-    pub(crate) fn counted(&self, new: bool) {
-        if new {
-            self.stats.actions_new.fetch_add(1, Ordering::Relaxed);
-        } else {
-            self.stats.actions_duplicate.fetch_add(1, Ordering::Relaxed);
+    /// Counts what the sequencer did with another station's decision.
+    pub(crate) fn counted(&self, origin: &str, taken: Taken) {
+        match taken {
+            Taken::New => {
+                self.stats.actions_new.fetch_add(1, Ordering::Relaxed);
+            }
+            Taken::Held => {
+                self.stats.actions_duplicate.fetch_add(1, Ordering::Relaxed);
+            }
+            Taken::NotRecorded(why) => self.refuse(
+                origin,
+                "record_failed",
+                &format!("decision not recorded, fetched again by a later sync: {why}"),
+            ),
         }
     }
 
@@ -750,6 +769,7 @@ pub(crate) async fn spawn(
                 a = act_rx.recv() => match a { Some(a) => a, None => return },
             };
             let (reply, rx) = tokio::sync::oneshot::channel();
+            let origin = a.origin.clone();
             if sh
                 .cmd
                 .send(Command::Mesh { action: a, reply })
@@ -758,8 +778,8 @@ pub(crate) async fn spawn(
             {
                 return;
             }
-            if let Ok(new) = rx.await {
-                m.counted(new);
+            if let Ok(taken) = rx.await {
+                m.counted(&origin, taken);
             }
         }
     }));
