@@ -167,9 +167,9 @@ pub fn cot_event_list(
         }
         let uid = format!("sarmap.{mission}.victim.{}", v.id);
         let xml = format!(
-            "<?xml version=\"1.0\" encoding=\"UTF-8\" standalone=\"yes\"?><event version=\"2.0\" uid=\"{uid}\" type=\"{ty}\" how=\"m-f\" time=\"{t}\" start=\"{st}\" stale=\"{sl}\"><point lat=\"{lat:.8}\" lon=\"{lon:.8}\" hae=\"{hae:.2}\" ce=\"{ce:.2}\" le=\"{le}\"/><detail><contact callsign=\"V{id} {class}{mark}\"/><remarks>{rem}</remarks><sarmap status=\"{status}\" priority=\"{prio}\" observations=\"{obs}\"/></detail></event>",
+            "<?xml version=\"1.0\" encoding=\"UTF-8\" standalone=\"yes\"?><event version=\"2.0\" uid=\"{uid}\" type=\"{ty}\" how=\"m-f\" time=\"{t}\" start=\"{st}\" stale=\"{sl}\"><point lat=\"{lat:.8}\" lon=\"{lon:.8}\" hae=\"{hae:.2}\" ce=\"{ce:.2}\" le=\"{le}\"/><detail><contact callsign=\"{label} {class}{mark}\"/><remarks>{rem}</remarks><sarmap status=\"{status}\" priority=\"{prio}\" observations=\"{obs}\"/></detail></event>",
             uid = xml_escape(&uid),
-            id = v.id,
+            label = v.label(),
             ty = victim_type(v),
             t = rfc3339(now_ns),
             st = rfc3339(v.last_seen_ns),

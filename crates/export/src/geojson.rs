@@ -33,7 +33,7 @@ pub fn geojson(m: &MapView) -> Result<Value, ExportError> {
             "properties": {
                 "kind": "victim",
                 "id": v.id,
-                "name": format!("V{} {}", v.id, v.class),
+                "name": format!("{} {}", v.label(), v.class),
                 "status": status_label(v.status),
                 "priority": v.priority,
                 "class": v.class,

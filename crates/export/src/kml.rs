@@ -72,7 +72,7 @@ pub fn kml(m: &MapView) -> Result<String, ExportError> {
         }
         let _ = writeln!(
             s,
-            "<Placemark id=\"victim-{id}\"><name>V{id}</name><description>{}</description><TimeStamp><when>{}</when></TimeStamp><styleUrl>#status-{}</styleUrl><ExtendedData><Data name=\"status\"><value>{}</value></Data><Data name=\"sigma_major_m\"><value>{major:.3}</value></Data></ExtendedData><Point><altitudeMode>clampToGround</altitudeMode><coordinates>{:.8},{:.8},{:.3}</coordinates></Point></Placemark>",
+            "<Placemark id=\"victim-{id}\"><name>{label}</name><description>{}</description><TimeStamp><when>{}</when></TimeStamp><styleUrl>#status-{}</styleUrl><ExtendedData><Data name=\"status\"><value>{}</value></Data><Data name=\"sigma_major_m\"><value>{major:.3}</value></Data></ExtendedData><Point><altitudeMode>clampToGround</altitudeMode><coordinates>{:.8},{:.8},{:.3}</coordinates></Point></Placemark>",
             xml_escape(&desc),
             rfc3339(v.last_seen_ns),
             status_label(v.status),
@@ -81,6 +81,7 @@ pub fn kml(m: &MapView) -> Result<String, ExportError> {
             g.lat_deg,
             g.alt_m,
             id = v.id,
+            label = xml_escape(&v.label()),
         );
     }
     s.push_str("</Folder>\n");

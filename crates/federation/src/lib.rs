@@ -30,7 +30,7 @@ use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet};
 
 /// Mission ids are `number * ID_STRIDE + track`: a station's own track ids stay below it.
-pub const ID_STRIDE: u64 = 1_000_000_000;
+pub const ID_STRIDE: u64 = sarmap_protocol::MISSION_ID_STRIDE;
 
 /// Highest station number (mission ids stay below 2⁵³, exact in the browser's numbers).
 pub const MAX_STATION_NUMBER: u32 = 999_999;

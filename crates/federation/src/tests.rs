@@ -307,3 +307,11 @@ fn shared_maps_carry_no_skeleton_and_a_joined_victim_keeps_the_one_its_station_h
     assert_eq!(m[0].skeleton, own.skeleton);
     assert_eq!(m[0].last_seen_ns, other.last_seen_ns);
 }
+
+#[test]
+fn labels_name_the_station_on_a_shared_mission_and_stay_short_on_one_station() {
+    let a = map("north", 1, vec![victim(3, 0.0, 0.0, 0.01, 0, "r1")]);
+    let m = mission_map(&[&a], &ActionLog::default(), &AssociationConfig::default());
+    assert_eq!(m[0].label(), "V1-3");
+    assert_eq!(victim(3, 0.0, 0.0, 0.01, 0, "r1").label(), "V3");
+}

@@ -151,6 +151,26 @@ pub struct StationTrack {
     pub last_seen_ns: i64,
 }
 
+/// Mission victim ids of a mission shared by several base stations are
+/// `station number × MISSION_ID_STRIDE + the station's own track id` (docs/deployment.md).
+pub const MISSION_ID_STRIDE: u64 = 1_000_000_000;
+
+impl Victim {
+    /// The name crews see: `V3` on a single station, `V1-3` (station 1's track 3) on a mission
+    /// shared by several stations. The UI (web/app.js), the exports and the markers agree.
+    pub fn label(&self) -> String {
+        if self.id >= MISSION_ID_STRIDE {
+            format!(
+                "V{}-{}",
+                self.id / MISSION_ID_STRIDE,
+                self.id % MISSION_ID_STRIDE
+            )
+        } else {
+            format!("V{}", self.id)
+        }
+    }
+}
+
 /// The victim list as published on Zenoh.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct VictimsSnapshot {

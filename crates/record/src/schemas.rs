@@ -143,7 +143,7 @@ pub fn from_victims(v: &VictimsSnapshot) -> Derived {
                     "font_size": 14.0,
                     "scale_invariant": true,
                     "color": {"r": 1.0, "g": 1.0, "b": 1.0, "a": 1.0},
-                    "text": format!("V{} {}", x.id, status.as_str().unwrap_or_default()),
+                    "text": format!("{} {}", x.label(), status.as_str().unwrap_or_default()),
                 }],
             })
         })

@@ -341,7 +341,7 @@ pub fn victim_markers(v: &VictimsSnapshot, frame_id: &str) -> Vec<Marker> {
             scale: [0.0, 0.0, 0.4],
             color: [1.0; 4],
             lifetime_s: 0,
-            text: format!("V{} {} ({})", x.id, x.class, status_word(x.status)),
+            text: format!("{} {} ({})", x.label(), x.class, status_word(x.status)),
         });
     }
     out
