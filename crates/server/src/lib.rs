@@ -741,9 +741,8 @@ impl Core {
         self.commit_crew(json)?;
         {
             let mut log = mesh.log();
-            log.insert(a.clone());
             let mut f = self.shared.fusion();
-            mesh::apply_own(&mut f, &log, &mesh.cfg.id, &a);
+            mesh::take_decision(&mut f, &mut log, &mesh.cfg.id, a.clone());
         }
         mesh.publish_action(a);
         self.shared
@@ -779,9 +778,8 @@ impl Core {
             );
         }
         let mut log = mesh.log();
-        log.insert(a.clone());
         let mut f = self.shared.fusion();
-        mesh::apply_own(&mut f, &log, &mesh.cfg.id, &a);
+        mesh::take_decision(&mut f, &mut log, &mesh.cfg.id, a);
         mesh::Taken::New
     }
 }
@@ -804,19 +802,22 @@ pub fn replay_record(
 /// The mesh decisions a replay rebuilds: this station's id and the log they go into.
 pub(crate) type MeshReplay<'a> = Option<(&'a str, &'a mut sarmap_federation::ActionLog)>;
 
-/// The mesh decisions of the record up to `seq` into `log` (a start from a snapshot: the
-/// snapshot holds their effect on the station's own fusion, not the log itself).
+/// The mesh decisions of the record up to `seq` (a start from a snapshot: the snapshot holds
+/// their effect on the station's own fusion, not the log itself); empty without `[station]`.
 pub(crate) fn mesh_log_upto(
+    cfg: &ServerConfig,
     store: &Store,
     seq: i64,
-    log: &mut sarmap_federation::ActionLog,
-) -> Result<(), ServerError> {
-    for (_, json) in store.crew_actions_upto(seq)? {
-        if let Some(a) = mesh::MeshEntry::parse(&json) {
-            log.insert(a);
+) -> Result<sarmap_federation::ActionLog, ServerError> {
+    let mut log = sarmap_federation::ActionLog::default();
+    if cfg.station.is_some() {
+        for (_, json) in store.crew_actions_upto(seq)? {
+            if let Some(a) = mesh::MeshEntry::parse(&json) {
+                log.insert(a);
+            }
         }
     }
-    Ok(())
+    Ok(log)
 }
 
 /// [`replay_record`] of the entries after `after_seq` only (`fusion` holds the map up to it);
@@ -857,13 +858,12 @@ fn replay_from(
                     }
                 }
             }
-            Entry::CrewAction { json, .. } if json.trim_start().starts_with("{\"mesh\"") => {
+            Entry::CrewAction { json, .. } if mesh::MeshEntry::is_mesh(&json) => {
                 match mesh::MeshEntry::parse(&json) {
                     Some(a) if after(a.action.stamp_ns) => {}
                     Some(a) => {
                         if let Some((me, log)) = mesh.as_mut() {
-                            log.insert(a.clone());
-                            mesh::apply_own(fusion, log, me, &a);
+                            mesh::take_decision(fusion, log, me, a);
                         } else {
                             tracing::debug!(
                                 seq = rec.seq,
@@ -953,10 +953,7 @@ pub fn rebuild_with(
         Some(r) => (r.fusion, Some(r.seq)),
         None => (pipeline(cfg)?, None),
     };
-    let mut log = sarmap_federation::ActionLog::default();
-    if cfg.station.is_some() {
-        mesh_log_upto(&store, from.unwrap_or(0), &mut log)?;
-    }
+    let mut log = mesh_log_upto(cfg, &store, from.unwrap_or(0))?;
     let mesh = cfg.station.as_ref().map(|s| (s.id.as_str(), &mut log));
     let (n, _) = replay_from(
         &store,
@@ -1093,10 +1090,7 @@ impl Server {
                 _ => Some(Store::open(&store_cfg.path, store_cfg.durability)?),
             };
             let mut since = 0u64;
-            let mut log = sarmap_federation::ActionLog::default();
-            if pcfg.station.is_some() {
-                mesh_log_upto(&store, from, &mut log)?;
-            }
+            let mut log = mesh_log_upto(&pcfg, &store, from)?;
             let mesh_replay = pcfg.station.as_ref().map(|s| (s.id.as_str(), &mut log));
             let (n, latest) = replay_from(
                 &store,

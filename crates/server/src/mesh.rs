@@ -162,23 +162,30 @@ pub(crate) struct MeshEntry {
 }
 
 impl MeshEntry {
+    /// Whether a crew-action entry's JSON is a mesh decision (never a single station's action).
+    pub(crate) fn is_mesh(json: &str) -> bool {
+        json.trim_start().starts_with("{\"mesh\"")
+    }
+
     /// The decision in a record entry's JSON, if it is one.
     pub(crate) fn parse(json: &str) -> Option<MeshAction> {
-        if !json.trim_start().starts_with("{\"mesh\"") {
+        if !Self::is_mesh(json) {
             return None;
         }
         serde_json::from_str::<MeshEntry>(json).ok().map(|e| e.mesh)
     }
 }
 
-/// Applies the log's decisions on this station's own tracks named by `a` to its fusion, so that
-/// its own map (and what it shares) carries them: the same call live and on replay.
-pub(crate) fn apply_own(
+/// Takes decision `a` into `log` and applies the log's decisions on this station's own tracks
+/// it names to its fusion, so that its own map (and what it shares) carries them: the one call
+/// for a decision taken here, one from another station, and either read back on replay.
+pub(crate) fn take_decision(
     fusion: &mut sarmap_fusion::Fusion,
-    log: &ActionLog,
+    log: &mut ActionLog,
     me: &str,
-    a: &MeshAction,
+    a: MeshAction,
 ) {
+    log.insert(a.clone());
     for t in a.targets.iter().filter(|t| t.station == me) {
         for kind in log.crew_of([t]).as_actions() {
             let act = sarmap_fusion::CrewAction {
