@@ -392,7 +392,8 @@ struct VictimEntry {
     /// What earlier tracks of this victim contributed (first seen, observations, robots,
     /// score), when it was reacquired.
     earlier: Option<Victim>,
-    history: VecDeque<(i64, [f64; 3])>,
+    // Persistent: a snapshot of the map shares it rather than copying it under the map's lock.
+    history: imbl::Vector<(i64, [f64; 3])>,
     last_meta: Option<u64>,
     posture: Option<VictimPosture>,
     skeleton: Option<Vec<Option<SkeletonPoint>>>,

@@ -2,6 +2,7 @@
 //! re-identified), their snapshots and history, crew actions, and the map's read API.
 
 use super::*;
+use sarmap_tracking::partition_point;
 
 impl Fusion {
     /// Releases every measurement older than the reordering window before `now_ns` (capture-time
@@ -78,7 +79,7 @@ impl Fusion {
                     self.next_id += 1;
                     self.ids.insert((key.to_owned(), id), vid);
                     let history_len = self.cfg.tracker.history_len;
-                    let mut history = VecDeque::new();
+                    let mut history = imbl::Vector::new();
                     if let Some(tr) = self.trackers.get(key).and_then(|tr| tr.track(id)) {
                         for (ht, x, y) in tr.history.iter().rev().take(history_len).rev() {
                             history.push_back((to_ns(*ht), [*x, *y, self.height(*x, *y)]));
@@ -123,7 +124,7 @@ impl Fusion {
                             if v.history.back().is_none_or(|h| h.0 <= ns) {
                                 v.history.push_back(point);
                             } else {
-                                let at = v.history.partition_point(|h| h.0 <= ns);
+                                let at = partition_point(&v.history, |h| h.0 <= ns);
                                 v.history.insert(at, point);
                             }
                             while v.history.len() > cap {
@@ -339,7 +340,10 @@ impl Fusion {
             (a, b) => a.or(b),
         };
         e.track = track;
-        let mut history: Vec<(i64, [f64; 3])> = e.history.drain(..).chain(other.history).collect();
+        let mut history: Vec<(i64, [f64; 3])> = std::mem::take(&mut e.history)
+            .into_iter()
+            .chain(other.history)
+            .collect();
         history.sort_by_key(|h| h.0);
         let skip = history.len().saturating_sub(cap);
         e.history = history.into_iter().skip(skip).collect();
@@ -549,15 +553,16 @@ const PACE_NOISE_M: f64 = 1.0;
 /// point of its filtered history between [`PACE_MIN_SPAN_S`] and [`PACE_WINDOW_S`] before its
 /// newest one, so a walker seen in two short glimpses still counts as walking and a still
 /// person's jitter does not.
-fn observed_speed(history: &VecDeque<(i64, [f64; 3])>) -> f64 {
+fn observed_speed(history: &imbl::Vector<(i64, [f64; 3])>) -> f64 {
     let Some(&(t1, p1)) = history.back() else {
         return 0.0;
     };
     let from = t1 - (PACE_WINDOW_S * 1e9) as i64;
     let until = t1 - (PACE_MIN_SPAN_S * 1e9) as i64;
-    let i = history.partition_point(|h| h.0 < from);
+    let i = partition_point(history, |h| h.0 < from);
     history
-        .range(i..)
+        .skip(i)
+        .iter()
         .take_while(|h| h.0 <= until)
         .map(|&(t0, p0)| {
             let d = (p1[0] - p0[0]).hypot(p1[1] - p0[1]);
@@ -569,12 +574,12 @@ fn observed_speed(history: &VecDeque<(i64, [f64; 3])>) -> f64 {
 /// Coordinate-wise median of a victim's filtered positions over the newest
 /// [`PACE_WINDOW_S`] of its history: where its track mostly was, whatever dragged its last
 /// updates. None without history.
-fn history_centre(history: &VecDeque<(i64, [f64; 3])>) -> Option<[f64; 2]> {
+fn history_centre(history: &imbl::Vector<(i64, [f64; 3])>) -> Option<[f64; 2]> {
     let &(t1, _) = history.back()?;
     let from = t1 - (PACE_WINDOW_S * 1e9) as i64;
-    let i = history.partition_point(|h| h.0 < from);
+    let i = partition_point(history, |h| h.0 < from);
     let median = |k: usize| {
-        let mut v: Vec<f64> = history.range(i..).map(|h| h.1[k]).collect();
+        let mut v: Vec<f64> = history.skip(i).iter().map(|h| h.1[k]).collect();
         v.sort_by(f64::total_cmp);
         v[v.len() / 2]
     };
@@ -672,12 +677,12 @@ mod tests {
     fn pace_counts_walking_and_ignores_jitter() {
         let s = 1_000_000_000i64;
         // Still, jittering 0.6 m between robots: no pace.
-        let still: VecDeque<_> = (0..100)
+        let still: imbl::Vector<_> = (0..100)
             .map(|k| (k * s / 10, [if k % 2 == 0 { 0.3 } else { -0.3 }, 0.0, 0.0]))
             .collect();
         assert_eq!(observed_speed(&still), 0.0);
         // Two glimpses 10 s apart, 5 m apart: walking, (5 - 1) m / 10 s.
-        let glimpses: VecDeque<_> = [
+        let glimpses: imbl::Vector<_> = [
             (0, [0.0, 0.0, 0.0]),
             (s, [0.0, 0.1, 0.0]),
             (11 * s, [0.0, 5.1, 0.0]),

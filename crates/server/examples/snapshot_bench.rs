@@ -16,7 +16,7 @@
 
 use sarmap_protocol::{Encoding, KeyExpr, encode_message};
 use sarmap_server::{RobotConfig, RobotKind, Server, ServerConfig, pipeline, rebuild_with};
-use sarmap_store::{Durability, Entry, Observation, Store};
+use sarmap_store::{Durability, Entry, Observation, SnapshotStore, Store};
 use std::time::{Duration, Instant};
 
 fn config(db: &std::path::Path, robots: Vec<RobotConfig>) -> ServerConfig {
@@ -114,6 +114,13 @@ async fn restart(cfg: &ServerConfig) -> (f64, u64) {
     (ready, replayed)
 }
 
+/// Snapshots held beside the record at `db`.
+fn held(db: &std::path::Path) -> usize {
+    SnapshotStore::open_existing(db)
+        .unwrap()
+        .map_or(0, |s| s.list().unwrap().len())
+}
+
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]
 async fn main() {
     let args: Vec<String> = std::env::args().collect();
@@ -152,9 +159,8 @@ async fn main() {
     );
     {
         // Snapshots from an earlier run of this benchmark would make the first start fast.
-        let s = Store::open(&db, Durability::Normal).unwrap();
         assert!(
-            s.snapshots().unwrap().is_empty() || args.get(2).is_some(),
+            held(&db) == 0 || args.get(2).is_some(),
             "fresh record expected"
         );
     }
@@ -163,11 +169,7 @@ async fn main() {
     let mut off = cfg.clone();
     off.store.snapshot_every_entries = 0;
     off.store.snapshot_every_s = 0;
-    let had = Store::open(&db, Durability::Normal)
-        .unwrap()
-        .snapshots()
-        .unwrap()
-        .len();
+    let had = held(&db);
     if had == 0 {
         let (s, r) = restart(&off).await;
         println!(
@@ -187,7 +189,10 @@ async fn main() {
 
     // Snapshot size and cost.
     let store = Store::open(&db, Durability::Normal).unwrap();
-    let snaps = store.snapshots().unwrap();
+    let snaps = SnapshotStore::open_existing(&db)
+        .unwrap()
+        .map(|s| s.list().unwrap())
+        .unwrap_or_default();
     println!(
         "snapshots held: {} (sizes {} .. {} bytes)",
         snaps.len(),

@@ -1087,7 +1087,7 @@ impl Server {
             };
             let mut writer = match every {
                 0 => None,
-                _ => Some(Store::open(&store_cfg.path, store_cfg.durability)?),
+                _ => snapshot::open_or_warn(&pcfg, &metrics),
             };
             let mut since = 0u64;
             let mut log = mesh_log_upto(&pcfg, &store, from)?;
@@ -1105,7 +1105,7 @@ impl Server {
                         && since >= every
                     {
                         since = 0;
-                        match snapshot::write_now(w, &pcfg, seq, until.max(latest), f) {
+                        match snapshot::write_now(&store, w, &pcfg, seq, until.max(latest), f) {
                             Ok(_) => {
                                 metrics.snapshots_written.fetch_add(1, Ordering::Relaxed);
                             }
@@ -1223,7 +1223,7 @@ impl Server {
         let (shutdown, shutdown_rx) = watch::channel(false);
         let (dirty_tx, dirty_rx) = watch::channel(0u64);
         let writer = if snapshot::Policy::enabled(&cfg) {
-            Some(snapshot::Writer::start(&cfg, shared.clone())?)
+            snapshot::Writer::start(&cfg, shared.clone())
         } else {
             None
         };

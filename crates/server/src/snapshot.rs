@@ -1,17 +1,19 @@
-//! Snapshots of the fused map, kept in the mission record's database (table `snapshot`).
+//! Snapshots of the fused map, in a SQLite file beside the mission record
+//! ([`SnapshotStore::path_for`]: `mission.db.snapshots`).
 //!
 //! A snapshot is the pipeline's [`FusionState`] after record entry `seq`, CBOR-encoded with the
 //! digest of the fusion configuration it was built under. A restart restores the newest one
 //! that is usable and replays only the entries after it; a timeline query starts from the
 //! newest one whose `until_ns` is at or before its instant. A snapshot that cannot be used
-//! (undecodable, another format version, another configuration, ahead of the record) is passed
+//! (undecodable, another format version, another configuration, ahead of the record, taken
+//! from another record) is passed
 //! over with a logged and counted reason for the next older one, down to the full replay: a
 //! snapshot saves time, it never changes the map. See docs/server.md, "Snapshots".
 
 use crate::metrics::Metrics;
 use crate::{ServerConfig, ServerError, Shared, effective_config, fusion_config};
 use sarmap_fusion::{CrewAction, Fusion, FusionState};
-use sarmap_store::{Entry, Snapshot, Store};
+use sarmap_store::{Entry, Snapshot, SnapshotStore, Store};
 use serde::{Deserialize, Serialize};
 use sha2::Digest;
 use std::sync::Arc;
@@ -91,7 +93,15 @@ pub(crate) fn restore_newest(
             "snapshot not used, trying an older one: {detail}"
         );
     };
-    let list = match store.snapshots() {
+    let snaps = match SnapshotStore::open_existing(&cfg.store.path) {
+        Ok(Some(s)) => s,
+        Ok(None) => return Ok(None),
+        Err(e) => {
+            skip(0, "unreadable", &e);
+            return Ok(None);
+        }
+    };
+    let list = match snaps.list() {
         Ok(l) => l,
         Err(e) => {
             skip(0, "unreadable", &e);
@@ -126,7 +136,21 @@ pub(crate) fn restore_newest(
             );
             continue;
         }
-        let snap = match store.snapshot(info.seq) {
+        match store.recv_ns_at(info.seq)? {
+            Some(ns) if ns == info.record_ns => {}
+            found => {
+                skip(
+                    info.seq,
+                    "other_record",
+                    &format!(
+                        "taken from a record whose entry {} was received at {} ns, this record's at {found:?}",
+                        info.seq, info.record_ns
+                    ),
+                );
+                continue;
+            }
+        }
+        let snap = match snaps.get(info.seq) {
             Ok(Some(s)) => s,
             Ok(None) => continue,
             Err(e) => {
@@ -248,16 +272,33 @@ struct Job {
     state: FusionState,
 }
 
-/// Encodes and stores snapshots on its own thread and its own connection to the database.
+/// Encodes and stores snapshots on its own thread, in the snapshot file (its own connection),
+/// reading the record only for the entry each snapshot is tied to.
 pub(crate) struct Writer {
     tx: std::sync::mpsc::SyncSender<Job>,
 }
 
 impl Writer {
-    /// Starts the writer thread for `cfg`'s database; it ends when the [`Writer`] is dropped.
-    pub(crate) fn start(cfg: &ServerConfig, shared: Arc<Shared>) -> Result<Writer, ServerError> {
-        let mut store = Store::open(&cfg.store.path, cfg.store.durability)?;
-        let digest = config_digest(cfg)?;
+    /// Starts the writer thread for `cfg`'s record; it ends when the [`Writer`] is dropped.
+    /// `None` (logged, counted in `sarmap_snapshot_errors_total`) when the snapshot file cannot
+    /// be opened: the station then runs without snapshots rather than not at all, since they
+    /// only shorten a later start.
+    pub(crate) fn start(cfg: &ServerConfig, shared: Arc<Shared>) -> Option<Writer> {
+        let mut store = open_or_warn(cfg, &shared.metrics)?;
+        let opened = Store::open(&cfg.store.path, cfg.store.durability)
+            .map_err(ServerError::from)
+            .and_then(|record| Ok((record, config_digest(cfg)?)));
+        let (record, digest) = match opened {
+            Ok(x) => x,
+            Err(e) => {
+                shared
+                    .metrics
+                    .snapshot_errors
+                    .fetch_add(1, Ordering::Relaxed);
+                tracing::error!("no snapshots this run (the record is unaffected): {e}");
+                return None;
+            }
+        };
         let keep = cfg.store.snapshots_kept;
         // One waiting: a second would be older than the one the sequencer hands over next.
         let (tx, rx) = std::sync::mpsc::sync_channel::<Job>(1);
@@ -267,7 +308,7 @@ impl Writer {
                 let metrics = &shared.metrics;
                 for job in rx {
                     let t0 = Instant::now();
-                    let r = write(&mut store, &digest, keep, job);
+                    let r = write(&record, &mut store, &digest, keep, job);
                     metrics
                         .snapshot_write
                         .observe_ns(t0.elapsed().as_nanos() as i64);
@@ -284,18 +325,45 @@ impl Writer {
                     }
                 }
             })
-            .map_err(|e| ServerError::Snapshot(format!("starting the writer thread: {e}")))?;
-        Ok(Writer { tx })
+            .map_err(|e| {
+                tracing::error!("no snapshots this run: starting the writer thread: {e}");
+            })
+            .ok()?;
+        Some(Writer { tx })
     }
 }
 
-fn write(store: &mut Store, digest: &str, keep: usize, job: Job) -> Result<(i64, usize), String> {
+/// The snapshot file of `cfg`'s record, opened for writing; `None` (logged, counted) when it
+/// cannot be: see [`Writer::start`].
+pub(crate) fn open_or_warn(cfg: &ServerConfig, metrics: &Metrics) -> Option<SnapshotStore> {
+    match SnapshotStore::open(&cfg.store.path, cfg.store.durability) {
+        Ok(s) => Some(s),
+        Err(e) => {
+            metrics.snapshot_errors.fetch_add(1, Ordering::Relaxed);
+            tracing::error!("no snapshots this run (the record is unaffected): {e}");
+            None
+        }
+    }
+}
+
+fn write(
+    record: &Store,
+    store: &mut SnapshotStore,
+    digest: &str,
+    keep: usize,
+    job: Job,
+) -> Result<(i64, usize), String> {
+    let record_ns = record
+        .recv_ns_at(job.seq)
+        .map_err(|e| e.to_string())?
+        .ok_or_else(|| format!("the record has no entry {}", job.seq))?;
     let bytes = encode(digest, job.state)?;
     let len = bytes.len();
     store
-        .put_snapshot(
+        .put(
             &Snapshot {
                 seq: job.seq,
+                record_ns,
                 until_ns: job.until_ns,
                 format: SNAPSHOT_FORMAT,
                 created_ns: sarmap_bus::now_ns(),
@@ -309,7 +377,8 @@ fn write(store: &mut Store, digest: &str, keep: usize, job: Job) -> Result<(i64,
 
 /// Stores a snapshot synchronously (the start's replay: nothing else runs yet).
 pub(crate) fn write_now(
-    store: &mut Store,
+    record: &Store,
+    store: &mut SnapshotStore,
     cfg: &ServerConfig,
     seq: i64,
     until_ns: i64,
@@ -317,6 +386,7 @@ pub(crate) fn write_now(
 ) -> Result<usize, String> {
     let digest = config_digest(cfg).map_err(|e| e.to_string())?;
     write(
+        record,
         store,
         &digest,
         cfg.store.snapshots_kept,

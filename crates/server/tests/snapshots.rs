@@ -7,10 +7,17 @@ mod common;
 
 use common::*;
 use sarmap_server::{SNAPSHOT_FORMAT, ServerConfig, pipeline, rebuild_with, replay_record};
-use sarmap_store::{Snapshot, Store};
+use sarmap_store::{Snapshot, SnapshotStore, Store};
 
 /// The map of `cfg`'s whole record replayed from its first entry, snapshots ignored:
 /// (victims, robots) as JSON.
+/// The snapshot file beside `cfg`'s record (the server wrote it).
+fn snapshots_of(cfg: &ServerConfig) -> SnapshotStore {
+    SnapshotStore::open_existing(&cfg.store.path)
+        .unwrap()
+        .expect("the server wrote a snapshot file")
+}
+
 fn full_replay(cfg: &ServerConfig, at: Option<i64>) -> (serde_json::Value, serde_json::Value) {
     let store = Store::open(&cfg.store.path, cfg.store.durability).unwrap();
     let mut f = pipeline(cfg).unwrap();
@@ -118,7 +125,7 @@ async fn a_restart_from_a_snapshot_serves_the_map_of_the_full_replay() {
     assert_eq!(live_victims["victims"], full_victims);
 
     let store = Store::open(&cfg.store.path, cfg.store.durability).unwrap();
-    let snaps = store.snapshots().unwrap();
+    let snaps = snapshots_of(&cfg).list().unwrap();
     let total = store.stats().unwrap();
     assert!(!snaps.is_empty() && snaps.len() <= 8, "{snaps:?}");
     assert!(snaps.iter().all(|s| s.format == SNAPSHOT_FORMAT));
@@ -153,7 +160,7 @@ async fn a_restart_from_a_snapshot_serves_the_map_of_the_full_replay() {
     let span = get_json(addr, "/api/v1/timeline").await;
     let t0 = span["start_ns"].as_i64().unwrap();
     let store = Store::open(&cfg.store.path, cfg.store.durability).unwrap();
-    let snaps = store.snapshots().unwrap();
+    let snaps = snapshots_of(&cfg).list().unwrap();
     let mut used = 0;
     let metrics = sarmap_server::Metrics::default();
     let mut instants: Vec<i64> = snaps.iter().map(|s| s.until_ns).collect();
@@ -190,29 +197,40 @@ async fn unusable_snapshots_are_passed_over_counted_and_never_change_the_map() {
     let dir = tempfile::tempdir().unwrap();
     let (cfg, _, _, _) = mission_with_snapshots(dir.path(), 150).await;
     let (full_victims, _) = full_replay(&cfg, None);
-    let mut store = Store::open(&cfg.store.path, cfg.store.durability).unwrap();
-    let snaps = store.snapshots().unwrap();
+    let store = Store::open(&cfg.store.path, cfg.store.durability).unwrap();
+    let mut file = snapshots_of(&cfg);
+    let snaps = file.list().unwrap();
     assert!(snaps.len() >= 3, "{snaps:?}");
     let last_seq = store.stats().unwrap().last_seq;
-    let good = store.snapshot(snaps[2].seq).unwrap().unwrap();
+    let good = file.get(snaps[2].seq).unwrap().unwrap();
+    assert_eq!(store.recv_ns_at(good.seq).unwrap(), Some(good.record_ns));
     // Newest: garbage bytes; next: a format this build does not read; one claiming to be
-    // ahead of the record.
-    let mut bad = store.snapshot(snaps[0].seq).unwrap().unwrap();
+    // ahead of the record; one taken from another record (its entry at that position was
+    // received at another time: a new mission file put where this one was).
+    let mut bad = file.get(snaps[0].seq).unwrap().unwrap();
     bad.bytes.truncate(bad.bytes.len() / 2);
-    store.put_snapshot(&bad, 100).unwrap();
-    let mut other = store.snapshot(snaps[1].seq).unwrap().unwrap();
+    file.put(&bad, 100).unwrap();
+    let mut other = file.get(snaps[1].seq).unwrap().unwrap();
     other.format = SNAPSHOT_FORMAT + 1;
-    store.put_snapshot(&other, 100).unwrap();
-    store
-        .put_snapshot(
-            &Snapshot {
-                seq: last_seq + 10,
-                ..good.clone()
-            },
-            100,
-        )
-        .unwrap();
-    drop(store);
+    file.put(&other, 100).unwrap();
+    file.put(
+        &Snapshot {
+            seq: last_seq + 10,
+            ..good.clone()
+        },
+        100,
+    )
+    .unwrap();
+    file.put(
+        &Snapshot {
+            seq: good.seq + 1,
+            record_ns: good.record_ns - 1,
+            ..good.clone()
+        },
+        100,
+    )
+    .unwrap();
+    drop((store, file));
 
     let mut restart = cfg.clone();
     restart.zenoh = sarmap_bus::BusConfig::loopback(free_port(), &[]);
@@ -220,7 +238,7 @@ async fn unusable_snapshots_are_passed_over_counted_and_never_change_the_map() {
     restart.store.snapshot_every_s = 0;
     let server = start(restart.clone()).await;
     let (_, m) = http(server.http_addr, "GET", "/metrics", None).await;
-    for reason in ["undecodable", "format", "ahead_of_record"] {
+    for reason in ["undecodable", "format", "ahead_of_record", "other_record"] {
         assert_eq!(
             metric(
                 &m,

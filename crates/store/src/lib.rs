@@ -26,6 +26,9 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 use thiserror::Error;
 
+mod snapshots;
+pub use snapshots::{Snapshot, SnapshotInfo, SnapshotStore, thin};
+
 /// Schema version written to SQLite's `user_version`.
 pub const SCHEMA_VERSION: i64 = 1;
 
@@ -173,64 +176,41 @@ pub struct RecordStats {
     pub last_seq: i64,
 }
 
-/// A saved state of whatever the record's reader builds from it (the server: its fused map),
-/// as it stood after entry `seq`. The store keeps the bytes and never reads them.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Snapshot {
-    /// Last record entry the state reflects: a restart replays only the entries after it.
-    pub seq: i64,
-    /// Latest instant of any entry up to `seq` (receive time, tick time, crew-action stamp):
-    /// the state is the map "as it stood at t" for every `t >= until_ns` up to the next entry.
-    pub until_ns: i64,
-    /// Format version of `bytes`, decided by the writer (a reader skips versions it does not
-    /// know).
-    pub format: i64,
-    /// When it was written, ns since the Unix epoch.
-    pub created_ns: i64,
-    /// The encoded state.
-    pub bytes: Vec<u8>,
-}
-
-/// A snapshot's place and size, without its bytes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct SnapshotInfo {
-    /// See [`Snapshot::seq`].
-    pub seq: i64,
-    /// See [`Snapshot::until_ns`].
-    pub until_ns: i64,
-    /// See [`Snapshot::format`].
-    pub format: i64,
-    /// See [`Snapshot::created_ns`].
-    pub created_ns: i64,
-    /// Bytes of the encoded state.
-    pub len: usize,
-}
-
-/// Which snapshots (by `seq`, ascending) to delete so at most `keep` remain: never the newest
-/// (a restart starts from it), and each time the one whose removal leaves the smallest gap
-/// between its neighbours (the first gap from 0), so the survivors stay spread over the whole
-/// record and a timeline query anywhere replays at most about `record / keep` entries.
-pub fn thin(seqs: &[i64], keep: usize) -> Vec<i64> {
-    let mut left: Vec<i64> = seqs.to_vec();
-    left.sort_unstable();
-    left.dedup();
-    let mut gone = Vec::new();
-    let keep = keep.max(1);
-    while left.len() > keep {
-        // Candidates exclude the newest; ties go to the older one.
-        let mut best = 0;
-        let mut best_gap = i64::MAX;
-        for i in 0..left.len() - 1 {
-            let before = if i == 0 { 0 } else { left[i - 1] };
-            let gap = left[i + 1] - before;
-            if gap < best_gap {
-                best_gap = gap;
-                best = i;
-            }
-        }
-        gone.push(left.remove(best));
+/// A connection to the SQLite file at `path` (its folder created if needed) in WAL mode with
+/// `durability`, waiting up to 5 s for another connection's lock.
+pub(crate) fn open_wal(path: &Path, durability: Durability) -> Result<Connection, StoreError> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|source| StoreError::Io {
+            path: dir.to_path_buf(),
+            source,
+        })?;
     }
-    gone
+    let sql = |op: &'static str| {
+        move |source| StoreError::Sqlite {
+            op,
+            path: path.to_path_buf(),
+            source,
+        }
+    };
+    let conn = Connection::open(path).map_err(sql("open"))?;
+    conn.busy_timeout(Duration::from_secs(5))
+        .map_err(sql("busy_timeout"))?;
+    let mode: String = conn
+        .query_row("PRAGMA journal_mode=WAL", [], |r| r.get(0))
+        .map_err(sql("journal_mode=WAL"))?;
+    if !mode.eq_ignore_ascii_case("wal") {
+        return Err(StoreError::Sqlite {
+            op: "journal_mode=WAL",
+            path: path.to_path_buf(),
+            source: rusqlite::Error::InvalidParameterName(format!("journal mode stayed {mode}")),
+        });
+    }
+    let sync = match durability {
+        Durability::Normal => "PRAGMA synchronous=NORMAL",
+        Durability::Full => "PRAGMA synchronous=FULL",
+    };
+    conn.execute_batch(sync).map_err(sql("synchronous"))?;
+    Ok(conn)
 }
 
 /// The mission record: one SQLite database file.
@@ -292,12 +272,7 @@ impl Store {
     /// Opens (creating if needed) the record at `path`, in WAL mode with `durability`.
     pub fn open(path: impl AsRef<Path>, durability: Durability) -> Result<Self, StoreError> {
         let path = path.as_ref().to_path_buf();
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).map_err(|source| StoreError::Io {
-                path: dir.to_path_buf(),
-                source,
-            })?;
-        }
+        let conn = open_wal(&path, durability)?;
         let sql = |op: &'static str, p: &Path| {
             let p = p.to_path_buf();
             move |source| StoreError::Sqlite {
@@ -306,27 +281,6 @@ impl Store {
                 source,
             }
         };
-        let conn = Connection::open(&path).map_err(sql("open", &path))?;
-        conn.busy_timeout(Duration::from_secs(5))
-            .map_err(sql("busy_timeout", &path))?;
-        let mode: String = conn
-            .query_row("PRAGMA journal_mode=WAL", [], |r| r.get(0))
-            .map_err(sql("journal_mode=WAL", &path))?;
-        if !mode.eq_ignore_ascii_case("wal") {
-            return Err(StoreError::Sqlite {
-                op: "journal_mode=WAL",
-                path,
-                source: rusqlite::Error::InvalidParameterName(format!(
-                    "journal mode stayed {mode}"
-                )),
-            });
-        }
-        let sync = match durability {
-            Durability::Normal => "PRAGMA synchronous=NORMAL",
-            Durability::Full => "PRAGMA synchronous=FULL",
-        };
-        conn.execute_batch(sync)
-            .map_err(sql("synchronous", &path))?;
         let version: i64 = conn
             .query_row("PRAGMA user_version", [], |r| r.get(0))
             .map_err(sql("user_version", &path))?;
@@ -364,18 +318,6 @@ impl Store {
                 });
             }
         }
-        // Added beside the record without a schema bump: a build without snapshots ignores the
-        // table, and this one reads a file that has none (it replays the whole record).
-        conn.execute_batch(
-            "CREATE TABLE IF NOT EXISTS snapshot (
-                 seq        INTEGER PRIMARY KEY,
-                 until_ns   INTEGER NOT NULL,
-                 format     INTEGER NOT NULL,
-                 created_ns INTEGER NOT NULL,
-                 bytes      BLOB    NOT NULL
-             );",
-        )
-        .map_err(sql("create snapshot table", &path))?;
         Ok(Store {
             conn,
             path,
@@ -714,84 +656,15 @@ impl Store {
         Ok(out)
     }
 
-    /// Stores a snapshot (replacing one at the same `seq`) and thins the table to at most
-    /// `keep` snapshots (see [`thin`]), in one transaction.
-    pub fn put_snapshot(&mut self, snap: &Snapshot, keep: usize) -> Result<(), StoreError> {
-        let path = self.path.clone();
-        let e = move |op: &'static str| {
-            let path = path.clone();
-            move |source| StoreError::Sqlite { op, path, source }
-        };
-        let tx = self.conn.transaction().map_err(e("begin snapshot"))?;
-        tx.execute(
-            "INSERT OR REPLACE INTO snapshot(seq, until_ns, format, created_ns, bytes)
-             VALUES (?1, ?2, ?3, ?4, ?5)",
-            params![
-                snap.seq,
-                snap.until_ns,
-                snap.format,
-                snap.created_ns,
-                snap.bytes
-            ],
-        )
-        .map_err(e("insert snapshot"))?;
-        let seqs: Vec<i64> = {
-            let mut stmt = tx
-                .prepare("SELECT seq FROM snapshot ORDER BY seq")
-                .map_err(e("prepare snapshot list"))?;
-            stmt.query_map([], |r| r.get(0))
-                .map_err(e("list snapshots"))?
-                .collect::<Result<_, _>>()
-                .map_err(e("list snapshots"))?
-        };
-        for gone in thin(&seqs, keep) {
-            tx.execute("DELETE FROM snapshot WHERE seq = ?1", [gone])
-                .map_err(e("delete snapshot"))?;
-        }
-        tx.commit().map_err(e("commit snapshot"))
-    }
-
-    /// The snapshots held, newest first (without their bytes).
-    pub fn snapshots(&self) -> Result<Vec<SnapshotInfo>, StoreError> {
-        let mut stmt = self
-            .conn
-            .prepare_cached(
-                "SELECT seq, until_ns, format, created_ns, length(bytes) FROM snapshot
-                 ORDER BY seq DESC",
-            )
-            .map_err(self.err("prepare snapshot list"))?;
-        stmt.query_map([], |r| {
-            Ok(SnapshotInfo {
-                seq: r.get(0)?,
-                until_ns: r.get(1)?,
-                format: r.get(2)?,
-                created_ns: r.get(3)?,
-                len: r.get::<_, i64>(4)?.try_into().unwrap_or(0),
-            })
-        })
-        .map_err(self.err("list snapshots"))?
-        .collect::<Result<_, _>>()
-        .map_err(self.err("list snapshots"))
-    }
-
-    /// The snapshot taken at `seq`, if held.
-    pub fn snapshot(&self, seq: i64) -> Result<Option<Snapshot>, StoreError> {
+    /// Receive time of entry `seq` (`None`: no such entry): what ties a snapshot to the record
+    /// it was taken from (see [`Snapshot::record_ns`]).
+    pub fn recv_ns_at(&self, seq: i64) -> Result<Option<i64>, StoreError> {
         self.conn
-            .query_row(
-                "SELECT seq, until_ns, format, created_ns, bytes FROM snapshot WHERE seq = ?1",
-                [seq],
-                |r| {
-                    Ok(Snapshot {
-                        seq: r.get(0)?,
-                        until_ns: r.get(1)?,
-                        format: r.get(2)?,
-                        created_ns: r.get(3)?,
-                        bytes: r.get(4)?,
-                    })
-                },
-            )
+            .query_row("SELECT recv_ns FROM record WHERE seq = ?1", [seq], |r| {
+                r.get(0)
+            })
             .optional()
-            .map_err(self.err("read snapshot"))
+            .map_err(self.err("read entry time"))
     }
 
     /// Counts of the record's entries.

@@ -38,7 +38,7 @@ pub use kalman::{
     check_covariance, check_position, check_time, chi2_gate_2dof,
 };
 pub use reorder::{ReorderBuffer, Scan};
-pub use tracker::Tracker;
+pub use tracker::{Tracker, partition_point};
 pub use types::{
     Counters, DeleteReason, MAX_WINDOW, Measurement, SourceId, Track, TrackEvent, TrackId,
     TrackStatus, TrackerConfig,

@@ -1,6 +1,6 @@
 //! Multi-target tracker: reordering, gating, global-nearest-neighbour assignment and life cycle.
 
-use std::collections::{BTreeMap, BTreeSet, VecDeque};
+use std::collections::{BTreeMap, BTreeSet};
 
 use nalgebra::Vector2;
 use pathfinding::kuhn_munkres::kuhn_munkres_min;
@@ -99,7 +99,7 @@ impl TrackState {
         if self.snap.history.back().is_none_or(|h| h.0 <= m.t) {
             self.snap.history.push_back((m.t, p.x, p.y));
         } else {
-            let at = self.snap.history.partition_point(|h| h.0 <= m.t);
+            let at = partition_point(&self.snap.history, |h| h.0 <= m.t);
             self.snap.history.insert(at, (m.t, p.x, p.y));
         }
         self.refresh_state();
@@ -871,7 +871,7 @@ impl Tracker {
             max_score: f32::NEG_INFINITY,
             mean_score: 0.0,
             last_meta: None,
-            history: VecDeque::new(),
+            history: imbl::Vector::new(),
         };
         let mut s = TrackState {
             kf,
@@ -1110,5 +1110,19 @@ mod tests {
         assert_eq!(n_free, 1);
         assert!(moved_capped < 0.05, "bounded: moved {moved_capped} m");
         assert_eq!(n_capped, 2, "the far point starts its own track");
+    }
+}
+
+/// The index of the first element of `v` for which `pred` is false (`pred` true on a prefix):
+/// [`slice::partition_point`] for a persistent vector.
+pub fn partition_point<T: Clone>(v: &imbl::Vector<T>, pred: impl Fn(&T) -> bool) -> usize {
+    match v.binary_search_by(|x| {
+        if pred(x) {
+            std::cmp::Ordering::Less
+        } else {
+            std::cmp::Ordering::Greater
+        }
+    }) {
+        Ok(i) | Err(i) => i,
     }
 }

@@ -1,6 +1,6 @@
 //! Measurements, track snapshots, events, counters and configuration.
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::BTreeMap;
 use std::fmt;
 
 use nalgebra::{Matrix2, Matrix4, Vector2};
@@ -128,8 +128,9 @@ pub struct Track {
     pub mean_score: f32,
     /// `meta` of the last associated measurement.
     pub last_meta: Option<u64>,
-    /// Bounded history of filtered positions `(t, x, y)` at each update, oldest first.
-    pub history: VecDeque<(f64, f64, f64)>,
+    /// Bounded history of filtered positions `(t, x, y)` at each update, oldest first. A
+    /// persistent vector: copies of a track (a snapshot of the map) share its chunks.
+    pub history: imbl::Vector<(f64, f64, f64)>,
 }
 
 impl Track {
