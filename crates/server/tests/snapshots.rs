@@ -9,14 +9,15 @@ use common::*;
 use sarmap_server::{SNAPSHOT_FORMAT, ServerConfig, pipeline, rebuild_with, replay_record};
 use sarmap_store::{Snapshot, SnapshotStore, Store};
 
-/// The map of `cfg`'s whole record replayed from its first entry, snapshots ignored:
-/// (victims, robots) as JSON.
 /// The snapshot file beside `cfg`'s record (the server wrote it).
 fn snapshots_of(cfg: &ServerConfig) -> SnapshotStore {
     SnapshotStore::open_existing(&cfg.store.path)
         .unwrap()
         .expect("the server wrote a snapshot file")
 }
+
+/// The map of `cfg`'s whole record replayed from its first entry, snapshots ignored:
+/// (victims, robots) as JSON.
 
 fn full_replay(cfg: &ServerConfig, at: Option<i64>) -> (serde_json::Value, serde_json::Value) {
     let store = Store::open(&cfg.store.path, cfg.store.durability).unwrap();
@@ -283,4 +284,39 @@ async fn unusable_snapshots_are_passed_over_counted_and_never_change_the_map() {
     let after = get_json(server.http_addr, "/api/v1/victims").await;
     assert_eq!(after["victims"], changed_victims);
     server.shutdown().await;
+}
+
+/// A snapshot file that cannot be opened (here a directory stands where it belongs: unlike a
+/// read-only mode, root cannot write through that) costs the station its snapshots, never a
+/// record entry: the error is counted, the mission is recorded and fused whole.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_snapshot_file_that_cannot_be_opened_loses_no_record_entry() {
+    let dir = tempfile::tempdir().unwrap();
+    let port = free_port();
+    let mut cfg = config("nosnap", port, &dir.path().join("m.db"));
+    cfg.store.snapshot_every_entries = 100;
+    std::fs::create_dir(SnapshotStore::path_for(&cfg.store.path)).unwrap();
+    let server = start(cfg.clone()).await;
+    let pubs = publisher_session(port, "nosnap").await;
+    let run = cyberzoo_run("nosnap", 4.0, false);
+    play(&pubs, "nosnap", &run).await;
+    settled(&server, run.messages.len(), newest(&run)).await;
+    let addr = server.http_addr;
+    let (_, m) = http(addr, "GET", "/metrics", None).await;
+    assert!(metric(&m, "sarmap_snapshot_errors_total ") >= 1.0, "{m}");
+    assert_eq!(metric(&m, "sarmap_snapshots_written_total "), 0.0, "{m}");
+    let live = get_json(addr, "/api/v1/victims").await;
+    server.shutdown().await;
+    drop(pubs);
+    let store = Store::open(&cfg.store.path, cfg.store.durability).unwrap();
+    let recorded = store.stats().unwrap().observations;
+    let accepted: f64 = accepted_lines(&m)
+        .iter()
+        .map(|l| l.rsplit(' ').next().unwrap().parse::<f64>().unwrap())
+        .sum();
+    assert!(accepted as usize * 10 >= run.messages.len() * 9, "{m}");
+    assert_eq!(recorded, accepted as u64, "every accepted message is recorded");
+    let (full, _) = full_replay(&cfg, None);
+    assert!(!full.as_array().unwrap().is_empty());
+    assert_eq!(live["victims"], full);
 }
