@@ -1055,10 +1055,29 @@ impl Server {
         let pcfg = cfg.clone();
         // Opening and replaying is blocking work (disk, CPU): off the async workers.
         let opened = tokio::task::spawn_blocking(move || -> Result<_, ServerError> {
-            let mut store = Store::open(&store_cfg.path, store_cfg.durability)?;
+            // A record that cannot be opened for writing (read-only file system or file, a
+            // folder where the WAL cannot be created) is still the mission's map: serve it
+            // read-only rather than leave the crew without one; writes are refused with why.
+            let (mut store, unwritable) = match Store::open(&store_cfg.path, store_cfg.durability) {
+                Ok(s) => (s, None),
+                Err(e) if store_cfg.path.is_file() => match Store::open_read_only(&store_cfg.path) {
+                    Ok(s) => {
+                        tracing::error!(
+                            path = %store_cfg.path.display(),
+                            "mission record cannot be written, serving it read-only (nothing \
+                             new is accepted; restart once it is writable): {e}"
+                        );
+                        (s, Some(e.to_string()))
+                    }
+                    Err(_) => return Err(e.into()),
+                },
+                Err(e) => return Err(e.into()),
+            };
             store.ensure_mission(&mission)?;
-            // The server is the one long-lived writer: keep WAL checkpoints out of its commits.
-            store.checkpoint_in_background(Duration::from_millis(250))?;
+            if !store.is_read_only() {
+                // The server is the one long-lived writer: keep WAL checkpoints out of its commits.
+                store.checkpoint_in_background(Duration::from_millis(250))?;
+            }
             let metrics = Metrics::default();
             let eff = effective_config(&pcfg)?;
             metrics.set_configured(eff.robots.iter().map(|r| r.id.as_str()));
@@ -1086,6 +1105,7 @@ impl Server {
                 0
             };
             let mut writer = match every {
+                _ if store.is_read_only() => None,
                 0 => None,
                 _ => snapshot::open_or_warn(&pcfg, &metrics),
             };
@@ -1130,11 +1150,12 @@ impl Server {
                 "mission record replayed from {}",
                 store_cfg.path.display()
             );
-            Ok((store, fusion, metrics, n, stats, (from, until, since), log))
+            Ok((store, fusion, metrics, n, stats, (from, until, since), log, unwritable))
         })
         .await
         .map_err(|e| ServerError::Demo(format!("replay task: {e}")))??;
-        let (store, fusion, metrics, replayed, stats, (from, until, since), log) = opened;
+        let (store, fusion, metrics, replayed, stats, (from, until, since), log, unwritable) =
+            opened;
         let mesh = cfg
             .station
             .clone()
@@ -1153,7 +1174,7 @@ impl Server {
             live: live_tx,
             cmd: cmd_tx,
             record: Mutex::new(stats),
-            record_error: Mutex::new(None),
+            record_error: Mutex::new(unwritable),
             queue: Mutex::new(None),
             started_ns: sarmap_bus::now_ns(),
             replayed,
@@ -1222,7 +1243,8 @@ impl Server {
 
         let (shutdown, shutdown_rx) = watch::channel(false);
         let (dirty_tx, dirty_rx) = watch::channel(0u64);
-        let writer = if snapshot::Policy::enabled(&cfg) {
+        // A read-only record gets no new entries, so its snapshots could never change.
+        let writer = if snapshot::Policy::enabled(&cfg) && !store.is_read_only() {
             snapshot::Writer::start(&cfg, shared.clone())
         } else {
             None

@@ -55,6 +55,14 @@ pub enum StoreError {
         #[source]
         source: std::io::Error,
     },
+    /// The record was opened with [`Store::open_read_only`]: nothing can be appended.
+    #[error(
+        "record {path} is read-only (it could not be opened for writing); restart once it is writable"
+    )]
+    ReadOnly {
+        /// Database file.
+        path: PathBuf,
+    },
     /// The file was written by a newer sarmap (or is another application's database).
     #[error("database {path} has schema version {found}; this build reads version {supported}")]
     SchemaVersion {
@@ -213,11 +221,29 @@ pub(crate) fn open_wal(path: &Path, durability: Durability) -> Result<Connection
     Ok(conn)
 }
 
+/// `file:` URI of `path` with `query`, for SQLite's URI parameters (`%`, `?` and `#` escaped).
+fn file_uri(path: &Path, query: &str) -> String {
+    let abs = std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf());
+    let mut out = String::from("file:");
+    for c in abs.to_string_lossy().chars() {
+        match c {
+            '%' => out.push_str("%25"),
+            '?' => out.push_str("%3f"),
+            '#' => out.push_str("%23"),
+            c => out.push(c),
+        }
+    }
+    out.push('?');
+    out.push_str(query);
+    out
+}
+
 /// The mission record: one SQLite database file.
 pub struct Store {
     conn: Connection,
     path: PathBuf,
     checkpointer: Option<Checkpointer>,
+    read_only: bool,
 }
 
 /// Copies the WAL back into the database on its own connection and thread, so the writer's
@@ -322,7 +348,73 @@ impl Store {
             conn,
             path,
             checkpointer: None,
+            read_only: false,
         })
+    }
+
+    /// Whether `path` is an existing file this process cannot write (a read-only file, folder
+    /// or file system), by trying what an append needs: opening it for writing.
+    pub fn is_unwritable(path: impl AsRef<Path>) -> bool {
+        let path = path.as_ref();
+        path.is_file()
+            && std::fs::OpenOptions::new()
+                .append(true)
+                .open(path)
+                .is_err()
+    }
+
+    /// Opens an existing record for reading only: for a record on a read-only file system or
+    /// behind a read-only mode, which [`Store::open`] refuses (WAL mode and the schema need a
+    /// write). Every append fails with SQLite's "readonly database" error.
+    pub fn open_read_only(path: impl AsRef<Path>) -> Result<Self, StoreError> {
+        let path = path.as_ref().to_path_buf();
+        let sql = |op: &'static str, p: &Path| {
+            let p = p.to_path_buf();
+            move |source| StoreError::Sqlite {
+                op,
+                path: p.clone(),
+                source,
+            }
+        };
+        let flags = rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY
+            | rusqlite::OpenFlags::SQLITE_OPEN_URI
+            | rusqlite::OpenFlags::SQLITE_OPEN_NO_MUTEX;
+        let version = |conn: &Connection| {
+            conn.query_row("PRAGMA user_version", [], |r| r.get::<_, i64>(0))
+        };
+        let plain = Connection::open_with_flags(&path, flags).map_err(sql("open read-only", &path))?;
+        let conn = match version(&plain) {
+            Ok(_) => plain,
+            // A WAL record needs its `-shm` file to be read; a cleanly closed one has none, and
+            // a read-only folder cannot get one. `immutable=1` reads it without: true of a file
+            // nobody can write, which is why this path is taken.
+            Err(_) => {
+                drop(plain);
+                Connection::open_with_flags(file_uri(&path, "immutable=1"), flags)
+                    .map_err(sql("open immutable", &path))?
+            }
+        };
+        conn.busy_timeout(Duration::from_secs(5))
+            .map_err(sql("busy_timeout", &path))?;
+        let found = version(&conn).map_err(sql("user_version", &path))?;
+        if found != SCHEMA_VERSION {
+            return Err(StoreError::SchemaVersion {
+                path,
+                found,
+                supported: SCHEMA_VERSION,
+            });
+        }
+        Ok(Store {
+            conn,
+            path,
+            checkpointer: None,
+            read_only: true,
+        })
+    }
+
+    /// Opened by [`Store::open_read_only`].
+    pub fn is_read_only(&self) -> bool {
+        self.read_only
     }
 
     /// Moves WAL checkpoints off the commit path: the writer's automatic checkpoint is turned
@@ -392,6 +484,8 @@ impl Store {
                 expected: mission.to_string(),
             }),
             Some(_) => Ok(()),
+            // Nothing to bind: a read-only record without a mission has no entries to mix up.
+            None if self.read_only => Ok(()),
             None => self.set_meta("mission", mission),
         }
     }
@@ -421,6 +515,11 @@ impl Store {
     /// When this returns `Ok`, the entries are committed (see [`Durability`]); on `Err` none of
     /// them is.
     pub fn append(&mut self, entries: &[Entry]) -> Result<Vec<i64>, StoreError> {
+        if self.read_only {
+            return Err(StoreError::ReadOnly {
+                path: self.path.clone(),
+            });
+        }
         for (index, e) in entries.iter().enumerate() {
             if let Entry::CrewAction { json, .. } = e
                 && let Err(err) = serde_json::from_str::<serde_json::Value>(json)
