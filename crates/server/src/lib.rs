@@ -1060,17 +1060,19 @@ impl Server {
             // read-only rather than leave the crew without one; writes are refused with why.
             let (mut store, unwritable) = match Store::open(&store_cfg.path, store_cfg.durability) {
                 Ok(s) => (s, None),
-                Err(e) if store_cfg.path.is_file() => match Store::open_read_only(&store_cfg.path) {
-                    Ok(s) => {
-                        tracing::error!(
-                            path = %store_cfg.path.display(),
-                            "mission record cannot be written, serving it read-only (nothing \
-                             new is accepted; restart once it is writable): {e}"
-                        );
-                        (s, Some(e.to_string()))
+                Err(e) if store_cfg.path.is_file() => {
+                    match Store::open_read_only(&store_cfg.path) {
+                        Ok(s) => {
+                            tracing::error!(
+                                path = %store_cfg.path.display(),
+                                "mission record cannot be written, serving it read-only (nothing \
+                                 new is accepted; restart once it is writable): {e}"
+                            );
+                            (s, Some(e.to_string()))
+                        }
+                        Err(_) => return Err(e.into()),
                     }
-                    Err(_) => return Err(e.into()),
-                },
+                }
                 Err(e) => return Err(e.into()),
             };
             store.ensure_mission(&mission)?;
@@ -1150,7 +1152,16 @@ impl Server {
                 "mission record replayed from {}",
                 store_cfg.path.display()
             );
-            Ok((store, fusion, metrics, n, stats, (from, until, since), log, unwritable))
+            Ok((
+                store,
+                fusion,
+                metrics,
+                n,
+                stats,
+                (from, until, since),
+                log,
+                unwritable,
+            ))
         })
         .await
         .map_err(|e| ServerError::Demo(format!("replay task: {e}")))??;

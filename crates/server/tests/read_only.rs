@@ -166,8 +166,15 @@ fn a_read_only_record_is_served_read_only_and_left_as_it_was() {
             .map(|f| f.unwrap().file_name().to_string_lossy().into_owned())
             .collect()
     };
-    while names().iter().any(|n| n.ends_with("-wal") || n.ends_with("-shm")) {
-        assert!(t0.elapsed() < WAIT, "the record was never closed: {:?}", names());
+    while names()
+        .iter()
+        .any(|n| n.ends_with("-wal") || n.ends_with("-shm"))
+    {
+        assert!(
+            t0.elapsed() < WAIT,
+            "the record was never closed: {:?}",
+            names()
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
     let before = files(dir.path());

@@ -315,7 +315,10 @@ async fn a_snapshot_file_that_cannot_be_opened_loses_no_record_entry() {
         .map(|l| l.rsplit(' ').next().unwrap().parse::<f64>().unwrap())
         .sum();
     assert!(accepted as usize * 10 >= run.messages.len() * 9, "{m}");
-    assert_eq!(recorded, accepted as u64, "every accepted message is recorded");
+    assert_eq!(
+        recorded, accepted as u64,
+        "every accepted message is recorded"
+    );
     let (full, _) = full_replay(&cfg, None);
     assert!(!full.as_array().unwrap().is_empty());
     assert_eq!(live["victims"], full);

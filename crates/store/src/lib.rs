@@ -356,11 +356,7 @@ impl Store {
     /// or file system), by trying what an append needs: opening it for writing.
     pub fn is_unwritable(path: impl AsRef<Path>) -> bool {
         let path = path.as_ref();
-        path.is_file()
-            && std::fs::OpenOptions::new()
-                .append(true)
-                .open(path)
-                .is_err()
+        path.is_file() && std::fs::OpenOptions::new().append(true).open(path).is_err()
     }
 
     /// Opens an existing record for reading only: for a record on a read-only file system or
@@ -379,10 +375,10 @@ impl Store {
         let flags = rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY
             | rusqlite::OpenFlags::SQLITE_OPEN_URI
             | rusqlite::OpenFlags::SQLITE_OPEN_NO_MUTEX;
-        let version = |conn: &Connection| {
-            conn.query_row("PRAGMA user_version", [], |r| r.get::<_, i64>(0))
-        };
-        let plain = Connection::open_with_flags(&path, flags).map_err(sql("open read-only", &path))?;
+        let version =
+            |conn: &Connection| conn.query_row("PRAGMA user_version", [], |r| r.get::<_, i64>(0));
+        let plain =
+            Connection::open_with_flags(&path, flags).map_err(sql("open read-only", &path))?;
         let conn = match version(&plain) {
             Ok(_) => plain,
             // A WAL record needs its `-shm` file to be read; a cleanly closed one has none, and

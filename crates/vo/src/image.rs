@@ -116,39 +116,45 @@ impl GrayImage {
 
     /// Gaussian blur, 7 taps, σ = 2 (what rotated BRIEF is defined on: tests are robust to noise).
     pub(crate) fn blur7(&self) -> GrayImage {
-        const K: [u32; 7] = [4, 12, 22, 26, 22, 12, 4]; // σ ≈ 2, sums to 102
-        const S: u32 = 102;
         let (w, h) = (self.width, self.height);
         let clamp = |i: isize, n: usize| i.clamp(0, n as isize - 1) as usize;
-        let mut tmp = vec![0u32; w * h];
+        // Horizontal pass into u16 (at most 255 · 102), one tap at a time over the row's
+        // interior so each pass is a plain multiply-add over slices (SIMD); the three pixels at
+        // each end read the clamped border.
+        let mut tmp = vec![0u16; w * h];
         for y in 0..h {
             let row = &self.data[y * w..(y + 1) * w];
             let out = &mut tmp[y * w..(y + 1) * w];
-            for (x, o) in out.iter_mut().enumerate() {
-                let mut acc = 0;
-                if x >= 3 && x + 3 < w {
-                    for (k, kv) in K.iter().enumerate() {
-                        acc += kv * u32::from(row[x + k - 3]);
-                    }
-                } else {
-                    for (k, kv) in K.iter().enumerate() {
-                        acc += kv * u32::from(row[clamp(x as isize + k as isize - 3, w)]);
+            if w > 6 {
+                for (k, &kv) in BLUR_K.iter().enumerate() {
+                    let kv = kv as u16;
+                    for (o, &p) in out[3..w - 3].iter_mut().zip(&row[k..w - 6 + k]) {
+                        *o += kv * u16::from(p);
                     }
                 }
-                *o = acc;
+            }
+            for x in (0..3.min(w)).chain(w.saturating_sub(3).max(3.min(w))..w) {
+                out[x] = BLUR_K
+                    .iter()
+                    .enumerate()
+                    .map(|(k, &kv)| {
+                        kv as u16 * u16::from(row[clamp(x as isize + k as isize - 3, w)])
+                    })
+                    .sum();
             }
         }
         let mut data = vec![0u8; w * h];
+        let mut acc = vec![0u32; w];
         for y in 0..h {
-            let rows: [usize; 7] =
-                std::array::from_fn(|k| clamp(y as isize + k as isize - 3, h) * w);
-            let out = &mut data[y * w..(y + 1) * w];
-            for (x, o) in out.iter_mut().enumerate() {
-                let mut acc = 0;
-                for (k, kv) in K.iter().enumerate() {
-                    acc += kv * tmp[rows[k] + x];
+            acc.iter_mut().for_each(|a| *a = BLUR_S * BLUR_S / 2);
+            for (k, &kv) in BLUR_K.iter().enumerate() {
+                let r = clamp(y as isize + k as isize - 3, h) * w;
+                for (a, &t) in acc.iter_mut().zip(&tmp[r..r + w]) {
+                    *a += kv * u32::from(t);
                 }
-                *o = ((acc + S * S / 2) / (S * S)) as u8;
+            }
+            for (o, &a) in data[y * w..(y + 1) * w].iter_mut().zip(&acc) {
+                *o = (a / (BLUR_S * BLUR_S)) as u8;
             }
         }
         GrayImage {
@@ -159,6 +165,10 @@ impl GrayImage {
     }
 }
 
+/// The blur's kernel: σ ≈ 2, sums to [`BLUR_S`].
+const BLUR_K: [u32; 7] = [4, 12, 22, 26, 22, 12, 4];
+const BLUR_S: u32 = 102;
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -168,6 +178,39 @@ mod tests {
         assert!(GrayImage::new(4, 4, vec![0; 15]).is_err());
         assert!(GrayImage::new(0, 4, vec![]).is_err());
         assert!(GrayImage::new(4, 4, vec![0; 16]).is_ok());
+    }
+
+    /// The blur as first written (per pixel, clamped taps), against the sliced one.
+    #[test]
+    fn blur_matches_the_per_pixel_definition() {
+        for (w, h) in [(40, 23), (7, 9), (3, 3), (1, 5)] {
+            let mut state = 1u32;
+            let data: Vec<u8> = (0..w * h)
+                .map(|_| {
+                    state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                    (state >> 24) as u8
+                })
+                .collect();
+            let img = GrayImage::new(w, h, data).expect("image");
+            let clamp = |i: isize, n: usize| i.clamp(0, n as isize - 1) as usize;
+            let got = img.blur7();
+            for y in 0..h {
+                for x in 0..w {
+                    let mut acc = 0u32;
+                    for (j, kj) in BLUR_K.iter().enumerate() {
+                        for (i, ki) in BLUR_K.iter().enumerate() {
+                            let p = img.at(
+                                clamp(x as isize + i as isize - 3, w),
+                                clamp(y as isize + j as isize - 3, h),
+                            );
+                            acc += kj * ki * u32::from(p);
+                        }
+                    }
+                    let want = ((acc + BLUR_S * BLUR_S / 2) / (BLUR_S * BLUR_S)) as u8;
+                    assert_eq!(got.at(x, y), want, "({x}, {y}) of {w}x{h}");
+                }
+            }
+        }
     }
 
     #[test]

@@ -223,19 +223,78 @@ fn fast_score(img: &GrayImage, x: usize, y: usize, th: i32) -> u8 {
     if !has_arc9(mb) && !has_arc9(md) {
         return 0;
     }
-    // Score only for real corners: the best arc's weakest contrast.
+    // Score only for real corners: the best arc's weakest contrast. Minima over every 9-arc
+    // by doubling (pairs, fours, eights, then the ninth point): 4 steps instead of 9.
+    let ext: [i32; 24] = std::array::from_fn(|i| dv[i & 15]);
     let mut best = 0i32;
-    for start in 0..16 {
-        let mut mn_b = i32::MAX;
-        let mut mn_d = i32::MAX;
-        for k in 0..9 {
-            let v = dv[(start + k) & 15];
-            mn_b = mn_b.min(v);
-            mn_d = mn_d.min(-v);
+    for sign in [1, -1] {
+        let v: [i32; 24] = std::array::from_fn(|i| sign * ext[i]);
+        let m2: [i32; 23] = std::array::from_fn(|i| v[i].min(v[i + 1]));
+        let m4: [i32; 21] = std::array::from_fn(|i| m2[i].min(m2[i + 2]));
+        let m8: [i32; 17] = std::array::from_fn(|i| m4[i].min(m4[i + 4]));
+        for start in 0..16 {
+            best = best.max(m8[start].min(v[start + 8]));
         }
-        best = best.max(mn_b).max(mn_d);
     }
     if best > th { best.min(255) as u8 } else { 0 }
+}
+
+/// Pixels [`fast_row`] tests at once: one 128-bit register of u8 lanes.
+const LANES: usize = 16;
+
+/// [`fast_score`] of pixels `x0 .. x0 + out.len()` of row `y`, into `out`; identical results.
+/// Why not a loop over `fast_score`: on textured images most pixels pass its cheap rejections
+/// and then read the circle one pixel at a time. Here 16 neighbouring pixels are compared with
+/// each circle point at once (fixed-size loops the compiler keeps in SIMD registers), the
+/// 9-arc test runs on the resulting masks, and only the corners it finds (a few per cent) are
+/// scored one by one.
+fn fast_row(img: &GrayImage, y: usize, x0: usize, th: u8, out: &mut [u8]) {
+    let n = out.len();
+    if n < LANES {
+        for (x, o) in out.iter_mut().enumerate() {
+            *o = fast_score(img, x0 + x, y, i32::from(th));
+        }
+        return;
+    }
+    let w = img.width();
+    let data = img.data();
+    // The last block ends at the row's end, overlapping the one before: no read past it.
+    let starts = (0..n - LANES)
+        .step_by(LANES)
+        .chain(std::iter::once(n - LANES));
+    for start in starts {
+        let at = y * w + x0 + start;
+        let c: &[u8; LANES] = data[at..at + LANES].try_into().unwrap_or(&[0; LANES]);
+        let mut bright = [0u16; LANES];
+        let mut dark = [0u16; LANES];
+        for (i, (dx, dy)) in CIRCLE.iter().enumerate() {
+            let from = (at as isize + dy * w as isize + dx) as usize;
+            let ring: &[u8; LANES] = data[from..from + LANES].try_into().unwrap_or(&[0; LANES]);
+            for k in 0..LANES {
+                // p − c > th and p − c < −th without leaving u8: a saturated bound admits
+                // nothing, as the signed test would.
+                bright[k] |= u16::from(ring[k] > c[k].saturating_add(th)) << i;
+                dark[k] |= u16::from(ring[k] < c[k].saturating_sub(th)) << i;
+            }
+        }
+        for k in 0..LANES {
+            out[start + k] = u8::from(arc9(bright[k]) | arc9(dark[k]) != 0);
+        }
+    }
+    for (x, o) in out.iter_mut().enumerate().filter(|(_, o)| **o != 0) {
+        *o = fast_score(img, x0 + x, y, i32::from(th));
+    }
+}
+
+/// Non-zero when the 16-bit circular mask has 9 consecutive set bits ([`has_arc9`] by
+/// doubling: runs of 2, 4, 8, then 9).
+#[inline]
+fn arc9(mask: u16) -> u32 {
+    let m = u32::from(mask) | (u32::from(mask) << 16);
+    let r2 = m & (m >> 1);
+    let r4 = r2 & (r2 >> 2);
+    let r8 = r4 & (r4 >> 4);
+    r8 & (m >> 8)
 }
 
 /// Orientation by the intensity centroid of the circular patch.
@@ -402,21 +461,19 @@ fn detect_level(img: &GrayImage, cfg: &OrbConfig, want: usize) -> Vec<(usize, us
     let mut score = vec![0u8; w * h];
     let mut found = vec![false; ncx * ncy];
     for y in BORDER..h - BORDER {
-        for x in BORDER..w - BORDER {
-            let s = fast_score(img, x, y, i32::from(cfg.ini_th_fast));
-            if s > 0 {
-                score[y * w + x] = s;
-                found[((y - BORDER) / cw) * ncx + (x - BORDER) / cw] = true;
-            }
+        let row = &mut score[y * w + BORDER..y * w + w - BORDER];
+        fast_row(img, y, BORDER, cfg.ini_th_fast, row);
+        for (i, _) in row.iter().enumerate().filter(|(_, s)| **s > 0) {
+            found[((y - BORDER) / cw) * ncx + i / cw] = true;
         }
     }
     for (c, _) in found.iter().enumerate().filter(|(_, f)| !**f) {
         let (cx, cy) = (c % ncx, c / ncx);
         let (x0, y0) = (BORDER + cx * cw, BORDER + cy * cw);
+        let x1 = (x0 + cw).min(w - BORDER);
         for y in y0..(y0 + cw).min(h - BORDER) {
-            for x in x0..(x0 + cw).min(w - BORDER) {
-                score[y * w + x] = fast_score(img, x, y, i32::from(cfg.min_th_fast));
-            }
+            let row = &mut score[y * w + x0..y * w + x1];
+            fast_row(img, y, x0, cfg.min_th_fast, row);
         }
     }
     let mut cells: Vec<Vec<(usize, usize, u8)>> = vec![Vec::new(); ncx * ncy];
@@ -567,6 +624,71 @@ mod tests {
             .collect();
         let img = GrayImage::new(64, 64, flipped).expect("image");
         assert!((orientation(&img, 31, 32, &umax).abs() - std::f64::consts::PI).abs() < 0.05);
+    }
+
+    /// The score as first written: every arc's minimum in full.
+    fn score_reference(img: &GrayImage, x: usize, y: usize, th: i32) -> u8 {
+        let c = i32::from(img.at(x, y));
+        let dv: Vec<i32> = CIRCLE
+            .iter()
+            .map(|(dx, dy)| img.ati(x as isize + dx, y as isize + dy) - c)
+            .collect();
+        let mut best = 0i32;
+        for start in 0..16 {
+            let (mut mn_b, mut mn_d) = (i32::MAX, i32::MAX);
+            for k in 0..9 {
+                let v = dv[(start + k) & 15];
+                mn_b = mn_b.min(v);
+                mn_d = mn_d.min(-v);
+            }
+            best = best.max(mn_b).max(mn_d);
+        }
+        if best > th { best.min(255) as u8 } else { 0 }
+    }
+
+    #[test]
+    fn arc9_agrees_with_has_arc9_on_every_mask() {
+        for mask in 0..=u16::MAX {
+            assert_eq!(arc9(mask) != 0, has_arc9(u32::from(mask)), "{mask:016b}");
+        }
+    }
+
+    /// The row-wise detector scores every pixel exactly as the pixel-wise one, at both
+    /// thresholds, on texture, flat areas, saturated pixels and edges.
+    #[test]
+    fn fast_rows_score_exactly_as_fast_score() {
+        let (w, h) = (97, 61);
+        let mut state = 7u32;
+        let data: Vec<u8> = (0..w * h)
+            .map(|i| {
+                state = state.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                let (x, y) = (i % w, i / w);
+                match (x / 24, y / 20) {
+                    (0, _) => 0,
+                    (1, 0) => 255,
+                    (1, _) => ((x / 5 + y / 5) % 2 * 255) as u8,
+                    _ => (state >> 24) as u8,
+                }
+            })
+            .collect();
+        let img = GrayImage::new(w, h, data).unwrap();
+        let mut corners = 0;
+        for th in [1u8, 7, 20, 60, 254] {
+            // Whole rows, and short segments (fewer pixels than one block, and just more).
+            for (x0, len) in [(3, w - 6), (10, 5), (40, 17), (3, 16)] {
+                for y in 3..h - 3 {
+                    let mut row = vec![0u8; len];
+                    fast_row(&img, y, x0, th, &mut row);
+                    for (i, s) in row.iter().enumerate() {
+                        let want = fast_score(&img, x0 + i, y, i32::from(th));
+                        assert_eq!(want, score_reference(&img, x0 + i, y, i32::from(th)));
+                        assert_eq!(*s, want, "({}, {y}) th {th}", x0 + i);
+                        corners += usize::from(*s > 0);
+                    }
+                }
+            }
+        }
+        assert!(corners > 1000, "{corners}");
     }
 
     #[test]
