@@ -87,7 +87,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     // The server refuses a record of another mission; so does its export, or the map would go
     // out under the wrong mission id (CoT uids, KML names).
-    let found = sarmap_store::Store::open(&cfg.store.path, cfg.store.durability)
+    let found = sarmap_store::Store::open_for_reading(&cfg.store.path, cfg.store.durability)
         .and_then(|s| s.meta("mission"))
         .with_context(|| format!("reading the mission of {}", cfg.store.path.display()))?;
     if let Some(found) = found

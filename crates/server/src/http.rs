@@ -447,8 +447,9 @@ pub(crate) async fn timeline(
     let result = tokio::task::spawn_blocking(move || -> Result<serde_json::Value, String> {
         match q.at {
             None => {
-                let store = sarmap_store::Store::open(&cfg.store.path, cfg.store.durability)
-                    .map_err(|e| e.to_string())?;
+                let store =
+                    sarmap_store::Store::open_for_reading(&cfg.store.path, cfg.store.durability)
+                        .map_err(|e| e.to_string())?;
                 let first = store.read_after(0, 1).map_err(|e| e.to_string())?;
                 let start_ns = first.first().and_then(|r| match &r.entry {
                     sarmap_store::Entry::Observation(o) => Some(o.recv_ns),

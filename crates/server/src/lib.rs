@@ -937,7 +937,7 @@ pub fn rebuild_with(
     until_ns: Option<i64>,
     metrics: &Metrics,
 ) -> Result<(Fusion, Rebuilt), ServerError> {
-    let store = Store::open(&cfg.store.path, cfg.store.durability)?;
+    let store = Store::open_for_reading(&cfg.store.path, cfg.store.durability)?;
     // Read-only here (no `ensure_mission`): exporting must not bind an empty file to a mission.
     if let Some(found) = store.meta("mission")?
         && found != cfg.mission
@@ -1058,23 +1058,18 @@ impl Server {
             // A record that cannot be opened for writing (read-only file system or file, a
             // folder where the WAL cannot be created) is still the mission's map: serve it
             // read-only rather than leave the crew without one; writes are refused with why.
-            let (mut store, unwritable) = match Store::open(&store_cfg.path, store_cfg.durability) {
-                Ok(s) => (s, None),
-                Err(e) if store_cfg.path.is_file() => {
-                    match Store::open_read_only(&store_cfg.path) {
-                        Ok(s) => {
-                            tracing::error!(
-                                path = %store_cfg.path.display(),
-                                "mission record cannot be written, serving it read-only (nothing \
-                                 new is accepted; restart once it is writable): {e}"
-                            );
-                            (s, Some(e.to_string()))
-                        }
-                        Err(_) => return Err(e.into()),
-                    }
-                }
-                Err(e) => return Err(e.into()),
-            };
+            let mut store = Store::open_for_reading(&store_cfg.path, store_cfg.durability)?;
+            let unwritable = store.is_read_only().then(|| {
+                let why = Store::open(&store_cfg.path, store_cfg.durability)
+                    .err()
+                    .map_or_else(|| "opened read-only".to_string(), |e| e.to_string());
+                tracing::error!(
+                    path = %store_cfg.path.display(),
+                    "mission record cannot be written, serving it read-only (nothing new is \
+                     accepted; restart once it is writable): {why}"
+                );
+                why
+            });
             store.ensure_mission(&mission)?;
             if !store.is_read_only() {
                 // The server is the one long-lived writer: keep WAL checkpoints out of its commits.

@@ -207,6 +207,11 @@ fn a_read_only_record_is_served_read_only_and_left_as_it_was() {
         assert!(!want.as_array().unwrap().is_empty());
         assert_eq!(v["victims"], want);
         let id = v["victims"][0]["id"].as_u64().unwrap();
+        // The debrief reads it too: the timeline at the record's end is the same map.
+        let span = get_json(addr, "/api/v1/timeline").await;
+        let end = span["end_ns"].as_i64().unwrap();
+        let at = get_json(addr, &format!("/api/v1/timeline?at={end}")).await;
+        assert_eq!(at["victims"]["victims"], want, "{at}");
 
         // A crew action is refused with why, and changes nothing.
         let (status, body) = http(

@@ -408,6 +408,23 @@ impl Store {
         })
     }
 
+    /// For readers (timeline, export, a start that may find its record unwritable):
+    /// [`Store::open`], or, when that fails on an existing file, [`Store::open_read_only`]
+    /// (the first error is returned when both fail, being the one that says most).
+    pub fn open_for_reading(
+        path: impl AsRef<Path>,
+        durability: Durability,
+    ) -> Result<Self, StoreError> {
+        let path = path.as_ref();
+        Self::open(path, durability).or_else(|e| {
+            if path.is_file() {
+                Self::open_read_only(path).map_err(|_| e)
+            } else {
+                Err(e)
+            }
+        })
+    }
+
     /// Opened by [`Store::open_read_only`].
     pub fn is_read_only(&self) -> bool {
         self.read_only
