@@ -18,7 +18,6 @@ fn snapshots_of(cfg: &ServerConfig) -> SnapshotStore {
 
 /// The map of `cfg`'s whole record replayed from its first entry, snapshots ignored:
 /// (victims, robots) as JSON.
-
 fn full_replay(cfg: &ServerConfig, at: Option<i64>) -> (serde_json::Value, serde_json::Value) {
     let store = Store::open(&cfg.store.path, cfg.store.durability).unwrap();
     let mut f = pipeline(cfg).unwrap();

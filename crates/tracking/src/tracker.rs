@@ -903,6 +903,20 @@ impl Tracker {
     }
 }
 
+/// The index of the first element of `v` for which `pred` is false (`pred` true on a prefix):
+/// [`slice::partition_point`] for a persistent vector.
+pub fn partition_point<T: Clone>(v: &imbl::Vector<T>, pred: impl Fn(&T) -> bool) -> usize {
+    match v.binary_search_by(|x| {
+        if pred(x) {
+            std::cmp::Ordering::Less
+        } else {
+            std::cmp::Ordering::Greater
+        }
+    }) {
+        Ok(i) | Err(i) => i,
+    }
+}
+
 fn sync_bound(bounds: &mut [Bound], id: TrackId, s: &TrackState) {
     if let Ok(i) = bounds.binary_search_by_key(&id, |b| b.id) {
         bounds[i] = Bound::of(id, s);
@@ -1110,19 +1124,5 @@ mod tests {
         assert_eq!(n_free, 1);
         assert!(moved_capped < 0.05, "bounded: moved {moved_capped} m");
         assert_eq!(n_capped, 2, "the far point starts its own track");
-    }
-}
-
-/// The index of the first element of `v` for which `pred` is false (`pred` true on a prefix):
-/// [`slice::partition_point`] for a persistent vector.
-pub fn partition_point<T: Clone>(v: &imbl::Vector<T>, pred: impl Fn(&T) -> bool) -> usize {
-    match v.binary_search_by(|x| {
-        if pred(x) {
-            std::cmp::Ordering::Less
-        } else {
-            std::cmp::Ordering::Greater
-        }
-    }) {
-        Ok(i) | Err(i) => i,
     }
 }

@@ -37,15 +37,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let ext = median(ext);
         let mut stereo_ms = 0.0;
         if stereo {
-            let pairs: Vec<_> = imgs
-                .iter()
-                .map(|(l, r)| {
-                    Ok((
-                        extract(l, &cfg.orb)?,
-                        extract(r.as_ref().unwrap(), &cfg.orb)?,
-                    ))
-                })
-                .collect::<Result<_, sarmap_vo::VoError>>()?;
+            let mut pairs = Vec::new();
+            for (l, r) in &imgs {
+                if let Some(r) = r {
+                    pairs.push((extract(l, &cfg.orb)?, extract(r, &cfg.orb)?));
+                }
+            }
             let mut t = Vec::new();
             for (fl, fr) in &pairs {
                 let t0 = Instant::now();
@@ -56,9 +53,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         let init = seq.poses[0].1;
         let mut vo = if stereo {
-            Vo::stereo(seq.rig, cfg.clone(), init)?
+            Vo::stereo(seq.rig, cfg, init)?
         } else {
-            Vo::mono_planar(seq.rig, cfg.clone(), init, 0.0)?
+            Vo::mono_planar(seq.rig, cfg, init, 0.0)?
         };
         let mut track = Vec::new();
         for (i, ((l, r), (t, _))) in imgs.iter().zip(&seq.poses).enumerate() {
