@@ -186,6 +186,28 @@ pub struct RecordStats {
 
 /// A connection to the SQLite file at `path` (its folder created if needed) in WAL mode with
 /// `durability`, waiting up to 5 s for another connection's lock.
+/// Wraps SQLite's error with what was attempted on which file.
+pub(crate) fn sql_err(
+    op: &'static str,
+    path: &Path,
+) -> impl Fn(rusqlite::Error) -> StoreError + use<> {
+    let path = path.to_path_buf();
+    move |source| StoreError::Sqlite {
+        op,
+        path: path.clone(),
+        source,
+    }
+}
+
+/// A file whose schema this build does not read.
+fn schema_mismatch(path: PathBuf, found: i64) -> StoreError {
+    StoreError::SchemaVersion {
+        path,
+        found,
+        supported: SCHEMA_VERSION,
+    }
+}
+
 pub(crate) fn open_wal(path: &Path, durability: Durability) -> Result<Connection, StoreError> {
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|source| StoreError::Io {
@@ -193,13 +215,7 @@ pub(crate) fn open_wal(path: &Path, durability: Durability) -> Result<Connection
             source,
         })?;
     }
-    let sql = |op: &'static str| {
-        move |source| StoreError::Sqlite {
-            op,
-            path: path.to_path_buf(),
-            source,
-        }
-    };
+    let sql = |op: &'static str| sql_err(op, path);
     let conn = Connection::open(path).map_err(sql("open"))?;
     conn.busy_timeout(Duration::from_secs(5))
         .map_err(sql("busy_timeout"))?;
@@ -299,14 +315,7 @@ impl Store {
     pub fn open(path: impl AsRef<Path>, durability: Durability) -> Result<Self, StoreError> {
         let path = path.as_ref().to_path_buf();
         let conn = open_wal(&path, durability)?;
-        let sql = |op: &'static str, p: &Path| {
-            let p = p.to_path_buf();
-            move |source| StoreError::Sqlite {
-                op,
-                path: p.clone(),
-                source,
-            }
-        };
+        let sql = sql_err;
         let version: i64 = conn
             .query_row("PRAGMA user_version", [], |r| r.get(0))
             .map_err(sql("user_version", &path))?;
@@ -336,20 +345,9 @@ impl Store {
                 .map_err(sql("create schema", &path))?;
             }
             SCHEMA_VERSION => {}
-            found => {
-                return Err(StoreError::SchemaVersion {
-                    path,
-                    found,
-                    supported: SCHEMA_VERSION,
-                });
-            }
+            found => return Err(schema_mismatch(path, found)),
         }
-        Ok(Store {
-            conn,
-            path,
-            checkpointer: None,
-            read_only: false,
-        })
+        Ok(Store::with(conn, path, false))
     }
 
     /// Whether `path` is an existing file this process cannot write (a read-only file, folder
@@ -364,14 +362,7 @@ impl Store {
     /// write). Every append fails with SQLite's "readonly database" error.
     pub fn open_read_only(path: impl AsRef<Path>) -> Result<Self, StoreError> {
         let path = path.as_ref().to_path_buf();
-        let sql = |op: &'static str, p: &Path| {
-            let p = p.to_path_buf();
-            move |source| StoreError::Sqlite {
-                op,
-                path: p.clone(),
-                source,
-            }
-        };
+        let sql = sql_err;
         let flags = rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY
             | rusqlite::OpenFlags::SQLITE_OPEN_URI
             | rusqlite::OpenFlags::SQLITE_OPEN_NO_MUTEX;
@@ -394,18 +385,18 @@ impl Store {
             .map_err(sql("busy_timeout", &path))?;
         let found = version(&conn).map_err(sql("user_version", &path))?;
         if found != SCHEMA_VERSION {
-            return Err(StoreError::SchemaVersion {
-                path,
-                found,
-                supported: SCHEMA_VERSION,
-            });
+            return Err(schema_mismatch(path, found));
         }
-        Ok(Store {
+        Ok(Store::with(conn, path, true))
+    }
+
+    fn with(conn: Connection, path: PathBuf, read_only: bool) -> Self {
+        Store {
             conn,
             path,
             checkpointer: None,
-            read_only: true,
-        })
+            read_only,
+        }
     }
 
     /// For readers (timeline, export, a start that may find its record unwritable):
@@ -479,12 +470,8 @@ impl Store {
         &self.path
     }
 
-    fn err(&self, op: &'static str) -> impl Fn(rusqlite::Error) -> StoreError + '_ {
-        move |source| StoreError::Sqlite {
-            op,
-            path: self.path.clone(),
-            source,
-        }
+    fn err(&self, op: &'static str) -> impl Fn(rusqlite::Error) -> StoreError + use<> {
+        sql_err(op, &self.path)
     }
 
     /// Binds the record to `mission` on first use; refuses a file that holds another mission

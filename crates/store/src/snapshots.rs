@@ -155,12 +155,8 @@ impl SnapshotStore {
         &self.path
     }
 
-    fn err(&self, op: &'static str) -> impl Fn(rusqlite::Error) -> StoreError + '_ {
-        move |source| StoreError::Sqlite {
-            op,
-            path: self.path.clone(),
-            source,
-        }
+    fn err(&self, op: &'static str) -> impl Fn(rusqlite::Error) -> StoreError + use<> {
+        crate::sql_err(op, &self.path)
     }
 
     /// Stores a snapshot (replacing one at the same `seq`) and thins the file to at most
