@@ -1,7 +1,6 @@
 //! Multi-target tracker: reordering, gating, global-nearest-neighbour assignment and life cycle.
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::sync::Arc;
 
 use nalgebra::Vector2;
 use pathfinding::kuhn_munkres::kuhn_munkres_min;
@@ -173,9 +172,7 @@ pub struct Tracker {
     cfg: TrackerConfig,
     gate: f64,
     buffer: ReorderBuffer,
-    // Shared with copies of the tracker (a snapshot of the map takes one under the map's lock):
-    // the copy is a pointer per track, and a track is cloned only when it next changes.
-    tracks: BTreeMap<TrackId, Arc<TrackState>>,
+    tracks: BTreeMap<TrackId, TrackState>,
     // Tracks each source has a hit/miss window for: a scan's bookkeeping touches these and the
     // tracks near its measurements, not every track.
     by_source: BTreeMap<SourceId, BTreeSet<TrackId>>,
@@ -351,7 +348,7 @@ impl Tracker {
         let q = self.cfg.process_noise_psd;
         let mut failed = Vec::new();
         for id in &ids {
-            if let Some(s) = self.tracks.get_mut(id).map(Arc::make_mut)
+            if let Some(s) = self.tracks.get_mut(id)
                 && s.kf.time() < t
             {
                 match s.kf.predict_to(t, q) {
@@ -564,7 +561,7 @@ impl Tracker {
         // Confirmed tracks choose first; tentative tracks only compete for what is left. Otherwise
         // a tentative track born from an outlier next to a victim, with its larger covariance, can
         // win that victim's measurements and be confirmed as a duplicate.
-        let is_confirmed = |tracks: &BTreeMap<TrackId, Arc<TrackState>>, id: &TrackId| {
+        let is_confirmed = |tracks: &BTreeMap<TrackId, TrackState>, id: &TrackId| {
             tracks.get(id).is_some_and(|s| s.snap.is_confirmed())
         };
         let (confirmed, tentative): (Vec<TrackId>, Vec<TrackId>) =
@@ -606,7 +603,7 @@ impl Tracker {
         let history_len = self.cfg.history_len;
         for (mj, a) in assigned.iter().enumerate() {
             let Some(ti) = *a else { continue };
-            let Some(s) = self.tracks.get_mut(&ids[ti]).map(Arc::make_mut) else {
+            let Some(s) = self.tracks.get_mut(&ids[ti]) else {
                 continue;
             };
             let m = &ms[mj];
@@ -652,7 +649,7 @@ impl Tracker {
         let mut dead = Vec::new();
         let cfg = &self.cfg;
         for (ti, id) in ids.iter().enumerate() {
-            let Some(s) = self.tracks.get_mut(id).map(Arc::make_mut) else {
+            let Some(s) = self.tracks.get_mut(id) else {
                 continue;
             };
             match s.windows.get_mut(&scan.source) {
@@ -803,7 +800,7 @@ impl Tracker {
         if !self.tracks.contains_key(&into) {
             return;
         }
-        let Some(gone) = self.tracks.remove(&id).map(Arc::unwrap_or_clone) else {
+        let Some(gone) = self.tracks.remove(&id) else {
             return;
         };
         if let Ok(i) = self.bounds.binary_search_by_key(&id, |b| b.id) {
@@ -816,7 +813,7 @@ impl Tracker {
             }
         }
         self.rivals.retain(|k, _| k.0 != id && k.1 != id);
-        let Some(s) = self.tracks.get_mut(&into).map(Arc::make_mut) else {
+        let Some(s) = self.tracks.get_mut(&into) else {
             return;
         };
         for (src, w) in gone.windows {
@@ -902,7 +899,7 @@ impl Tracker {
             events.push(TrackEvent::Confirmed { id, t: m.t });
         }
         self.bounds.push(Bound::of(id, &s));
-        self.tracks.insert(id, Arc::new(s));
+        self.tracks.insert(id, s);
     }
 }
 
