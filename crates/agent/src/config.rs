@@ -357,6 +357,9 @@ mod tests {
         let bad = cfg.replace("features = 1000", "features = 3");
         let e = AgentConfig::from_toml(&bad, "x").unwrap_err().to_string();
         assert!(e.contains("pose.features") && e.contains('3'), "{e}");
+        let bad = cfg.replace("pyramid_levels = 8", "pyramid_levels = 0");
+        let e = AgentConfig::from_toml(&bad, "x").unwrap_err().to_string();
+        assert!(e.contains("pose.pyramid_levels") && e.contains('0'), "{e}");
         let bad = cfg.replace("mode = \"mono_planar\"", "mode = \"stereo\"");
         let e = AgentConfig::from_toml(&bad, "x").unwrap_err().to_string();
         assert!(e.contains("baseline_m"), "{e}");

@@ -64,6 +64,10 @@ pub struct VoPoseConfig {
     /// ORB features per frame.
     #[serde(default = "d_features")]
     pub features: usize,
+    /// ORB pyramid levels (scale step 1.2): fewer cost less CPU and follow less scale change
+    /// (docs/localization.md, "CPU budget").
+    #[serde(default = "d_levels")]
+    pub pyramid_levels: usize,
     /// Position σ added per metre travelled, m/m: the drift the covariance admits.
     #[serde(default = "d_drift")]
     pub drift_per_metre: f64,
@@ -90,6 +94,9 @@ fn d_height_sigma() -> f64 {
 fn d_features() -> usize {
     VoConfig::default().orb.n_features
 }
+fn d_levels() -> usize {
+    VoConfig::default().orb.n_levels
+}
 fn d_drift() -> f64 {
     VoConfig::default().drift_per_metre
 }
@@ -113,6 +120,7 @@ impl VoPoseConfig {
             height_sigma_m: d_height_sigma(),
             baseline_m: None,
             features: d_features(),
+            pyramid_levels: d_levels(),
             drift_per_metre: d_drift(),
             reinit_sigma_m: d_reinit(),
             min_inliers: d_min_inliers(),
@@ -160,6 +168,13 @@ impl VoPoseConfig {
         }
         if !(50..=10_000).contains(&self.features) {
             return bad("features", self.features.to_string(), "in 50..=10000");
+        }
+        if !(1..=16).contains(&self.pyramid_levels) {
+            return bad(
+                "pyramid_levels",
+                self.pyramid_levels.to_string(),
+                "in 1..=16",
+            );
         }
         if self.min_inliers < 6 {
             return bad("min_inliers", self.min_inliers.to_string(), ">= 6");
@@ -210,6 +225,7 @@ impl VoPoseConfig {
         VoConfig {
             orb: sarmap_vo::OrbConfig {
                 n_features: self.features,
+                n_levels: self.pyramid_levels,
                 ..d.orb
             },
             // ORB-SLAM2's monocular window: no stereo depth to predict the match as closely.

@@ -49,6 +49,12 @@ pub struct Args {
     /// `vo`: folder for the TUM trajectories (estimate and ground truth per sequence).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// `vo`: ORB features per frame (default 1000, ORB-SLAM2's EuRoC budget).
+    #[arg(long)]
+    pub features: Option<usize>,
+    /// `vo`: ORB pyramid levels (default 8).
+    #[arg(long)]
+    pub levels: Option<usize>,
     /// Override the scenario duration, seconds.
     #[arg(long)]
     pub duration: Option<f64>,
@@ -121,8 +127,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         return eval_other::run(&args);
     }
     anyhow::ensure!(
-        args.annotations.is_none() && args.trials.is_none() && args.out.is_none(),
-        "--annotations, --trials and --out apply to `sarmap eval keypoints|terrain|altitude|vo` only"
+        args.annotations.is_none()
+            && args.trials.is_none()
+            && args.out.is_none()
+            && args.features.is_none()
+            && args.levels.is_none(),
+        "--annotations, --trials, --out, --features and --levels apply to `sarmap eval keypoints|terrain|altitude|vo` only"
     );
     anyhow::ensure!(
         args.ros2_config.is_none() || name.ends_with(".mcap"),

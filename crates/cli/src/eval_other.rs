@@ -31,8 +31,8 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         "--trials applies to `sarmap eval terrain`, `altitude` and `vo` only"
     );
     anyhow::ensure!(
-        name == "vo" || args.out.is_none(),
-        "--out applies to `sarmap eval vo` only"
+        name == "vo" || (args.out.is_none() && args.features.is_none() && args.levels.is_none()),
+        "--out, --features and --levels apply to `sarmap eval vo` only"
     );
     if let Some(t) = args.trials {
         anyhow::ensure!(t > 0, "--trials must be at least 1");

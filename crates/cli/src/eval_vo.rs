@@ -77,11 +77,16 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         (SequenceKind::DroneTakeoff, false),
         (SequenceKind::GroundRobot, true),
     ];
+    let mut cfg = VoConfig::default();
+    cfg.orb.n_features = args.features.unwrap_or(cfg.orb.n_features);
+    cfg.orb.n_levels = args.levels.unwrap_or(cfg.orb.n_levels);
+    cfg.validate().context("--features / --levels")?;
     let mut rows = Vec::new();
     for (kind, stereo) in specs {
         let seq = sequence(kind, stereo, 752, frames, RATE_HZ).context("building the sequence")?;
         rows.push(
-            run_one(&seq, args.out.as_deref()).with_context(|| format!("sequence {}", seq.name))?,
+            run_one(&seq, cfg, args.out.as_deref())
+                .with_context(|| format!("sequence {}", seq.name))?,
         );
     }
     if args.json {
@@ -89,7 +94,8 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         return Ok(());
     }
     println!(
-        "visual odometry on rendered sequences ({frames} frames at {RATE_HZ} Hz, 752x480; errors in m, raw = no alignment, the VO starts at the true pose)"
+        "visual odometry on rendered sequences ({frames} frames at {RATE_HZ} Hz, 752x480; {} ORB features over {} levels; errors in m, raw = no alignment, the VO starts at the true pose)",
+        cfg.orb.n_features, cfg.orb.n_levels
     );
     println!(
         "  {:<22} {:>6} {:>5} {:>7} {:>8} {:>8} {:>26} {:>23} {:>8} {:>7} {:>8} {:>4}",
@@ -139,18 +145,18 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn run_one(seq: &sarmap_vo::Sequence, out: Option<&Path>) -> anyhow::Result<Row> {
+fn run_one(seq: &sarmap_vo::Sequence, cfg: VoConfig, out: Option<&Path>) -> anyhow::Result<Row> {
     let stereo = seq.rig.baseline > 0.0;
     let init = seq.poses[0].1;
     let mut vo = if stereo {
-        Vo::stereo(seq.rig, VoConfig::default(), init)?
+        Vo::stereo(seq.rig, cfg, init)?
     } else {
         // ORB-SLAM2's monocular window: no depth to predict with, so search wider.
         Vo::mono_planar(
             seq.rig,
             VoConfig {
                 search_radius_px: 15.0,
-                ..VoConfig::default()
+                ..cfg
             },
             init,
             0.0,

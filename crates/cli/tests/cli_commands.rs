@@ -1585,8 +1585,35 @@ fn eval_vo_prints_every_sequence_writes_tum_files_and_refuses_misplaced_flags() 
     }
     let e = fails(&["eval", "vo", "--trials", "2"]);
     assert!(e.contains("at least 3"), "{e}");
+    // A smaller CPU budget is taken, said in the header and still tracks the short sequences.
+    let (t, _) = ok(&[
+        "eval",
+        "vo",
+        "--trials",
+        "6",
+        "--features",
+        "300",
+        "--levels",
+        "4",
+    ]);
+    assert!(t.contains("300 ORB features over 4 levels"), "{t}");
+    assert_eq!(
+        t.lines().filter(|l| l.trim_end().ends_with("yes")).count(),
+        3,
+        "{t}"
+    );
+    let e = fails(&["eval", "vo", "--trials", "6", "--levels", "0"]);
+    assert!(
+        e.contains("--levels") && e.contains("pyramid levels"),
+        "{e}"
+    );
     let e = fails(&["eval", "altitude", "--out", "x"]);
-    assert!(e.contains("--out applies to `sarmap eval vo` only"), "{e}");
+    assert!(
+        e.contains("--out, --features and --levels apply to `sarmap eval vo` only"),
+        "{e}"
+    );
+    let e = fails(&["eval", "terrain", "--features", "300"]);
+    assert!(e.contains("apply to `sarmap eval vo` only"), "{e}");
     let e = fails(&["eval", "cyberzoo-1.0", "--out", "x"]);
     assert!(
         e.contains("apply to `sarmap eval keypoints|terrain|altitude|vo`"),

@@ -1,11 +1,15 @@
 //! Per-stage cost of the stereo and monocular odometry on a rendered EuRoC-sized sequence
 //! (752 × 480, 20 Hz): ORB extraction, stereo matching, and the whole `track_*` call, as median
-//! milliseconds per frame and the share of the 50 ms frame period. Frames are rendered before
-//! the clock starts. `cargo run --release -p sarmap-vo --example vo_profile -- [frames]`.
-//! For the figure against the aim use `sarmap eval vo` (CPU time from the scheduler); this
-//! one is for finding where the time goes (wall clock, one thread).
+//! milliseconds per frame and the share of the 50 ms frame period, with the trajectory's
+//! accuracy at that budget. Frames are rendered before the clock starts.
+//! `cargo run --release -p sarmap-vo --example vo_profile -- [frames] [features] [levels]`
+//! (defaults 80, and ORB-SLAM2's EuRoC budget: 1000 features over 8 levels). For the figure
+//! against the aim use `sarmap eval vo` (CPU time from the scheduler); this one is for finding
+//! where the time goes and what a smaller budget costs in accuracy (wall clock, one thread).
 
-use sarmap_vo::{SequenceKind, Vo, VoConfig, extract, match_stereo};
+use sarmap_vo::{
+    SequenceKind, TrackingState, Vo, VoConfig, evaluate_trajectory, extract, match_stereo,
+};
 use std::time::Instant;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -14,6 +18,23 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .map(|a| a.parse())
         .transpose()?
         .unwrap_or(80);
+    let arg = |i: usize| {
+        std::env::args()
+            .nth(i)
+            .map(|a| a.parse::<usize>())
+            .transpose()
+    };
+    let mut cfg = VoConfig::default();
+    if let Some(n) = arg(2)? {
+        cfg.orb.n_features = n;
+    }
+    if let Some(l) = arg(3)? {
+        cfg.orb.n_levels = l;
+    }
+    println!(
+        "budget: {} features over {} levels, {frames} frames",
+        cfg.orb.n_features, cfg.orb.n_levels
+    );
     for (kind, stereo) in [
         (SequenceKind::DroneTakeoff, true),
         (SequenceKind::DroneTakeoff, false),
@@ -23,7 +44,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let imgs: Vec<_> = (0..frames)
             .map(|i| seq.render(i))
             .collect::<Result<_, _>>()?;
-        let cfg = VoConfig::default();
+        let cfg = if stereo {
+            cfg
+        } else {
+            // As `sarmap eval vo`: no depth to predict with, so search wider (ORB-SLAM2's window).
+            VoConfig {
+                search_radius_px: 15.0,
+                ..cfg
+            }
+        };
         // Medians per frame: this shared machine's wall clock has outliers.
         let mut ext = Vec::new();
         for (l, r) in &imgs {
@@ -58,22 +87,43 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             Vo::mono_planar(seq.rig, cfg, init, 0.0)?
         };
         let mut track = Vec::new();
+        let (mut est, mut lost) = (Vec::new(), Vec::new());
+        let cpu0 = thread_cpu_s();
         for (i, ((l, r), (t, _))) in imgs.iter().zip(&seq.poses).enumerate() {
             let t0 = Instant::now();
-            match r {
+            let e = match r {
                 Some(r) => vo.track_stereo(l, r, *t)?,
                 None => vo.track_mono(l, seq.height_reading(i), *t)?,
             };
             track.push(t0.elapsed().as_secs_f64() * 1e3);
+            lost.push(e.state == TrackingState::Lost);
+            est.push(e.pose);
         }
         let total = median(track);
+        // On-CPU time of this thread: what a busy machine's wall clock does not show.
+        let cpu_ms = (thread_cpu_s() - cpu0) * 1e3 / imgs.len() as f64;
+        let gt: Vec<_> = seq.poses.iter().map(|p| p.1).collect();
+        let rep = evaluate_trajectory(&gt, &est, &lost)?;
+        let worst = |a: [f64; 3]| a.iter().fold(0.0f64, |m, v| m.max(v.abs()));
         println!(
-            "{:<22} per frame: ORB {ext:6.2} ms, stereo matching {stereo_ms:5.2} ms, whole track {total:6.2} ms ({:.0} % of 50 ms)",
+            "{:<22} per frame: ORB {ext:6.2} ms, stereo matching {stereo_ms:5.2} ms, whole track {total:6.2} ms, CPU {cpu_ms:6.2} ms ({:.0} % of 50 ms); lost {}, ATE raw {:.3} m, worst axis |mean| {:.3} m, sd {:.3} m",
             seq.name,
-            total / 50.0 * 100.0
+            cpu_ms / 50.0 * 100.0,
+            rep.lost,
+            rep.ate_raw_m,
+            worst(rep.raw.mean),
+            worst(rep.raw.sd)
         );
     }
     Ok(())
+}
+
+/// This thread's on-CPU seconds (/proc/thread-self/schedstat; 0 where unavailable).
+fn thread_cpu_s() -> f64 {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse::<f64>().ok())
+        .map_or(0.0, |ns| ns * 1e-9)
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
