@@ -315,6 +315,8 @@ fn covered() -> BTreeMap<&'static str, (Vec<&'static str>, Vec<&'static str>)> {
                     "trials",
                     "duration",
                     "out",
+                    "features",
+                    "levels",
                     "ros2-config",
                 ],
             ),
