@@ -221,17 +221,15 @@ impl VoPoseConfig {
     }
 
     fn vo_config(&self) -> VoConfig {
-        let d = VoConfig::default();
+        let d = match self.mode {
+            VoMode::MonoPlanar => VoConfig::default().monocular(),
+            VoMode::Stereo => VoConfig::default(),
+        };
         VoConfig {
             orb: sarmap_vo::OrbConfig {
                 n_features: self.features,
                 n_levels: self.pyramid_levels,
                 ..d.orb
-            },
-            // ORB-SLAM2's monocular window: no stereo depth to predict the match as closely.
-            search_radius_px: match self.mode {
-                VoMode::MonoPlanar => 15.0,
-                VoMode::Stereo => d.search_radius_px,
             },
             min_inliers: self.min_inliers,
             drift_per_metre: self.drift_per_metre,

@@ -151,16 +151,7 @@ fn run_one(seq: &sarmap_vo::Sequence, cfg: VoConfig, out: Option<&Path>) -> anyh
     let mut vo = if stereo {
         Vo::stereo(seq.rig, cfg, init)?
     } else {
-        // ORB-SLAM2's monocular window: no depth to predict with, so search wider.
-        Vo::mono_planar(
-            seq.rig,
-            VoConfig {
-                search_radius_px: 15.0,
-                ..cfg
-            },
-            init,
-            0.0,
-        )?
+        Vo::mono_planar(seq.rig, cfg.monocular(), init, 0.0)?
     };
     let rss_reset = reset_peak_rss();
     let (mut est, mut lost) = (Vec::new(), Vec::new());

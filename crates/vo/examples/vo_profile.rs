@@ -44,15 +44,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let imgs: Vec<_> = (0..frames)
             .map(|i| seq.render(i))
             .collect::<Result<_, _>>()?;
-        let cfg = if stereo {
-            cfg
-        } else {
-            // As `sarmap eval vo`: no depth to predict with, so search wider (ORB-SLAM2's window).
-            VoConfig {
-                search_radius_px: 15.0,
-                ..cfg
-            }
-        };
+        // As `sarmap eval vo`: the monocular run searches ORB-SLAM2's wider window.
+        let cfg = if stereo { cfg } else { cfg.monocular() };
         // Medians per frame: this shared machine's wall clock has outliers.
         let mut ext = Vec::new();
         for (l, r) in &imgs {

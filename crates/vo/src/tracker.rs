@@ -79,6 +79,17 @@ impl Default for VoConfig {
 }
 
 impl VoConfig {
+    /// ORB-SLAM2's monocular search window (15 px): without stereo depth the prediction is
+    /// looser, so the frame-to-frame search is wider. Everything else is kept.
+    pub fn monocular(self) -> Self {
+        Self {
+            search_radius_px: 15.0,
+            ..self
+        }
+    }
+}
+
+impl VoConfig {
     /// Refuses settings that cannot work.
     pub fn validate(&self) -> Result<(), VoError> {
         self.orb.validate()?;

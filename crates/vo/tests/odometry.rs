@@ -23,16 +23,7 @@ fn run(
     let mut vo = if stereo {
         Vo::stereo(seq.rig, cfg, init).expect("vo")
     } else {
-        Vo::mono_planar(
-            seq.rig,
-            VoConfig {
-                search_radius_px: 15.0,
-                ..cfg
-            },
-            init,
-            0.0,
-        )
-        .expect("vo")
+        Vo::mono_planar(seq.rig, cfg.monocular(), init, 0.0).expect("vo")
     };
     let mut out = Vec::new();
     for i in start..start + frames {
