@@ -32,6 +32,28 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 sc.gospa_m.unwrap_or(f64::NAN)
             );
             let t0 = run.start_ns;
+            // TRACE_LOCS=t0,t1,x,y,r: every localization between t0 and t1 s within r m of
+            // (x, y), beside the walker's true position: for chasing what dragged a track.
+            if let Ok(w) = std::env::var("TRACE_LOCS") {
+                let w: Vec<f64> = w.split(',').filter_map(|x| x.parse().ok()).collect();
+                assert_eq!(w.len(), 5, "TRACE_LOCS=t0,t1,x,y,r");
+                for l in &out.localizations {
+                    let ts = (l.stamp_ns - t0) as f64 * 1e-9;
+                    if ts >= w[0]
+                        && ts <= w[1]
+                        && (l.position[0] - w[2]).hypot(l.position[1] - w[3]) < w[4]
+                    {
+                        let q = run
+                            .truth
+                            .position_at("p-walking", l.stamp_ns)
+                            .unwrap_or([f64::NAN; 3]);
+                        println!(
+                            "    loc {ts:.2} {} ({:.2},{:.2}) walker ({:.2},{:.2}) score {:.2}",
+                            l.robot, l.position[0], l.position[1], q[0], q[1], l.score
+                        );
+                    }
+                }
+            }
             if let Ok(want) = std::env::var("TRACE_VICTIMS") {
                 // Which robot fed which victim when, with the measurement's error to the
                 // nearest person: for chasing duplicates.

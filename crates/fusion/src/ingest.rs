@@ -322,6 +322,10 @@ impl Fusion {
             kind: "detections",
             ..Default::default()
         };
+        // Where this frame placed each class, for the lost victims' places it looked at.
+        let watching = !self.recently_lost.is_empty();
+        let mut present: Vec<(String, [f64; 2])> = Vec::new();
+        let mut unplaced = false;
         for d in &f.detections {
             let Some(class) = self.classes.get(&d.class).cloned() else {
                 self.skip(&f.robot, "unknown_class", || {
@@ -343,6 +347,9 @@ impl Fusion {
             }
             match self.localize(f, d, &class, &cam, kind, body.as_ref()) {
                 Ok(loc) => {
+                    if watching {
+                        present.push((class.name.clone(), [loc.position[0], loc.position[1]]));
+                    }
                     let m = sarmap_tracking::Measurement {
                         t: to_s(loc.stamp_ns),
                         source: f.robot.as_str().into(),
@@ -386,12 +393,16 @@ impl Fusion {
                     }
                 }
                 Err((reason, detail)) => {
+                    unplaced = true;
                     self.skip(&f.robot, reason, || {
                         format!("{} in frame {} of {}: {detail}", d.class, f.frame, f.camera)
                     });
                     out.skipped += 1;
                 }
             }
+        }
+        if watching {
+            self.note_absences(f, &cam, body.as_ref(), &present, unplaced);
         }
         // The frame is complete, whatever it held: no tracker needs to wait for this robot
         // before its stamp any more (this is what lets the reordering release early).

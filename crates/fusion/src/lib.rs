@@ -12,6 +12,7 @@
 //! child-frame points into the parent frame. Times are `stamp_ns` (i64 ns since the Unix epoch)
 //! on the API, f64 seconds since 2020-01-01 inside the tracker. See docs/fusion.md.
 
+mod absence;
 mod config;
 mod ingest;
 mod localize;
@@ -397,6 +398,9 @@ struct VictimEntry {
     last_meta: Option<u64>,
     posture: Option<VictimPosture>,
     skeleton: Option<Vec<Option<SkeletonPoint>>>,
+    /// Looks at its place without finding it since its last sighting (while lost).
+    #[serde(default)]
+    absent: absence::Absence,
 }
 
 /// The fusion pipeline. See the crate docs.
@@ -411,6 +415,9 @@ pub struct Fusion {
     // Victims folded into another as duplicates of one person: gone id -> the id that carries
     // on, so a crew action or a link naming the old id still reaches the person.
     merged_into: BTreeMap<u64, u64>,
+    // Lost victims whose places frames are checked against (see `absence`); derived from
+    // `victims`, so not part of the saved state.
+    recently_lost: BTreeSet<u64>,
     next_id: u64,
     seq: u64,
     log: VecDeque<Localized>,
@@ -673,6 +680,7 @@ impl Fusion {
             ids: BTreeMap::new(),
             victims: BTreeMap::new(),
             merged_into: BTreeMap::new(),
+            recently_lost: BTreeSet::new(),
             next_id: 1,
             seq: 0,
             log: VecDeque::new(),

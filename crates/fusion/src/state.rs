@@ -98,6 +98,12 @@ impl Fusion {
         f.trackers = state.trackers;
         f.ids = state.ids;
         f.victims = state.victims;
+        f.recently_lost = f
+            .victims
+            .iter()
+            .filter(|(_, e)| !e.live)
+            .map(|(id, _)| *id)
+            .collect();
         f.merged_into = state.merged_into;
         f.next_id = state.next_id;
         f.seq = state.seq;

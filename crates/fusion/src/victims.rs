@@ -98,6 +98,7 @@ impl Fusion {
                             last_meta: None,
                             posture: None,
                             skeleton: None,
+                            absent: Default::default(),
                         },
                     );
                     touched.insert(vid);
@@ -148,6 +149,7 @@ impl Fusion {
                     if let Some(vid) = self.ids.remove(&lookup) {
                         if let Some(v) = self.victims.get_mut(&vid) {
                             v.live = false;
+                            self.recently_lost.insert(vid);
                         }
                         touched.remove(&vid);
                         let reason = match reason {
@@ -228,12 +230,15 @@ impl Fusion {
         let s = e.snapshot.as_ref()?;
         // A victim seen walking may walk on unseen: its own pace sets the growth (and a wider
         // bound); a still one grows at the slow default.
+        // One that robots looked for at its place and did not find has left it, walking.
         let walked = observed_speed(&e.history);
         let (speed, cap) = if walked > self.cfg.reacquire_speed_mps {
             (
                 walked.min(MAX_WALKING_SPEED_MPS),
                 self.cfg.reacquire_moving_max_m,
             )
+        } else if e.absent.has_left(s.last_seen_ns) {
+            (absence::LEFT_SPEED_MPS, self.cfg.reacquire_moving_max_m)
         } else {
             (self.cfg.reacquire_speed_mps, self.cfg.reacquire_max_m)
         };
