@@ -96,6 +96,78 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     }
                 }
             }
+            // REID_CHECK=1: every re-identification and fold judged against the truth: the
+            // person nearest the victim at its last update before, and nearest after.
+            if std::env::var("REID_CHECK").is_ok() {
+                let nearest = |p: [f64; 3], t: i64| {
+                    run.truth
+                        .targets
+                        .keys()
+                        .filter_map(|k| {
+                            let q = run.truth.position_at(k, t)?;
+                            Some((k.clone(), (q[0] - p[0]).hypot(q[1] - p[1])))
+                        })
+                        .min_by(|a, b| a.1.total_cmp(&b.1))
+                        .filter(|x| x.1 < 2.0)
+                        .map(|x| x.0)
+                };
+                let mut f = sarmap_fusion::Fusion::new(cfg.clone())?;
+                let mut who: std::collections::BTreeMap<u64, String> = Default::default();
+                let (mut right, mut wrong) = (0, 0);
+                for (t, m) in &sub.messages {
+                    let _ = f.ingest(m, *t);
+                    for ev in f.advance(*t) {
+                        use sarmap_fusion::FusionEvent as E;
+                        match ev {
+                            E::VictimUpdated { id, stamp_ns, .. } => {
+                                if let Some(k) =
+                                    f.victim(id).and_then(|v| nearest(v.position_enu, stamp_ns))
+                                {
+                                    who.insert(id, k);
+                                }
+                            }
+                            E::VictimReacquired {
+                                id,
+                                stamp_ns,
+                                unseen_s,
+                            } => {
+                                let now =
+                                    f.victim(id).and_then(|v| nearest(v.position_enu, stamp_ns));
+                                let ok = now.is_some() && now.as_ref() == who.get(&id);
+                                if ok {
+                                    right += 1
+                                } else {
+                                    wrong += 1
+                                }
+                                println!(
+                                    "    reid v{id} {:.1}s unseen {unseen_s:.1}s was {:?} now {:?}{}",
+                                    (stamp_ns - t0) as f64 * 1e-9,
+                                    who.get(&id),
+                                    now,
+                                    if ok { "" } else { "  WRONG" }
+                                );
+                            }
+                            E::VictimMerged { id, into, stamp_ns } => {
+                                let ok = who.contains_key(&id) && who.get(&id) == who.get(&into);
+                                if ok {
+                                    right += 1
+                                } else {
+                                    wrong += 1
+                                }
+                                println!(
+                                    "    fold v{id} into v{into} {:.1}s: {:?} / {:?}{}",
+                                    (stamp_ns - t0) as f64 * 1e-9,
+                                    who.get(&id),
+                                    who.get(&into),
+                                    if ok { "" } else { "  WRONG" }
+                                );
+                            }
+                            _ => {}
+                        }
+                    }
+                }
+                println!("  reid check: {right} right, {wrong} wrong");
+            }
             // Localization error against the nearest person (within 3 m: clutter excluded),
             // per robot and method: bias, spread and NEES (2 dof: 2 when honest).
             let mut per: std::collections::BTreeMap<String, Vec<(f64, f64, f64)>> =

@@ -15,7 +15,8 @@ use super::*;
 pub(crate) const LEFT_AFTER_LOOKS: u32 = 10;
 
 /// Pace assumed for a victim that has left its place and was never seen walking (m/s): a slow
-/// walk; the grown radius is bounded by `reacquire_moving_max_m`.
+/// walk. The grown radius keeps the still bound `reacquire_max_m`: an occluded person (under a
+/// tarp) also looks gone, and must not be folded into a newcomer far away.
 pub(crate) const LEFT_SPEED_MPS: f64 = 1.0;
 
 /// A look counts only from a camera at least this far above the victim's place (m): a ground
@@ -45,6 +46,9 @@ pub(crate) struct Absence {
     since_ns: i64,
     /// Looks without a detection there.
     looks: u32,
+    /// Whether the victim's departure was already checked for a newer victim that is it.
+    #[serde(default)]
+    checked: bool,
 }
 
 impl Absence {
@@ -56,6 +60,43 @@ impl Absence {
 }
 
 impl Fusion {
+    /// Lost victims that have just been found to have left their place: a victim born since
+    /// their last sighting, within the grown radius, is most likely them (a track of the walker
+    /// started before the count was complete), and takes them over, as when a victim is lost
+    /// beside its successor (see `take_over`).
+    pub(crate) fn fold_departed(&mut self, t: f64, out: &mut Vec<FusionEvent>) {
+        let departed: Vec<u64> = self
+            .recently_lost
+            .iter()
+            .copied()
+            .filter(|v| {
+                self.victims.get(v).is_some_and(|e| {
+                    !e.live
+                        && !e.absent.checked
+                        && e.snapshot
+                            .as_ref()
+                            .is_some_and(|s| e.absent.has_left(s.last_seen_ns))
+                })
+            })
+            .collect();
+        for vid in departed {
+            let Some(e) = self.victims.get_mut(&vid) else {
+                continue;
+            };
+            e.absent.checked = true;
+            let key = e.class_key.clone();
+            let mut touched = BTreeSet::new();
+            let folded = self.take_over(&key, vid);
+            if folded.is_some() {
+                self.recently_lost.remove(&vid);
+            }
+            victims::note_fold(folded, t, &mut touched, out);
+            for v in touched {
+                self.refresh_snapshot(v);
+            }
+        }
+    }
+
     /// One detection frame of `f.robot`'s camera `cam` at body pose `body` looked at the places
     /// of the lost victims: each one in view and in range, with no detection of its class
     /// within [`PRESENT_RADIUS_M`] (`present`: class and ground position of every detection
@@ -123,6 +164,7 @@ impl Fusion {
                 e.absent = Absence {
                     since_ns: s.last_seen_ns,
                     looks: 0,
+                    checked: false,
                 };
             }
             e.absent.looks = e.absent.looks.saturating_add(1);

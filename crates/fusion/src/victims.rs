@@ -18,6 +18,7 @@ impl Fusion {
         }
         let t = to_s(now_ns);
         let mut all = Vec::new();
+        self.fold_departed(t, &mut all);
         let keys: Vec<String> = self.trackers.keys().cloned().collect();
         for k in keys {
             let events = match self.trackers.get_mut(&k).map(|tr| tr.advance_to(t)) {
@@ -238,7 +239,7 @@ impl Fusion {
                 self.cfg.reacquire_moving_max_m,
             )
         } else if e.absent.has_left(s.last_seen_ns) {
-            (absence::LEFT_SPEED_MPS, self.cfg.reacquire_moving_max_m)
+            (absence::LEFT_SPEED_MPS, self.cfg.reacquire_max_m)
         } else {
             (self.cfg.reacquire_speed_mps, self.cfg.reacquire_max_m)
         };
@@ -593,7 +594,7 @@ fn history_centre(history: &imbl::Vector<(i64, [f64; 3])>) -> Option<[f64; 2]> {
 
 /// Reports a fold of victim `gone` into `kept` (a tracker merge or a take-over): only the kept
 /// one's snapshot is refreshed.
-fn note_fold(
+pub(crate) fn note_fold(
     folded: Option<(u64, u64)>,
     t: f64,
     touched: &mut BTreeSet<u64>,
