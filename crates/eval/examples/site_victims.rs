@@ -48,8 +48,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                             .position_at("p-walking", l.stamp_ns)
                             .unwrap_or([f64::NAN; 3]);
                         println!(
-                            "    loc {ts:.2} {} ({:.2},{:.2}) walker ({:.2},{:.2}) score {:.2}",
-                            l.robot, l.position[0], l.position[1], q[0], q[1], l.score
+                            "    loc {ts:.2} {} {:?} ({:.2},{:.2}) sigma {:.2} m walker ({:.2},{:.2}) score {:.2} posture {:?}",
+                            l.robot,
+                            l.method,
+                            l.position[0],
+                            l.position[1],
+                            (l.covariance_xy[0] + l.covariance_xy[3]).sqrt(),
+                            q[0],
+                            q[1],
+                            l.score,
+                            l.posture.as_ref().map(|p| p.class)
                         );
                     }
                 }
