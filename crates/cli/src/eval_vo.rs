@@ -118,7 +118,7 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
         let s3 = |a: [f64; 3]| format!("{:.3} {:.3} {:.3}", a[0], a[1], a[2]);
         let opt = |v: Option<f64>, p: usize| v.map_or("-".to_string(), |v| format!("{v:.p$}"));
         println!(
-            "  {:<22} {:>6} {:>5} {:>7.2} {:>8.3} {:>8.3} {:>26} {:>23} {:>8.2} {:>7} {:>8} {:>4}",
+            "  {:<22} {:>6} {:>5} {:>7.2} {:>8.3} {:>8.3} {:>26} {:>23} {:>8} {:>7} {:>8} {:>4}",
             r.sequence,
             t.frames,
             t.lost,
@@ -127,14 +127,15 @@ pub fn run(args: &Args) -> anyhow::Result<()> {
             t.ate_aligned_m,
             v3(t.raw.mean),
             s3(t.raw.sd),
-            100.0 * t.rpe_per_m,
+            // No metre of path, no drift per metre (a short --trials run).
+            opt(t.rpe_per_m.is_finite().then_some(100.0 * t.rpe_per_m), 2),
             opt(r.cpu_percent_of_core, 0),
             opt(r.peak_rss_mib, 1),
             if r.meets_bar { "yes" } else { "no" }
         );
     }
     println!(
-        "  bar: every axis |mean| < {MEAN_BAR_M} m and sd < {SD_BAR_M} m (raw); CPU % of one core at {RATE_HZ} Hz, tracking only (rendering excluded)"
+        "  bar: every axis |mean| < {MEAN_BAR_M} m and sd < {SD_BAR_M} m (raw); CPU % of one core at {RATE_HZ} Hz, tracking only (rendering excluded); RPE - where the path is under 1 m"
     );
     if let Some(dir) = &args.out {
         println!(

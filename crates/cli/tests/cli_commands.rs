@@ -1547,15 +1547,19 @@ fn eval_vo_prints_every_sequence_writes_tum_files_and_refuses_misplaced_flags() 
         "--out",
         out.to_str().unwrap(),
     ]);
+    // Six frames are well under a metre of path: no drift per metre, said as "-", not NaN.
+    assert!(!t.contains("NaN"), "{t}");
     for name in [
         "drone-takeoff-stereo",
         "drone-takeoff-mono",
         "ground-robot-stereo",
     ] {
-        assert!(
-            t.lines().any(|l| l.trim_start().starts_with(name)),
-            "{name}: {t}"
-        );
+        let row = t
+            .lines()
+            .find(|l| l.trim_start().starts_with(name))
+            .unwrap_or_else(|| panic!("{name}: {t}"));
+        let cols: Vec<&str> = row.split_whitespace().collect();
+        assert_eq!(cols[cols.len() - 4], "-", "RPE column of {row}");
         for suffix in ["est", "gt"] {
             let text = std::fs::read_to_string(out.join(format!("{name}.{suffix}.tum"))).unwrap();
             let lines: Vec<&str> = text.lines().collect();
