@@ -187,3 +187,47 @@ fn a_victim_whose_place_nobody_looked_at_keeps_the_slow_radius() {
     let victims = f.victims();
     assert_eq!(victims.len(), 2, "{victims:?}");
 }
+
+#[test]
+fn a_state_saved_while_the_looks_are_counted_continues_exactly() {
+    // Saved half a second before the person is back (the victim lost, its place looked at for
+    // seconds): the restored pipeline counts on from there and reaches the same
+    // re-identification and map as the uninterrupted one; one that forgot the count would see
+    // only five more looks before the newcomer's track is confirmed.
+    let msgs = stream(true, 0.0);
+    let (whole, whole_events) = feed(&msgs);
+    let cut = msgs
+        .iter()
+        .position(|(m, _)| m.stamp_ns() > T0 + 11_500_000_000)
+        .unwrap();
+    let mut f = Fusion::new(config()).unwrap();
+    let mut events = Vec::new();
+    for (m, recv) in &msgs[..cut] {
+        f.ingest(m, *recv).unwrap();
+        events.extend(f.advance(m.stamp_ns()));
+    }
+    assert!(
+        events
+            .iter()
+            .any(|e| matches!(e, FusionEvent::VictimLost { .. })),
+        "lost before the cut: {events:?}"
+    );
+    let mut bytes = Vec::new();
+    ciborium::into_writer(&f.state(), &mut bytes).unwrap();
+    let state: sarmap_fusion::FusionState = ciborium::from_reader(&bytes[..]).unwrap();
+    let mut f = Fusion::restore(config(), state).unwrap();
+    for (m, recv) in &msgs[cut..] {
+        f.ingest(m, *recv).unwrap();
+        events.extend(f.advance(m.stamp_ns()));
+    }
+    events.extend(f.flush());
+    assert_eq!(
+        format!("{events:?}"),
+        format!("{whole_events:?}"),
+        "same events"
+    );
+    assert_eq!(
+        serde_json::to_string(&f.victims()).unwrap(),
+        serde_json::to_string(&whole.victims()).unwrap()
+    );
+}
