@@ -122,6 +122,22 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let mut f = sarmap_fusion::Fusion::new(cfg.clone())?;
                 let mut who: std::collections::BTreeMap<u64, String> = Default::default();
                 let (mut right, mut wrong) = (0, 0);
+                let mut judge = |ok: bool,
+                                 stamp_ns: i64,
+                                 what: String,
+                                 was: Option<&String>,
+                                 now: Option<&String>| {
+                    if ok {
+                        right += 1
+                    } else {
+                        wrong += 1
+                    }
+                    println!(
+                        "    {what} {:.1}s: was {was:?} now {now:?}{}",
+                        (stamp_ns - t0) as f64 * 1e-9,
+                        if ok { "" } else { "  WRONG" }
+                    );
+                };
                 for (t, m) in &sub.messages {
                     let _ = f.ingest(m, *t);
                     for ev in f.advance(*t) {
@@ -142,33 +158,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                                 let now =
                                     f.victim(id).and_then(|v| nearest(v.position_enu, stamp_ns));
                                 let ok = now.is_some() && now.as_ref() == who.get(&id);
-                                if ok {
-                                    right += 1
-                                } else {
-                                    wrong += 1
-                                }
-                                println!(
-                                    "    reid v{id} {:.1}s unseen {unseen_s:.1}s was {:?} now {:?}{}",
-                                    (stamp_ns - t0) as f64 * 1e-9,
-                                    who.get(&id),
-                                    now,
-                                    if ok { "" } else { "  WRONG" }
-                                );
+                                let what = format!("reid v{id} unseen {unseen_s:.1}s");
+                                judge(ok, stamp_ns, what, who.get(&id), now.as_ref());
                             }
                             E::VictimMerged { id, into, stamp_ns } => {
                                 let ok = who.contains_key(&id) && who.get(&id) == who.get(&into);
-                                if ok {
-                                    right += 1
-                                } else {
-                                    wrong += 1
-                                }
-                                println!(
-                                    "    fold v{id} into v{into} {:.1}s: {:?} / {:?}{}",
-                                    (stamp_ns - t0) as f64 * 1e-9,
-                                    who.get(&id),
-                                    who.get(&into),
-                                    if ok { "" } else { "  WRONG" }
-                                );
+                                let what = format!("fold v{id} into v{into}");
+                                judge(ok, stamp_ns, what, who.get(&id), who.get(&into));
                             }
                             _ => {}
                         }

@@ -8,11 +8,10 @@
 mod common;
 
 use common::*;
-use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, Vector3};
+use nalgebra::Point3;
 use sarmap_body::SplitMix64;
 use sarmap_fusion::{Fusion, FusionEvent};
-use sarmap_geometry::PinholeCamera;
-use sarmap_protocol::{Detection, DetectionFrame, Message, PROTOCOL_VERSION};
+use sarmap_protocol::Message;
 
 /// Seen at A for 4 s, then nowhere for 8 s (walking behind cover), then at B, 3.6 m north of
 /// A, for 6 s: farther than a still person's re-identification radius after 8 s (1.5 + 0.2
@@ -26,17 +25,7 @@ const END_S: f64 = 18.0;
 /// A drone hovering 12 m up over `y`, looking straight down (1920×1080, fx 1000: ±11.5 m by
 /// ±6.5 m on the ground; over y = 0 both places are in view, over y = 7 only B).
 fn high_drone(y: f64) -> Cam {
-    let rot = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[
-        Vector3::x(),
-        -Vector3::y(),
-        -Vector3::z(),
-    ]));
-    Cam {
-        robot: "drone",
-        model: PinholeCamera::ideal(1920, 1080, 1000.0, 1000.0, 960.0, 540.0).unwrap(),
-        cam_to_world: Isometry3::from_parts(Translation3::new(0.0, y, 12.0), rot.into()),
-        fps: 10.0,
-    }
+    drone_cam_at([0.0, y, 12.0], 10.0)
 }
 
 /// The drone's stream; `frames_in_gap`: whether it sends its (empty) frames while the person
@@ -70,29 +59,10 @@ fn stream(frames_in_gap: bool, then_y: f64) -> Vec<(Message, i64)> {
         }
         let detections = at
             .and_then(|p| ball_box(c, &Point3::new(p[0], p[1], BALL_R), BALL_R, 0.5, &mut rng))
-            .map(|b| Detection {
-                class: "sports ball".into(),
-                class_id: Some(32),
-                score: 0.9,
-                bbox: b,
-                obb: None,
-                keypoints: None,
-            })
+            .map(ball_detection)
             .into_iter()
             .collect();
-        msgs.push((
-            Message::Detections(DetectionFrame {
-                v: PROTOCOL_VERSION,
-                robot: c.robot.into(),
-                camera: "cam0".into(),
-                stamp_ns: stamp,
-                frame: k + 1,
-                image_width: c.model.width,
-                image_height: c.model.height,
-                detections,
-            }),
-            stamp + 20_000_000,
-        ));
+        msgs.push((frame(c, k + 1, stamp, detections), stamp + 20_000_000));
     }
     msgs
 }

@@ -29,6 +29,11 @@ fn quat(r: &Rotation3<f64>) -> [f64; 4] {
 }
 
 pub fn drone_cam() -> Cam {
+    drone_cam_at([0.0, 0.0, 3.0], 30.0)
+}
+
+/// The drone's downward camera (1920×1080, fx 1000) at `position`, `fps` frames per second.
+pub fn drone_cam_at(position: [f64; 3], fps: f64) -> Cam {
     let rot = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[
         Vector3::x(),
         -Vector3::y(),
@@ -37,8 +42,11 @@ pub fn drone_cam() -> Cam {
     Cam {
         robot: "drone",
         model: PinholeCamera::ideal(1920, 1080, 1000.0, 1000.0, 960.0, 540.0).unwrap(),
-        cam_to_world: Isometry3::from_parts(Translation3::new(0.0, 0.0, 3.0), rot.into()),
-        fps: 30.0,
+        cam_to_world: Isometry3::from_parts(
+            Translation3::new(position[0], position[1], position[2]),
+            rot.into(),
+        ),
+        fps,
     }
 }
 
@@ -171,6 +179,32 @@ impl Default for Scenario {
 }
 
 /// Messages in capture-time order, with receive time = capture time + 20 ms.
+/// A ball detection (score 0.9) in box `b`.
+pub fn ball_detection(b: BBox) -> Detection {
+    Detection {
+        class: "sports ball".into(),
+        class_id: Some(32),
+        score: 0.9,
+        bbox: b,
+        obb: None,
+        keypoints: None,
+    }
+}
+
+/// Detection frame number `frame` of `c`'s camera `cam0` captured at `stamp`.
+pub fn frame(c: &Cam, frame: u64, stamp: i64, detections: Vec<Detection>) -> Message {
+    Message::Detections(DetectionFrame {
+        v: PROTOCOL_VERSION,
+        robot: c.robot.into(),
+        camera: "cam0".into(),
+        stamp_ns: stamp,
+        frame,
+        image_width: c.model.width,
+        image_height: c.model.height,
+        detections,
+    })
+}
+
 pub fn stream(s: &Scenario) -> Vec<(Message, i64)> {
     let mut rng = SplitMix64::new(s.seed);
     let mut msgs: Vec<(i64, u8, Message)> = Vec::new();
@@ -200,31 +234,11 @@ pub fn stream(s: &Scenario) -> Vec<(Message, i64)> {
                 for (centre, phase) in &s.balls {
                     let p = ball_at(*centre, *phase, t);
                     if let Some(b) = ball_box(c, &p, BALL_R, s.noise_px, &mut rng) {
-                        detections.push(Detection {
-                            class: "sports ball".into(),
-                            class_id: Some(32),
-                            score: 0.9,
-                            bbox: b,
-                            obb: None,
-                            keypoints: None,
-                        });
+                        detections.push(ball_detection(b));
                     }
                 }
             }
-            msgs.push((
-                stamp,
-                ci as u8,
-                Message::Detections(DetectionFrame {
-                    v: PROTOCOL_VERSION,
-                    robot: c.robot.into(),
-                    camera: "cam0".into(),
-                    stamp_ns: stamp,
-                    frame: k + 1,
-                    image_width: c.model.width,
-                    image_height: c.model.height,
-                    detections,
-                }),
-            ));
+            msgs.push((stamp, ci as u8, frame(c, k + 1, stamp, detections)));
         }
     }
     msgs.sort_by_key(|(t, ci, _)| (*t, *ci));
