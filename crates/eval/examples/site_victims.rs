@@ -2,6 +2,7 @@
 //! identity switch with its time: a diagnostic for map hygiene (false victims, duplicates,
 //! switches), separate from the scored table.
 //! `cargo run --release -p sarmap-eval --example site_victims -- [SCENARIO] [SEEDS] [VARIANT]`
+//! (environment: `TRACE_VICTIMS`, `TRACE_LOCS`, `REID_CHECK`, `WINDOW`; see the code).
 #![allow(clippy::unwrap_used)]
 
 use sarmap_eval::*;
@@ -12,7 +13,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let seeds: u64 = args.next().map_or(Ok(1), |s| s.parse())?;
     let only = args.next();
     let s = sarmap_sim::Scenario::builtin(&name)?;
-    let cfg = fusion_config_for(&s);
+    let mut cfg = fusion_config_for(&s);
+    // WINDOW=s: another reordering window (s), e.g. one that covers the drone's 120 ms latency.
+    if let Ok(v) = std::env::var("WINDOW") {
+        cfg.tracker.reorder_window_s = v.parse().unwrap();
+    }
     for seed in 0..seeds {
         let run = s.generate(seed)?;
         for (variant, robots) in variants(&s) {
@@ -32,6 +37,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 sc.gospa_m.unwrap_or(f64::NAN)
             );
             let t0 = run.start_ns;
+            for (robot, c) in &out.counters.robots {
+                if !c.dropped.is_empty() {
+                    println!("  {robot} dropped {:?}", c.dropped);
+                }
+            }
             // TRACE_LOCS=t0,t1,x,y,r: every localization between t0 and t1 s within r m of
             // (x, y), beside the walker's true position: for chasing what dragged a track.
             if let Ok(w) = std::env::var("TRACE_LOCS") {

@@ -318,6 +318,13 @@ impl Fusion {
             recv_ns,
         )?;
         let body = self.pose_at(&f.robot, f.stamp_ns);
+        // A camera placed by the robot's pose: its attitude between two samples is only known
+        // if the robot turned little between them.
+        let turn_deg = if cam.homography.is_none() {
+            self.pose_turn_deg(&f.robot, f.stamp_ns)
+        } else {
+            0.0
+        };
         let mut out = IngestOutcome {
             kind: "detections",
             ..Default::default()
@@ -340,6 +347,19 @@ impl Fusion {
                     format!(
                         "score {} of {:?} is below min_score {min}",
                         d.score, d.class
+                    )
+                });
+                out.skipped += 1;
+                continue;
+            }
+            if turn_deg > MAX_POSE_TURN_DEG {
+                unplaced = true;
+                self.skip(&f.robot, "pose_turning", || {
+                    format!(
+                        "{} in frame {} of {}: the robot turned {turn_deg:.1}° between the pose \
+                         samples around the frame (limit {MAX_POSE_TURN_DEG}°), so the camera's \
+                         attitude then is unknown; publish poses faster than it turns",
+                        d.class, f.frame, f.camera
                     )
                 });
                 out.skipped += 1;
@@ -431,6 +451,21 @@ impl Fusion {
             .filter(|s| (s.stamp_ns - stamp_ns).abs() <= max_ns)
             .min_by_key(|s| (s.stamp_ns - stamp_ns).abs())
             .and_then(|s| s.ground_below)
+    }
+
+    /// Rotation (degrees) of `robot` between its two pose samples around `stamp_ns`; 0 at or
+    /// beyond the ends of its pose history (held poses are bounded by the extrapolation limit).
+    pub(crate) fn pose_turn_deg(&self, robot: &str, stamp_ns: i64) -> f64 {
+        let Some(poses) = self.robots.get(robot).map(|r| &r.poses) else {
+            return 0.0;
+        };
+        let i = poses.partition_point(|s| s.stamp_ns <= stamp_ns);
+        match (i.checked_sub(1).and_then(|j| poses.get(j)), poses.get(i)) {
+            (Some(a), Some(b)) if a.stamp_ns < stamp_ns => {
+                a.pose.rotation.angle_to(&b.pose.rotation).to_degrees()
+            }
+            _ => 0.0,
+        }
     }
 
     pub(crate) fn pose_at(

@@ -70,6 +70,12 @@ const PINHOLE_HEIGHT_TOLERANCE_M: f64 = 0.5;
 /// Longest ray marched over the terrain map, m.
 const MAX_RAY_RANGE_M: f64 = 80.0;
 
+/// Largest turn between two pose samples across which a camera's attitude is interpolated
+/// (degrees). Even a drone yawing at 90°/s with poses at 10 Hz turns 9° per interval; more
+/// means the robot turned faster than its pose stream shows (a corner taken on the spot), and a
+/// ray cast from the interpolated attitude lands metres off (14° at 8 m: 1.9 m).
+const MAX_POSE_TURN_DEG: f64 = 10.0;
+
 /// Hip joint height of a standing person as a fraction of stature (the body crate's body model).
 const HIP_HEIGHT_FRACTION: f64 = 0.53;
 
