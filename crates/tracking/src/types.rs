@@ -293,7 +293,7 @@ pub struct TrackerConfig {
 impl Default for TrackerConfig {
     fn default() -> Self {
         Self {
-            reorder_window_s: 0.1,
+            reorder_window_s: 0.3,
             source_timeout_s: 2.0,
             independence_margin_m: 5.0,
             process_noise_psd: 0.5,

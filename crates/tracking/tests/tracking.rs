@@ -154,10 +154,19 @@ fn out_of_order_arrival_gives_the_in_order_result() {
     }
 }
 
+/// The defaults with the 0.1 s reordering window these timing tests are written for (the
+/// default window is longer, to cover detectors' latency).
+fn window_0_1() -> TrackerConfig {
+    TrackerConfig {
+        reorder_window_s: 0.1,
+        ..TrackerConfig::default()
+    }
+}
+
 #[test]
 fn late_and_duplicate_measurements_are_rejected_and_counted() {
     let cov = Matrix2::identity() * 0.01;
-    let mut tr = Tracker::new(TrackerConfig::default()).unwrap();
+    let mut tr = Tracker::new(window_0_1()).unwrap();
     let m = meas(1.0, "drone", Vector2::new(1.0, 1.0), cov);
     tr.push(m.clone()).unwrap();
     // Same measurement again while buffered.
@@ -234,7 +243,7 @@ fn one_robot_blind_for_three_seconds_does_not_drag_the_track() {
 fn all_robots_blind_track_coasts_with_growing_covariance_and_is_reacquired() {
     let cov = Matrix2::identity() * 0.0025;
     let victim = Vector2::new(3.0, 4.0);
-    let mut tr = Tracker::new(TrackerConfig::default()).unwrap();
+    let mut tr = Tracker::new(window_0_1()).unwrap();
     let mut events = Vec::new();
     let mut var_during = Vec::new();
     for k in 0..300 {
@@ -262,7 +271,7 @@ fn all_robots_blind_track_coasts_with_growing_covariance_and_is_reacquired() {
 #[test]
 fn a_track_not_seen_for_longer_than_the_coasting_limit_is_deleted() {
     let cov = Matrix2::identity() * 0.0025;
-    let mut tr = Tracker::new(TrackerConfig::default()).unwrap();
+    let mut tr = Tracker::new(window_0_1()).unwrap();
     for k in 0..30 {
         let t = f64::from(k) / 30.0;
         tr.push(meas(t, "drone", Vector2::new(0.0, 0.0), cov))
@@ -609,7 +618,7 @@ fn a_silent_source_is_waited_for_only_until_its_timeout() {
         &|s, t| !link_down(s, t),
         &mut rng,
     );
-    let mut tr = Tracker::new(TrackerConfig::default()).unwrap();
+    let mut tr = Tracker::new(window_0_1()).unwrap();
     let mut waits = Vec::new();
     let mut i = 0;
     while i < ms.len() {
