@@ -108,14 +108,16 @@ fn victims_at(out: &sarmap_eval::FusionOutput, person: [f64; 2]) -> usize {
 
 #[test]
 fn one_person_seen_twice_is_one_victim_on_the_final_map() {
-    // Disaster site, both robots, the first 25 s, the sitting person at (-8, -10). Seed 4: a
-    // ground-robot sighting off her track starts a second track beside it and the two take
-    // turns on her detections (merged by the tracker). Seed 2: clutter drags her track away,
-    // a new track starts on her while the old one coasts, and the old one is lost (taken over).
+    // Disaster site, both robots, the first 25 s, the sitting person at (-8, -10). Seeds 2 and
+    // 10: her track is dragged away, a new track starts on her while the old one coasts, and
+    // the old one is lost (taken over). (Seed 4's second track, which the tracker merged, came
+    // from a detection placed across a corner the ground robot took on the spot, now refused as
+    // `pose_turning`: tests/pose_turn.rs in sarmap-fusion; merging itself is tested in
+    // sarmap-tracking.)
     let mut s = short("disaster-site", 25.0);
     s.markers.retain(|m| m.drop_s < s.duration_s);
     let sitting = [-8.0, -10.0];
-    for seed in [4, 2] {
+    for seed in [2, 10] {
         let run = s.generate(seed).unwrap();
         let cfg = fusion_config_for(&s);
         let out = run_fusion(&run.messages, cfg.clone()).unwrap();
