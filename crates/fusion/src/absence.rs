@@ -113,7 +113,7 @@ impl Fusion {
         if self.recently_lost.is_empty() || unplaced {
             return;
         }
-        let Some(c2w) = body.map(|(p, _)| p * cam.cam_to_body).or(cam.h_pose) else {
+        let Some(c2w) = cam.world_pose(body.map(|(p, _)| p)) else {
             return;
         };
         let w2c = c2w.inverse();

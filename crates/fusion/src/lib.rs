@@ -351,6 +351,14 @@ struct CameraEntry {
     height: u32,
 }
 
+impl CameraEntry {
+    /// Camera → world: the robot's body pose (when known) through the mounting, else the pose
+    /// recovered from the homography; None with neither.
+    fn world_pose(&self, body: Option<&Isometry3<f64>>) -> Option<Isometry3<f64>> {
+        body.map(|p| p * self.cam_to_body).or(self.h_pose)
+    }
+}
+
 #[derive(Debug, Clone, Serialize, Deserialize)]
 struct PoseSample {
     stamp_ns: i64,

@@ -353,7 +353,7 @@ impl Fusion {
             .pixel_sigma
             .hypot(noise.box_sigma_rel * (b.width() * b.height()).sqrt());
         // Camera pose: the robot's pose when known, else the homography's own.
-        let cam_to_world = body.map(|(p, _)| p * cam.cam_to_body).or(cam.h_pose);
+        let cam_to_world = cam.world_pose(body.map(|(p, _)| p));
         if reference.label == "centre_raised"
             && class.shape == ObjectShape::Sphere
             && let Some(c2w) = &cam_to_world

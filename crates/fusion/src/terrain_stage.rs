@@ -29,19 +29,14 @@ impl Fusion {
             _ => "marker_sighting".to_owned(),
         };
         self.check_frame(&s.robot, &s.camera, &stream, s.frame, s.stamp_ns, recv_ns)?;
-        let c2w = match self.pose_at(&s.robot, s.stamp_ns) {
-            Some((p, _)) => p * cam.cam_to_body,
-            None => match cam.h_pose {
-                Some(p) => p,
-                None => {
-                    self.fail("marker_no_pose");
-                    return Ok(IngestOutcome {
-                        kind: "marker_sighting",
-                        skipped: 1,
-                        ..Default::default()
-                    });
-                }
-            },
+        let body = self.pose_at(&s.robot, s.stamp_ns);
+        let Some(c2w) = cam.world_pose(body.as_ref().map(|(p, _)| p)) else {
+            self.fail("marker_no_pose");
+            return Ok(IngestOutcome {
+                kind: "marker_sighting",
+                skipped: 1,
+                ..Default::default()
+            });
         };
         let o = s.occlusion;
         let occlusion = match (o.top, o.bottom) {

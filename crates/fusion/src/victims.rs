@@ -230,8 +230,8 @@ impl Fusion {
     pub(crate) fn reid_score(&self, e: &VictimEntry, unseen_s: f64, p: [f64; 2]) -> Option<f64> {
         let s = e.snapshot.as_ref()?;
         // A victim seen walking may walk on unseen: its own pace sets the growth (and a wider
-        // bound); a still one grows at the slow default.
-        // One that robots looked for at its place and did not find has left it, walking.
+        // bound); one that robots looked for at its place and did not find has left it, at a
+        // walking pace within the still bound; a still one grows at the slow default.
         let walked = observed_speed(&e.history);
         let (speed, cap) = if walked > self.cfg.reacquire_speed_mps {
             (
